@@ -174,6 +174,8 @@ def _load_testbed(root: Path) -> Dataset:
                            f"(e.g. {missing[0]}.h5); resume with `python -m testbed.generate --out {root}`")
     for n in names:                      # cheap header check of every file: corrupt data fails early
         storage.open_sequence(root / f"{n}.h5").close()
+    # the testbed's renderer draws the rod as capsules: every testbed dataset has round tip caps
+    meta.setdefault("tip_cap", "round")
     meta_to_numpy(meta)
     return Dataset(meta, names, lambda n: H5Sequence(root / f"{n}.h5"), root)
 

@@ -262,7 +262,7 @@ def generate_dataset(out, n_sequences: int = 50, n_frames: int = 35, seed: int =
     names = [sequence_name(i) for i in range(n_sequences)]
     split = default_split(names, np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_SPLIT_KEY,))))
     meta = {"format": storage.FORMAT, "generator_version": GENERATOR_VERSION, "config": config,
-            "robot": rig.robot, "plane": rig.plane(), "camera": rig.camera.as_dict(),
+            "robot": rig.robot, "tip_cap": "round", "plane": rig.plane(), "camera": rig.camera.as_dict(),
             "pwm_max": rig.actuation.pwm_max, "actuation": rig.actuation.as_dict(),
             "trajectory": rig.trajectory.as_dict(), "fps": rig.fps, "seed": seed, "n_sequences": n_sequences,
             "n_frames": n_frames, "width": rig.camera.width, "height": rig.camera.height,

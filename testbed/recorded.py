@@ -3,13 +3,16 @@
 ::
 
     DATASET/
-      calibration.json      {"K", "R_CB", "t_CB", "robot", "plane" (optional), "pwm_max" (optional)}
+      calibration.json      {"K", "R_CB", "t_CB", "robot", "plane" (optional), "pwm_max" (optional),
+                             "tip_cap": "flat" | "round" (optional, default "flat"),
+                             "true_robot" (optional: a generated rig's true values, diagnostics only)}
       split.json            {"train": [...], "test": [...]} (optional; otherwise 80/20 by sorted name)
       sequences/<name>/
         frames.csv          frame, time, pwm_0 ... pwm_{n-1}, fx, fy, fz [, tension_0 ...] [, contact]
         rgb/000000.png ...  8-bit RGB, one per row (file name = the row's frame number, 6 digits)
         depth/000000.npy    (optional) float32 metric z-depth; or depth/000000.png, 16-bit millimetres
         mask/000000.png     (optional) 8-bit, rod > 127
+        centreline.npy      (optional) (T, K, 3) float true centreline in B (simulated rigs; diagnostics only)
 
 Forces are the tip force in B. Without a ``contact`` column, contact = |F| > ``CONTACT_THRESHOLD``.
 Without ``pwm_max`` in the calibration, meta["pwm_max"] is the largest |PWM| found in the data.
@@ -31,6 +34,8 @@ __all__ = ["load_recorded", "write_recorded", "CONTACT_THRESHOLD"]
 
 #: N; |F| above which a frame counts as in contact when frames.csv has no contact column
 CONTACT_THRESHOLD = 0.02
+#: tip geometries a rig may declare (CONVENTIONS.md); "flat" when calibration.json does not say
+TIP_CAPS = ("flat", "round")
 
 
 def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
@@ -96,6 +101,8 @@ class RecordedSequence(Sequence):
             keys.append("depth")
         if (self.folder / "mask" / f"{f0}.png").exists() or mask_backend is not None:
             keys.append("mask")
+        if (self.folder / "centreline.npy").exists():
+            keys.append("centreline")
         super().__init__(self.folder.name, len(self._frames), tuple(sorted(keys)), {"source": str(self.folder)})
 
     def _rgb(self, frame: str) -> np.ndarray:
@@ -126,9 +133,21 @@ class RecordedSequence(Sequence):
             return np.asarray(self._mask_backend(self._rgb(frame)), dtype=bool)
         raise DatasetError(f"{png}: missing mask frame and no mask backend")
 
+    def _centreline(self) -> np.ndarray:
+        path = self.folder / "centreline.npy"
+        try:
+            c = np.load(path)
+        except (OSError, ValueError) as e:
+            raise DatasetError(f"{path}: corrupt centreline file ({e})") from None
+        if c.ndim != 3 or c.shape[0] != len(self._frames) or c.shape[2] != 3:
+            raise DatasetError(f"{path}: centreline must be (T={len(self._frames)}, K, 3), got {c.shape}")
+        return c.astype(float)
+
     def _load(self, key: str, frames=slice(None)) -> np.ndarray:
         if key in self._arrays:
             return self._arrays[key][frames].copy()
+        if key == "centreline":
+            return self._centreline()[frames]
         names = np.asarray(self._frames)[frames]
         one = names.ndim == 0
         reader = {"rgb": self._rgb, "depth": self._depth, "mask": self._mask}[key]
@@ -169,6 +188,12 @@ def load_recorded(root, depth_backend: Callable | None = None, mask_backend: Cal
             "names": names, "n_sequences": len(names)}
     if "plane" in calib:
         meta["plane"] = dict(calib["plane"])
+    tip_cap = calib.get("tip_cap", "flat")
+    if tip_cap not in TIP_CAPS:
+        raise DatasetError(f"{root / 'calibration.json'}: tip_cap must be one of {TIP_CAPS}, got {tip_cap!r}")
+    meta["tip_cap"] = tip_cap
+    if "true_robot" in calib:
+        meta["true_robot"] = dict(calib["true_robot"])
     meta_to_numpy(meta)
     if np.asarray(meta["camera"]["K"]).shape != (3, 3) or np.asarray(meta["camera"]["R_CB"]).shape != (3, 3) \
             or np.asarray(meta["camera"]["t_CB"]).shape != (3,):
@@ -188,7 +213,10 @@ def write_recorded(ds: Dataset, out, names: list[str] | None = None, depth: str 
     meta = ds.meta
     cam = meta["camera"]
     calib = {"K": np.asarray(cam["K"]).tolist(), "R_CB": np.asarray(cam["R_CB"]).tolist(),
-             "t_CB": np.asarray(cam["t_CB"]).tolist(), "robot": meta["robot"], "pwm_max": meta.get("pwm_max")}
+             "t_CB": np.asarray(cam["t_CB"]).tolist(), "robot": meta["robot"], "pwm_max": meta.get("pwm_max"),
+             "tip_cap": meta.get("tip_cap", "flat")}
+    if "true_robot" in meta:
+        calib["true_robot"] = meta["true_robot"]
     if "plane" in meta:
         pl = meta["plane"]
         calib["plane"] = {"point": np.asarray(pl["point"]).tolist(), "normal": np.asarray(pl["normal"]).tolist(),
@@ -215,6 +243,8 @@ def write_recorded(ds: Dataset, out, names: list[str] | None = None, depth: str 
             w.writerow(header)
             for row in np.stack(cols, axis=1):
                 w.writerow([f"{v:.9g}" for v in row])
+        if "centreline" in seq:
+            np.save(folder / "centreline.npy", np.asarray(seq["centreline"], float))
         for k in range(len(seq)):
             cv2.imwrite(str(folder / "rgb" / f"{k:06d}.png"), cv2.cvtColor(seq["rgb"][k], cv2.COLOR_RGB2BGR))
             if depth == "npy":
