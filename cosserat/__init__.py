@@ -6,11 +6,13 @@ Units are SI and frames are those of CONVENTIONS.md.
 """
 from . import actuation, pcc, prbm
 from .actuation import PWMTensionMap, calibrate_tension_map
-from .contact import ContactState, solve_plane_contact
+from .contact import ContactState, Plate, solve_plane_contact
+from .estimation import ForcePrior, TensionPrior
+from .noise import PointNoise, fit_point_noise
 from .forward import solve_forward
 from .inverse import estimate_tip_force
 from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
 
 __all__ = ["TendonRobot", "Shape", "ForceEstimate", "solve_forward", "estimate_tip_force", "ContactState",
-           "solve_plane_contact", "PWMTensionMap", "calibrate_tension_map", "pcc", "prbm", "actuation"]
+           "solve_plane_contact", "Plate", "PointNoise", "fit_point_noise", "ForcePrior", "TensionPrior", "PWMTensionMap", "calibrate_tension_map", "pcc", "prbm", "actuation"]

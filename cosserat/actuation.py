@@ -24,9 +24,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .fitting import POINT_SCALE, _linear_system
 from .forward import solve_forward
-from .inverse import CosseratFit
 from .robot import TendonRobot
 from .validation import as_points
 
@@ -124,32 +122,6 @@ class CalibrationReport:
     message: str
 
 
-def _frame_sensitivity(robot, tau, pts, warm):
-    """Forward solve at tensions tau (n,) N; return (residual (3M,) m, d residual / d tau (3M, n), shape)."""
-    shape = solve_forward(robot, tau, warm_start=warm)
-    model = CosseratFit(robot, {"tensions": tau, "force": np.zeros(3), "moment": np.zeros(3)}, "tensions")
-    z = np.concatenate([shape.base_loads, tau])
-    c, dc, A, e_vec, _, _ = _linear_system(model, pts, model.linearise(z))
-    S = np.linalg.solve(dc[:, :6], dc[:, 6:])
-    A_red = (A[:, 6:] - A[:, :6] @ S) * POINT_SCALE      # d e / d tau with e = −(residual)
-    return e_vec * POINT_SCALE, A_red, shape
-
-
-def _sequences(sequence, T: int) -> list[np.ndarray]:
-    """Frame indices of each sequence, in order of first appearance, from labels (T,) (None: one sequence)."""
-    if sequence is None:
-        return [np.arange(T)]
-    labels = np.asarray(sequence)
-    if labels.shape != (T,):
-        raise ValueError(f"sequence must hold one label per PWM frame, shape ({T},), got {labels.shape}")
-    _, first = np.unique(labels, return_index=True)
-    return [np.flatnonzero(labels == labels[i]) for i in np.sort(first)]
-
-
-# finite-difference steps per parameter kind: gain N/PWM, deadband PWM, hysteresis (-), time constant s
-_FD_STEP = {"gain": 1e-7, "deadband": 1e-4, "hysteresis": 1e-6, "time_constant": 1e-6}
-
-
 def calibrate_tension_map(robot: TendonRobot, pwm, points, initial: PWMTensionMap, free=None, time=None,
                           sequence=None, fit_hysteresis: bool = False, fit_time_constant: bool = False,
                           max_iterations: int = 15, tol: float = 1e-6) -> CalibrationReport:
@@ -172,109 +144,22 @@ def calibrate_tension_map(robot: TendonRobot, pwm, points, initial: PWMTensionMa
     >>> bool(rep.converged), np.round(rep.tension_map.deadband, 3).tolist()
     (True, [10.0, 10.0, 10.0, 10.0])
     """
+    from .calibration import CalibrationFrame, calibrate_rig
     pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
     n = robot.n_tendons
     if pwm.ndim != 2 or pwm.shape[1] != n:
         raise ValueError(f"pwm must have shape (T, {n}), got {pwm.shape}")
-    if not np.all(np.isfinite(pwm)):
-        raise ValueError("pwm must be finite")
     T = len(pwm)
-    if len(initial.gain) != n:
-        raise ValueError(f"initial map has {len(initial.gain)} motors, the robot {n} tendons")
     free = np.ones(T, bool) if free is None else np.asarray(free, bool)
     if free.shape != (T,):
         raise ValueError(f"free must have shape ({T},), got {free.shape}")
     if len(points) != T:
         raise ValueError(f"points must hold one entry (centreline or None) per PWM frame ({T}), got {len(points)}")
-    if time is not None:
-        time = np.asarray(time, dtype=float)
-        if time.shape != (T,) or not np.all(np.isfinite(time)):
-            raise ValueError(f"time must be finite with shape ({T},), got shape {time.shape}")
-    elif fit_time_constant or initial.time_constant > 0:
-        raise ValueError("time (s) is required to fit or apply a lag time constant")
-    runs = _sequences(sequence, T)
-    if time is not None and any(np.any(np.diff(time[r]) < 0) for r in runs):
-        raise ValueError("time must be non-decreasing within each sequence")
     idx = np.flatnonzero(free & np.array([p is not None for p in points]))
     if len(idx) < 2:
         raise ValueError("calibration needs at least 2 contact-free frames with observed points")
-    pts = [as_points(points[k], 0.2 * robot.length) for k in idx]
-
-    kinds = ["gain"] * n + ["deadband"] * n + ["hysteresis"] * fit_hysteresis + ["time_constant"] * fit_time_constant
-    steps = np.array([_FD_STEP[k] for k in kinds])
-    if fit_time_constant and initial.time_constant == 0:
-        # the lag's sensitivity vanishes to all orders at tc = 0: start at a quarter of the sampling interval
-        dt = np.concatenate([np.diff(time[r]) for r in runs])
-        initial = replace(initial, time_constant=0.25 * float(np.median(dt[dt > 0])) if np.any(dt > 0) else 0.05)
-
-    def unpack(theta):
-        theta = np.maximum(theta, 0.0)
-        extra = dict(zip(kinds[2 * n:], theta[2 * n:]))
-        return replace(initial, gain=theta[:n], deadband=theta[n:2 * n],
-                       **{k: float(v) for k, v in extra.items()})
-
-    def map_tensions(m):
-        tau = np.empty_like(pwm)
-        for r in runs:
-            tau[r] = m.tensions(pwm[r], None if time is None else time[r])
-        return tau[idx]
-
-    def tension_jacobian(theta):
-        """d tau / d theta (F, n, p) by central differences of the map (cheap: no rod solves)."""
-        cols = []
-        for j, h in enumerate(steps):
-            hi, lo = theta.copy(), theta.copy()
-            hi[j] += h
-            lo[j] = max(lo[j] - h, 0.0)
-            cols.append((map_tensions(unpack(hi)) - map_tensions(unpack(lo))) / (hi[j] - lo[j]))
-        return np.stack(cols, axis=-1)
-
-    theta = np.concatenate([initial.gain, initial.deadband]
-                           + [[getattr(initial, k)] for k in kinds[2 * n:]])
-    warms = [None] * len(idx)
-    lam, converged, message = 1e-3, False, ""
-
-    def evaluate(theta, want_jac):
-        tau = map_tensions(unpack(theta))
-        dtau = tension_jacobian(theta) if want_jac else None
-        res, rows = [], []
-        for j in range(len(idx)):
-            e, A, shape = _frame_sensitivity(robot, tau[j], pts[j], warms[j])
-            if want_jac:
-                warms[j] = shape
-                rows.append(A @ dtau[j])
-            res.append(e)
-        return np.concatenate(res), (np.vstack(rows) if want_jac else None)
-
-    r, J = evaluate(theta, True)
-    it = 0
-    for it in range(1, max_iterations + 1):
-        cost = float(r @ r)
-        H, g = J.T @ J, J.T @ r
-        D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-30))
-        step_taken = False
-        for _ in range(10):
-            dtheta = -np.linalg.solve(H + lam * np.diag(D), g)
-            trial = np.maximum(theta + dtheta, 0.0)
-            r_new, _ = evaluate(trial, False)
-            if float(r_new @ r_new) < cost:
-                step_taken = True
-                break
-            lam *= 10
-        if not step_taken:
-            # no damped step decreases the misfit: a minimum when the Gauss-Newton model predicts no decrease
-            predicted = float(g @ np.linalg.lstsq(H, g, rcond=1e-12)[0])
-            converged = predicted <= 1e-10 * cost or cost < 1e-20
-            message = "converged (no further decrease)" if converged else "no descent step found"
-            break
-        lam = max(lam / 3, 1e-9)
-        rel = np.max(np.abs(trial - theta) / (np.abs(theta) + steps * 10))
-        theta = trial
-        r, J = evaluate(theta, True)
-        if rel < tol:
-            converged, message = True, "converged"
-            break
-    else:
-        message = f"iteration limit {max_iterations} reached"
-    rms = float(np.sqrt(np.mean(r.reshape(-1, 3) ** 2) * 3))
-    return CalibrationReport(unpack(theta), rms, it, converged, len(idx), message)
+    frames = [CalibrationFrame(int(k), as_points(points[k], 0.2 * robot.length)) for k in idx]
+    cal = calibrate_rig(robot, pwm, frames, initial, time=time, sequence=sequence, fit_hysteresis=fit_hysteresis,
+                        fit_time_constant=fit_time_constant, measure_noise=False, max_iterations=max_iterations,
+                        tol=tol)
+    return CalibrationReport(cal.tension_map, cal.rms, cal.iterations, cal.converged, cal.n_frames, cal.message)

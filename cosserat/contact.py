@@ -26,6 +26,67 @@ from .validation import as_tensions, as_vector
 
 
 @dataclass(frozen=True)
+class Plate:
+    """A flat contact plate of the rig: a point (3,) m and the unit normal (3,) from the plate towards the robot,
+    in B, Coulomb friction μ, and the standard deviation ``position_std`` (m) of the plane's calibrated position.
+
+    The plate can only push (F·n >= 0) and friction bounds the tangential force (|F − (F·n) n| <= μ F·n):
+    :meth:`cone_rows` writes that friction cone as linear inequalities G F <= 0 (an inscribed pyramid).
+
+    Example
+    -------
+    >>> plate = Plate((0.02, 0.0, 0.14), (-1.0, 0.0, 0.0), friction=0.5)
+    >>> round(plate.gap([0.0, 0.0, 0.14]), 3)      # the base side of the plate is in front of it
+    0.02
+    >>> bool(np.all(plate.cone_rows() @ np.array([-1.0, 0.3, 0.0]) <= 0))   # inside the cone
+    True
+    """
+
+    point: tuple
+    normal: tuple
+    friction: float = 0.5
+    position_std: float = 5e-4
+
+    def __post_init__(self):
+        p = as_vector("plate point", self.point, 3)
+        n = as_vector("plate normal", self.normal, 3)
+        if np.linalg.norm(n) < 1e-12:
+            raise ValueError("plate normal must be a non-zero vector (plate -> robot)")
+        mu, sd = float(self.friction), float(self.position_std)
+        if not np.isfinite(mu) or mu < 0:
+            raise ValueError(f"plate friction must be a finite Coulomb coefficient >= 0, got {self.friction!r}")
+        if not np.isfinite(sd) or sd <= 0:
+            raise ValueError(f"plate position_std must be a positive number of metres, got {self.position_std!r}")
+        object.__setattr__(self, "point", tuple(float(v) for v in p))
+        object.__setattr__(self, "normal", tuple(float(v) for v in n / np.linalg.norm(n)))
+        object.__setattr__(self, "friction", mu)
+        object.__setattr__(self, "position_std", sd)
+
+    @classmethod
+    def from_meta(cls, plane: dict | None, position_std: float = 5e-4) -> "Plate | None":
+        """The Plate of a dataset's meta["plane"] ({point, normal, friction}), or None without one."""
+        if not plane:
+            return None
+        missing = [k for k in ("point", "normal") if k not in plane]
+        if missing:
+            raise ValueError(f"plane must hold point and normal, missing {missing}")
+        return cls(tuple(np.asarray(plane["point"], float)), tuple(np.asarray(plane["normal"], float)),
+                   float(plane.get("friction", 0.0)), position_std)
+
+    def gap(self, p) -> float:
+        """Signed distance (m) of point p (3,) m in front of the plate (negative: behind its surface)."""
+        return float((np.asarray(p, float) - np.asarray(self.point)) @ np.asarray(self.normal))
+
+    def cone_rows(self, facets: int = 16) -> np.ndarray:
+        """(facets + 1, 3) G with G F <= 0 iff F lies in the friction pyramid inscribed in the cone (F·n >= 0)."""
+        n = np.asarray(self.normal)
+        e1, e2 = _plane_basis(n)
+        ang = 2.0 * np.pi * np.arange(facets) / facets
+        dirs = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
+        return np.vstack([-n, dirs - self.friction * np.cos(np.pi / facets) * n])
+
+
+@dataclass(frozen=True)
 class ContactState:
     """One frame of plate contact: shape, plate reaction on the tip F (3,) N in B, mode, stick point (3,) m."""
 

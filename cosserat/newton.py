@@ -64,6 +64,8 @@ def levenberg_marquardt(residual: Callable, jacobian: Callable, x0: np.ndarray, 
                 return SolveReport(x, False, f"no descent step found (damping {lam:.1e}); max|r| = "
                                    f"{np.max(np.abs(r)):.3e}", it, float(np.max(np.abs(r))))
         x = x_new
+        if np.max(np.abs(r_new)) <= tol:        # converged: no Jacobian needed at the solution
+            return SolveReport(x, True, "converged", it, float(np.max(np.abs(r_new))))
         r, J = jacobian(x)
         cost = float(r @ r)
     ok = bool(np.max(np.abs(r)) <= tol)

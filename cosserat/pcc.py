@@ -21,10 +21,9 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .fitting import fit_from_starts
-from .inverse import MAX_RESIDUAL_FRACTION, MAX_STD_FACTOR
-from .matching import chord_arclength
-from .newton import levenberg_marquardt
+from .estimation import ForcePrior, TensionPrior, estimate
+from .inverse import BASE_TOLERANCE_FRACTION, check_warm_start
+from .newton import SolveReport, levenberg_marquardt
 from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
 from .tendons import skew
@@ -88,11 +87,11 @@ class PCCProblem:
         self.s = np.linspace(0.0, L, n * NODES_PER_SEGMENT + 1)
         self.evaluate = ca.Function("pcc_eval", [q, tau, F], [c, Pm, Tm, ca.horzcat(*Rs)])
         self.residual_jacobian = ca.Function("pcc_rjac", [q, tau, F], [c, ca.jacobian(c, q)])
-        z = ca.vertcat(q, F)
+        z = ca.vertcat(q, F, tau)
         out = [c, ca.vec(Pm), ca.vec(Tm)]
-        self.fit_jacobian = ca.Function(
-            "pcc_fit", [q, tau, F], [c, ca.jacobian(c, z), out[1], ca.jacobian(out[1], z), out[2],
-                                      ca.jacobian(out[2], z)])
+        self.side_jacobian = ca.Function(
+            "pcc_side", [q, tau, F], [c, ca.jacobian(c, z), out[1], ca.jacobian(out[1], z), out[2],
+                                       ca.jacobian(out[2], z)])
 
 
 @lru_cache(maxsize=32)
@@ -153,55 +152,72 @@ def _residual_and_jacobian(problem, q, tau, F):
     return np.asarray(c).ravel(), np.asarray(J)
 
 
-class PCCFit:
-    """The PCC problem seen by the fitter: z = (q (2n), F (3))."""
+class PCCSide:
+    """The PCC statics as an estimator model side: internal unknowns x = q (2 n_segments) = L u_j."""
 
-    def __init__(self, problem: PCCProblem, tensions):
-        self.problem, self.tau = problem, tensions
+    name = "pcc"
+
+    def __init__(self, problem: PCCProblem):
+        self.problem, self.robot = problem, problem.robot
         self.s_nodes = problem.s
         self.n_internal = 2 * problem.n_segments
-        self.n_theta = 3
 
-    def evaluate(self, z):
-        c, P, T, _ = self.problem.evaluate(z[: self.n_internal], self.tau, z[self.n_internal:])
+    def rest(self, force, tensions) -> np.ndarray:
+        """The straight rod (q = 0)."""
+        return np.zeros(self.n_internal)
+
+    def evaluate(self, x, force, tensions):
+        """(equilibrium residual (2n,) N, node positions (K, 3) m, node tangents (K, 3))."""
+        c, P, T, _ = self.problem.evaluate(x, tensions, force)
         return np.asarray(c).ravel(), np.asarray(P).T, np.asarray(T).T
 
-    def restore(self, z):
-        """Re-solve the curvatures for the tip force in z (warm from z): (z', converged)."""
-        ni, F = self.n_internal, z[self.n_internal:]
-        rep = levenberg_marquardt(lambda q: np.asarray(self.problem.evaluate(q, self.tau, F)[0]).ravel(),
-                                  lambda q: _residual_and_jacobian(self.problem, q, self.tau, F),
-                                  z[:ni], tol=1e-10, max_iterations=30)
-        return np.concatenate([rep.x, F]), rep.converged
-
-    def linearise(self, z):
-        c, Jc, P, JP, T, JT = (np.asarray(a) for a in
-                               self.problem.fit_jacobian(z[: self.n_internal], self.tau, z[self.n_internal:]))
-        K, n = len(self.s_nodes), z.size
+    def linearise(self, x, force, tensions):
+        """(c, dc, P, dP, T, dT) with derivative columns (q, F, τ)."""
+        c, Jc, P, JP, T, JT = (np.asarray(a) for a in self.problem.side_jacobian(x, tensions, force))
+        K, n = len(self.s_nodes), Jc.shape[1]
         return c.ravel(), Jc, P.reshape(K, 3), JP.reshape(K, 3, n), T.reshape(K, 3), JT.reshape(K, 3, n)
 
+    def equilibrium(self, x0, force, tensions):
+        """(q, converged) balancing the virtual work from x0 (damped Newton)."""
+        rep = levenberg_marquardt(lambda q: np.asarray(self.problem.evaluate(q, tensions, force)[0]).ravel(),
+                                  lambda q: _residual_and_jacobian(self.problem, q, tensions, force),
+                                  np.asarray(x0, float), tol=1e-10, max_iterations=30)
+        return rep.x, rep.converged
 
-def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None,
-                       n_segments: int = DEFAULT_SEGMENTS, max_iterations: int = 60,
-                       max_residual: float | None = None, use_length: bool = True) -> ForceEstimate:
-    """PCC tip force (3,) N in B matching ordered points (M, 3) m under tensions (n,) N; same fields as Cosserat.
+    def shape(self, x, force, tensions, converged, message, iterations) -> Shape:
+        """The PCC Shape at curvatures x."""
+        return _shape(self.problem, np.asarray(x, float), np.asarray(tensions, float), np.asarray(force, float),
+                      SolveReport(np.asarray(x, float), bool(converged), message, int(iterations), 0.0))
 
-    A fit whose RMS point distance exceeds ``max_residual`` (m; default 2 % of the length) is not converged.
+    def internal_from_shape(self, shape: Shape):
+        """Curvatures of a previous PCC Shape with the same segment count (else None)."""
+        warm = _warm_state(shape, self.problem.n_segments)
+        return None if warm is None else np.asarray(warm.state, float)
+
+
+def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *, noise=None,
+                       prior: ForcePrior | None = None, tension_prior: TensionPrior | None = None, plate=None,
+                       contact_probability: float = 0.5, tip_observed: bool = False, max_iterations: int = 40,
+                       n_segments: int = DEFAULT_SEGMENTS) -> ForceEstimate:
+    """PCC tip force (3,) N in B matching ordered points (M, 3) m under tensions (n,) N.
+
+    Same arguments and result as ``cosserat.estimate_tip_force`` (the shared estimator of
+    cosserat.estimation); ``n_segments`` constant-curvature arcs.
+
+    Example
+    -------
+    >>> robot = TendonRobot()
+    >>> truth = solve_forward(robot, [1.0, 0, 0, 0.5], tip_force=(0.05, 0.02, 0.0))
+    >>> est = estimate_tip_force(robot, [1.0, 0, 0, 0.5], truth.at(np.linspace(0, robot.length, 30)))
+    >>> bool(est.converged and np.allclose(est.force[:2], (0.05, 0.02), atol=1e-5))
+    True
     """
+    if not isinstance(robot, TendonRobot):
+        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
     tau = as_tensions(tensions, robot.n_tendons)
-    pts = as_points(points, 0.2 * robot.length)
-    problem = pcc_problem(robot, int(n_segments))
-    fit_model = PCCFit(problem, tau)
-    warm = _warm_state(warm_start, problem.n_segments)
-    cold = np.zeros(2 * problem.n_segments + 3)
-    if warm is not None:
-        starts = [(np.concatenate([warm.state, warm.tip_force]), None), (cold, None)]
-    else:
-        starts = [(cold, chord_arclength(pts, robot.length)), (cold, None)]
-    limit = MAX_RESIDUAL_FRACTION * robot.length if max_residual is None else float(max_residual)
-    fit = fit_from_starts(fit_model, pts, starts, limit, max_iterations, use_length,
-                          max_std=MAX_STD_FACTOR * robot.EI / robot.length**2)
-    shape = _shape(problem, fit.z[: fit_model.n_internal], tau, fit.z[fit_model.n_internal:], fit)
-    return ForceEstimate(force=fit.z[fit_model.n_internal:].copy(), converged=fit.converged, residual=fit.rms,
-                         shape=shape, covariance=fit.covariance, message=fit.message,
-                         iterations=fit.iterations, n_points=fit.n_points)
+    pts = as_points(points, BASE_TOLERANCE_FRACTION * robot.length)
+    check_warm_start(warm_start, "pcc")
+    side = PCCSide(pcc_problem(robot, int(n_segments)))
+    return estimate(side, tau, pts, warm_start=warm_start, noise=noise, prior=prior, tension_prior=tension_prior,
+                    plate=plate, contact_probability=contact_probability, tip_observed=tip_observed,
+                    max_iterations=max_iterations)

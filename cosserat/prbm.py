@@ -22,14 +22,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fitting import fit_points
-from .newton import levenberg_marquardt
+from .estimation import ForcePrior, TensionPrior, estimate
+from .inverse import check_warm_start
+from .newton import SolveReport, levenberg_marquardt
 from .prbm_chain import DEFAULT_JOINTS, DEFAULT_ROUTING_GAP, PRBChain, prb_chain
 from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
 from .validation import as_points, as_tensions, as_vector
 
-__all__ = ["solve_forward", "estimate_tip_force", "PRBFit", "PRBChain", "prb_chain", "DEFAULT_JOINTS",
+__all__ = ["solve_forward", "estimate_tip_force", "PRBSide", "PRBChain", "prb_chain", "DEFAULT_JOINTS",
            "DEFAULT_ROUTING_GAP"]
 
 FORWARD_TOL = 1e-9            # N: generalised-force balance (joint moments / L)
@@ -148,41 +149,69 @@ def _continuation(chain: PRBChain, tau, F, M, tol, max_iterations, failed, steps
     return rep
 
 
-class PRBFit:
-    """The PRB statics seen by :func:`cosserat.fitting.fit_points`: z = (joint angles q (nv), tip force F (3))."""
+class PRBSide:
+    """The PRB statics as an estimator model side: internal unknowns x = joint angles q (nv,) rad."""
 
-    def __init__(self, chain: PRBChain, tensions):
-        self.chain = chain
-        self.tau = np.asarray(tensions, dtype=float)
+    name = "prbm"
+
+    def __init__(self, chain: PRBChain):
+        self.chain, self.robot = chain, chain.robot
         self.s_nodes = chain.s_nodes
         self.n_internal = chain.nv
-        self.n_theta = 3
 
-    def evaluate(self, z):
-        """z -> (equilibrium residual (nv,) N, node positions (K, 3) m, node tangents (K, 3))."""
-        st = self.chain.statics(z[: self.n_internal], self.tau, z[self.n_internal:], derivatives=False)
+    def rest(self, force, tensions) -> np.ndarray:
+        """The straight chain (q = 0)."""
+        return np.zeros(self.n_internal)
+
+    def evaluate(self, x, force, tensions):
+        """(generalised-force residual (nv,) N, node positions (K, 3) m, node tangents (K, 3))."""
+        st = self.chain.statics(x, tensions, force, derivatives=False)
         return st.c, st.kin.positions, st.kin.tangents
 
-    def linearise(self, z):
-        """z -> (c, dc/dz, P, dP/dz (K, 3, n), T, dT/dz (K, 3, n)); analytic derivatives."""
-        nv = self.n_internal
-        st = self.chain.statics(z[:nv], self.tau, z[nv:])
+    def linearise(self, x, force, tensions):
+        """(c, dc, P, dP, T, dT) with derivative columns (q, F, τ); analytic derivatives."""
+        st = self.chain.statics(x, tensions, force)
         kin = st.kin
-        K = len(self.s_nodes)
-        dc = np.hstack([st.dc_dq, st.dc_dF])
-        dP = np.concatenate([kin.node_jac, np.zeros((K, 3, 3))], axis=2)
-        dT = np.concatenate([kin.tangent_jac, np.zeros((K, 3, 3))], axis=2)
+        K, n = len(self.s_nodes), len(tensions)
+        # the tensions' virtual work is −Σ τ_i l_i(q): dc/dτ = (∂l/∂q)ᵀ / L
+        dc_dtau = self.chain.tendon_length_gradient(kin).T / self.robot.length
+        dc = np.hstack([st.dc_dq, st.dc_dF, dc_dtau])
+        pad = np.zeros((K, 3, 3 + n))
+        dP = np.concatenate([kin.node_jac, pad], axis=2)
+        dT = np.concatenate([kin.tangent_jac, pad], axis=2)
         return st.c, dc, kin.positions, dP, kin.tangents, dT
 
+    def equilibrium(self, x0, force, tensions):
+        """(q, converged) balancing the joint-space statics from x0 (damped Newton, then load continuation)."""
+        rep = _newton(self.chain, np.asarray(tensions, float), np.asarray(force, float), None,
+                      np.asarray(x0, float), FORWARD_TOL, 60)
+        if not rep.converged:
+            rep = _continuation(self.chain, np.asarray(tensions, float), np.asarray(force, float), None,
+                                FORWARD_TOL, 60, rep)
+        return rep.x, rep.converged
 
-def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, n_joints: int = DEFAULT_JOINTS,
-                       torsion: bool = True, routing_gap: float = DEFAULT_ROUTING_GAP,
-                       max_iterations: int = 60) -> ForceEstimate:
+    def shape(self, x, force, tensions, converged, message, iterations) -> Shape:
+        """The PRB Shape at joint angles x."""
+        c = self.chain.statics(x, tensions, force, derivatives=False).c
+        rep = SolveReport(np.asarray(x, float), bool(converged), message, int(iterations), 0.0)
+        return _shape(self.chain, np.asarray(x, float), np.asarray(tensions, float), np.asarray(force, float),
+                      None, rep, float(np.max(np.abs(c))))
+
+    def internal_from_shape(self, shape: Shape):
+        """Joint angles of a previous PRB Shape of the same chain (else None)."""
+        warm = _warm_shape(shape, self.chain)
+        return None if warm is None else np.asarray(warm.state, float)
+
+
+def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *, noise=None,
+                       prior: ForcePrior | None = None, tension_prior: TensionPrior | None = None, plate=None,
+                       contact_probability: float = 0.5, tip_observed: bool = False, max_iterations: int = 40,
+                       n_joints: int = DEFAULT_JOINTS, torsion: bool = True,
+                       routing_gap: float = DEFAULT_ROUTING_GAP) -> ForceEstimate:
     """PRB tip force (3,) N in B making the chain under tensions (n,) N match ordered points (M, 3) m in B.
 
-    Same contract as ``cosserat.estimate_tip_force``: points run base → tip with unknown arc lengths, the fit
-    is the equality-constrained LM of :mod:`cosserat.fitting`, ``warm_start`` takes the previous PRB estimate,
-    ``converged`` False means the force must not be trusted.
+    Same arguments and result as ``cosserat.estimate_tip_force`` (the shared estimator of
+    cosserat.estimation); ``n_joints``, ``torsion`` and ``routing_gap`` describe the chain.
 
     Example
     -------
@@ -195,19 +224,14 @@ def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, n_
     chain = _chain(robot, n_joints, torsion, routing_gap)
     tau = as_tensions(tensions, robot.n_tendons)
     pts = as_points(points, BASE_TOLERANCE_FRACTION * robot.length)
-    q0 = _warm_angles(warm_start, chain, strict=True)
-    warm = _warm_shape(warm_start, chain) if warm_start is not None else None
-    F0 = np.asarray(warm.tip_force, float) if warm is not None and warm.tip_force is not None else np.zeros(3)
-    if warm is None and not isinstance(warm_start, np.ndarray):
-        # cold: start on the equilibrium manifold (tendons alone), so the fit only has to move along it
-        rest = _newton(chain, tau, np.zeros(3), None, q0, FORWARD_TOL, max_iterations)
-        if rest.converged:
-            q0 = rest.x
-    model = PRBFit(chain, tau)
-    fit = fit_points(model, pts, np.concatenate([q0, F0]), max_iterations=max_iterations)
-    q, F = fit.z[: chain.nv], fit.z[chain.nv:]
-    c = chain.statics(q, tau, F, derivatives=False).c
-    shape = _shape(chain, q, tau, F, None, fit, np.max(np.abs(c)))
-    return ForceEstimate(force=F.copy(), converged=bool(fit.converged), residual=fit.rms, shape=shape,
-                         covariance=fit.covariance, message=fit.message, iterations=fit.iterations,
-                         n_points=fit.n_points)
+    if warm_start is not None and not isinstance(warm_start, np.ndarray):
+        check_warm_start(warm_start, "prbm")
+        shape = getattr(warm_start, "shape", warm_start)
+        if _warm_shape(shape, chain) is None:
+            _warm_angles(warm_start, chain, strict=True)          # raises with the reason
+    elif isinstance(warm_start, np.ndarray):
+        q = as_vector("warm_start", warm_start, chain.nv)
+        warm_start = _shape(chain, q, tau, np.zeros(3), None, SolveReport(q, True, "", 0, 0.0), 0.0)
+    return estimate(PRBSide(chain), tau, pts, warm_start=warm_start, noise=noise, prior=prior,
+                    tension_prior=tension_prior, plate=plate, contact_probability=contact_probability,
+                    tip_observed=tip_observed, max_iterations=max_iterations)

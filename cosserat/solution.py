@@ -82,9 +82,13 @@ class Shape:
 class ForceEstimate:
     """A tip-force estimate from an observed centreline (SI units).
 
-    ``force`` (3,) N in B; ``covariance`` (3, 3) N² from the Gauss–Newton normal matrix at the solution with
-    the point noise estimated from the residual; ``std`` its per-axis square roots; ``residual`` the RMS
-    point-to-curve distance (m). ``converged`` False means the force must not be trusted (``message`` says why).
+    ``force`` (3,) N in B is the posterior mean, ``covariance`` (3, 3) N² the posterior covariance under the
+    estimator's statistical model (noise model, priors, contact hypotheses; see cosserat.estimation), ``std``
+    its per-axis square roots; ``residual`` the RMS point-to-curve distance (m) of the most probable
+    hypothesis, whose fitted ``shape`` and ``tensions`` (n,) N are reported. ``converged`` False means the
+    force must not be trusted (``message`` says why). With a plate, ``contact_probability`` is the posterior
+    probability that the tip touches it (NaN without a plate); ``hypotheses`` holds every fitted hypothesis
+    (each reusable as the next frame's warm start).
     """
 
     force: np.ndarray
@@ -96,6 +100,9 @@ class ForceEstimate:
     iterations: int = 0
     n_points: int = 0
     extra: dict = field(default_factory=dict)
+    contact_probability: float = float("nan")
+    hypotheses: tuple = ()
+    tensions: np.ndarray | None = None
 
     @property
     def std(self) -> np.ndarray:

@@ -30,6 +30,7 @@ from .version import GENERATOR_VERSION
 _MAX_ATTEMPTS = 6
 _SPLIT_KEY = 1 << 30          # seed-sequence key of the train/test split (sequence keys are (index, attempt))
 _TEXTURE_KEY = (1 << 30) + 1  # seed-sequence key of the rig's wall texture (the same for all sequences)
+_ROBOT_KEY = (1 << 30) + 2    # seed-sequence key of the manufactured (true) robot, drawn once per dataset
 _renderers: dict = {}
 
 
@@ -47,13 +48,19 @@ def _renderer(rig: Rig, seed: int) -> Renderer:
     return _renderers[key]
 
 
+def true_robot(rig: Rig, seed: int) -> dict:
+    """The dataset's manufactured robot (TendonRobot keyword arguments): the declared one within tolerance."""
+    return rig.true_robot(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_ROBOT_KEY,))))
+
+
 def make_sequence(rig: Rig, index: int, seed: int, n_frames: int, degraded: bool = True, robot=None):
     """Simulate and render sequence ``index``; returns (arrays dict, attrs dict), deterministic in the seed.
 
+    The physics uses the dataset's true robot (:func:`true_robot`) unless ``robot`` (a TendonRobot) is given.
     A sequence whose physics cannot be solved is redrawn with the next attempt number (counted in
     attrs["attempt"] and attrs["failures"]).
     """
-    robot = rig.tendon_robot() if robot is None else robot
+    robot = rig.tendon_robot(true_robot(rig, seed)) if robot is None else robot
     failures = []
     for attempt in range(_MAX_ATTEMPTS):
         ss = np.random.SeedSequence(seed, spawn_key=(index, attempt))
@@ -262,7 +269,7 @@ def generate_dataset(out, n_sequences: int = 50, n_frames: int = 35, seed: int =
     names = [sequence_name(i) for i in range(n_sequences)]
     split = default_split(names, np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_SPLIT_KEY,))))
     meta = {"format": storage.FORMAT, "generator_version": GENERATOR_VERSION, "config": config,
-            "robot": rig.robot, "tip_cap": "round", "plane": rig.plane(), "camera": rig.camera.as_dict(),
+            "robot": rig.robot, "true_robot": true_robot(rig, seed), "tip_cap": "round", "plane": rig.plane(), "camera": rig.camera.as_dict(),
             "pwm_max": rig.actuation.pwm_max, "actuation": rig.actuation.as_dict(),
             "trajectory": rig.trajectory.as_dict(), "fps": rig.fps, "seed": seed, "n_sequences": n_sequences,
             "n_frames": n_frames, "width": rig.camera.width, "height": rig.camera.height,

@@ -60,6 +60,9 @@ class Rig:
     fps: float = 5.0
     substeps: int = 10                             # actuation sub-steps per frame
     wall_distance: float = 0.16                    # m behind the rod (towards -y)
+    #: manufacturing tolerance of the robot: the true rod differs from ``robot`` (the datasheet) by up to
+    #: this relative Young's modulus and this absolute tendon offset (m), drawn once per dataset (true_robot)
+    tolerance: tuple = (("youngs_modulus", 0.10), ("tendon_offset", 0.5e-3))
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen dataclass idiom
@@ -107,16 +110,39 @@ class Rig:
         if int(self.substeps) != self.substeps or self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
         set_("substeps", int(self.substeps))
+        tol = dict(self.tolerance)
+        unknown = sorted(set(tol) - {"youngs_modulus", "tendon_offset"})
+        if unknown:
+            raise ValueError(f"tolerance names unknown robot parameters {unknown} (youngs_modulus, tendon_offset)")
+        for k, v in tol.items():
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"tolerance of {k} must be a finite number >= 0, got {v!r}")
+        if tol.get("youngs_modulus", 0.0) >= 1.0:
+            raise ValueError("the relative tolerance of youngs_modulus must be below 1")
+        if tol.get("tendon_offset", 0.0) >= robot["tendon_offset"]:
+            raise ValueError("the tendon_offset tolerance must be smaller than the tendon offset")
+        set_("tolerance", tuple(sorted((k, float(v)) for k, v in tol.items())))
 
     # --- derived ----------------------------------------------------------------------------------------
     def with_size(self, width: int, height: int) -> "Rig":
         """The same rig rendered at width x height pixels (same field of view)."""
         return replace(self, camera=self.camera.scaled(width, height))
 
-    def tendon_robot(self):
-        """The cosserat.TendonRobot built from ``robot``."""
+    def tendon_robot(self, robot: dict | None = None):
+        """The cosserat.TendonRobot built from ``robot`` (default: the declared ``self.robot``)."""
         import cosserat
-        return cosserat.TendonRobot(**{**self.robot, "gravity": tuple(self.robot["gravity"])})
+        robot = self.robot if robot is None else robot
+        return cosserat.TendonRobot(**{**robot, "gravity": tuple(robot["gravity"])})
+
+    def true_robot(self, rng: np.random.Generator) -> dict:
+        """The robot as manufactured: ``robot`` with the toleranced parameters drawn uniformly within tolerance."""
+        true = dict(self.robot)
+        tol = dict(self.tolerance)
+        if "youngs_modulus" in tol:
+            true["youngs_modulus"] = float(true["youngs_modulus"] * (1.0 + rng.uniform(-1, 1) * tol["youngs_modulus"]))
+        if "tendon_offset" in tol:
+            true["tendon_offset"] = float(true["tendon_offset"] + rng.uniform(-1, 1) * tol["tendon_offset"])
+        return true
 
     def plate_box(self) -> Box:
         """The plate as an oriented box whose front face is the contact plane."""
@@ -151,7 +177,8 @@ class Rig:
         return {"robot": self.robot, "plane": self.plane(), "plate_half": self.plate_half,
                 "plate_thickness": self.plate_thickness, "camera": self.camera.as_dict(),
                 "actuation": self.actuation.as_dict(), "trajectory": self.trajectory.as_dict(),
-                "fps": self.fps, "substeps": self.substeps, "wall_distance": self.wall_distance}
+                "fps": self.fps, "substeps": self.substeps, "wall_distance": self.wall_distance,
+                "tolerance": dict(self.tolerance)}
 
 
 def _default_camera(width: int, height: int) -> Camera:

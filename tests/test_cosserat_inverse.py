@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from cosserat import TendonRobot, estimate_tip_force, solve_forward
+from cosserat import PointNoise, TendonRobot, estimate_tip_force, solve_forward
 
 ROBOT = TendonRobot()
 RNG = np.random.default_rng(42)
@@ -96,14 +96,19 @@ def test_bad_tensions_and_warm_start():
         estimate_tip_force(ROBOT, np.zeros(4), pts, warm_start="previous")
 
 
-def test_ignoring_the_observed_length_removes_the_axial_bias_of_a_too_long_reconstruction():
+def test_an_uncertain_end_keeps_a_too_long_reconstruction_from_biasing_the_axial_force():
     tau, force = np.array([2.0, 0.0, 0.0, 0.5]), np.array([-0.1, 0.05, -0.05])
     truth = solve_forward(ROBOT, tau, tip_force=force)
     pts = observe(truth, 40)
     tangent = truth.tangents[-1] / np.linalg.norm(truth.tangents[-1])
     pts = np.vstack([pts, pts[-1] + 0.002 * tangent])          # the reconstruction overshoots the tip by 2 mm
-    with_length = estimate_tip_force(ROBOT, tau, pts)
-    without = estimate_tip_force(ROBOT, tau, pts, use_length=False)
-    assert without.converged
-    assert np.linalg.norm(without.force - force) < 1e-3
-    assert np.linalg.norm(with_length.force - force) > 10 * np.linalg.norm(without.force - force)
+    trusting = estimate_tip_force(ROBOT, tau, pts, noise=PointNoise.isotropic(1e-4))
+    sceptical = estimate_tip_force(ROBOT, tau, pts, noise=PointNoise(lateral_white=1e-4, depth_white=1e-4,
+                                                                       end_std=3e-3))
+    assert sceptical.converged
+    err = np.abs(sceptical.force - force)
+    assert np.linalg.norm(err) < 5e-3
+    assert np.all(err <= 2 * sceptical.std)                    # and its covariance says how little it knows
+    assert sceptical.std[2] > 10 * sceptical.std[:2].max()     # about the axial force above all
+    # a model that trusts the ends reads the 2 mm as an axial force of the order of EA * 2 mm / L
+    assert np.linalg.norm(trusting.force - force) > 100 * np.linalg.norm(err)

@@ -1,0 +1,382 @@
+"""Calibrating a rig's model from frames whose tip force is known: the PWM → tension map, what the
+datasheet gets wrong about the rod, and the statistical model that the estimator needs.
+
+Frames with a known tip force — contact-free frames (F = 0) and, where a force sensor recorded them, contact
+frames (F = the sensor's reading) — pin the model down:
+
+1. **Map and rod.** Gauss–Newton (Levenberg–Marquardt) on the centreline misfit of every frame: the rod's
+   forward solution under the mapped tensions and the known force against the observed points. Unknowns:
+   the map's gain and deadband per motor, optionally its capstan friction h and lag time constant, and
+   optionally the rod's Young's modulus and tendon offset, each with a Gaussian prior at the declared value
+   (the datasheet's tolerance). On contact-free frames alone the modulus and the gains are nearly
+   interchangeable (shape depends on τ/E); known contact forces separate them.
+2. **Tension error.** Per frame, the tension correction δτ that best explains the shape (F known): their
+   spread is the error of the map, measured (:class:`cosserat.estimation.TensionPrior`).
+3. **Point noise.** The residuals left after 2, split into depth, lateral and along-rod components, give the
+   :class:`cosserat.noise.PointNoise` by maximum likelihood.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .actuation import PWMTensionMap
+from .estimation import TensionPrior, matched_residuals
+from .forward import solve_forward
+from .inverse import CosseratSide
+from .noise import PointNoise, ResidualSample, directions, fit_point_noise
+from .robot import TendonRobot
+
+__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig"]
+
+# finite-difference steps per parameter kind: gain N/PWM, deadband PWM, hysteresis (-), time constant s,
+# log modulus (-), tendon offset m
+_FD_STEP = {"gain": 1e-7, "deadband": 1e-4, "hysteresis": 1e-6, "time_constant": 1e-6, "log_modulus": 1e-4,
+            "tendon_offset": 1e-6}
+
+
+@dataclass(frozen=True)
+class CalibrationFrame:
+    """One frame with a known tip force: its row ``index`` in the PWM history, observed points (M, 3) m in B,
+    the force (3,) N (zero for contact-free frames)."""
+
+    index: int
+    points: np.ndarray
+    force: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass
+class RigCalibration:
+    """Result of :func:`calibrate_rig`: calibrated robot and map, measured noise and tension error, fit report.
+
+    ``parameters`` maps each fitted quantity to (value, standard deviation); ``rms`` is the RMS point misfit (m).
+    """
+
+    robot: TendonRobot
+    tension_map: PWMTensionMap
+    noise: PointNoise | None
+    tension_prior: TensionPrior | None
+    rms: float
+    iterations: int
+    converged: bool
+    message: str
+    n_frames: int
+    parameters: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        """JSON-friendly report (SI units)."""
+        m = self.tension_map
+        return {"rms_m": self.rms, "iterations": self.iterations, "converged": self.converged,
+                "message": self.message, "frames_used": self.n_frames,
+                "youngs_modulus_Pa": self.robot.youngs_modulus, "tendon_offset_m": self.robot.tendon_offset,
+                "gain": m.gain.tolist(), "deadband": m.deadband.tolist(), "hysteresis": float(m.hysteresis),
+                "time_constant_s": float(m.time_constant),
+                "parameters": {k: [float(v[0]), float(v[1])] for k, v in self.parameters.items()},
+                "noise": None if self.noise is None else self.noise.as_dict(),
+                "tension_prior": None if self.tension_prior is None else
+                {"absolute_N": self.tension_prior.absolute, "relative": self.tension_prior.relative}}
+
+
+def _sequences(sequence, T: int) -> list[np.ndarray]:
+    """Frame indices of each sequence, in order of first appearance, from labels (T,) (None: one sequence)."""
+    if sequence is None:
+        return [np.arange(T)]
+    labels = np.asarray(sequence)
+    if labels.shape != (T,):
+        raise ValueError(f"sequence must hold one label per PWM frame, shape ({T},), got {labels.shape}")
+    _, first = np.unique(labels, return_index=True)
+    return [np.flatnonzero(labels == labels[i]) for i in np.sort(first)]
+
+
+def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobot:
+    return replace(robot, youngs_modulus=robot.youngs_modulus * float(np.exp(log_modulus)),
+                   tendon_offset=float(offset))
+
+
+class _Weights:
+    """Anisotropic iid weights of the calibration residuals: 1/σ per direction (depth, lateral, along)."""
+
+    def __init__(self, camera_B):
+        self.camera_B = camera_B
+        self.sd = None            # (depth, lateral, along) m; None: unit weights (metres)
+
+    def apply(self, e, J, match):
+        """Weighted residual rows (r,) and Jacobian (r, p) of point residuals e (M, 3), J (M, 3, p)."""
+        if self.camera_B is None or self.sd is None:
+            return e.ravel(), J.reshape(-1, J.shape[2])
+        d, l = directions(match.points, match.tangents, self.camera_B)
+        end = np.flatnonzero(~match.interior)
+        t = match.tangents[end]
+        rows = [np.einsum("ij,ij->i", e, d) / self.sd[0], np.einsum("ij,ij->i", e, l) / self.sd[1],
+                np.einsum("ij,ij->i", e[end], t) / self.sd[2]]
+        jacs = [np.einsum("ijp,ij->ip", J, d) / self.sd[0], np.einsum("ijp,ij->ip", J, l) / self.sd[1],
+                np.einsum("ijp,ij->ip", J[end], t) / self.sd[2]]
+        return np.concatenate(rows), np.vstack(jacs)
+
+    def update(self, samples: list) -> None:
+        """Re-estimate the three scales (m) from residual samples (robust RMS, floored at 1 µm)."""
+        if self.camera_B is None or not samples:
+            return
+        comp = [np.concatenate([getattr(s, k) for s in samples]) for k in ("depth", "lateral", "along_end")]
+        self.sd = tuple(max(float(1.4826 * np.median(np.abs(c))) if c.size else 1e-3, 1e-6) for c in comp)
+
+
+def _sample(e, match, camera_B) -> ResidualSample:
+    d, l = directions(match.points, match.tangents, camera_B)
+    end = np.flatnonzero(~match.interior)
+    return ResidualSample(match.s.copy(), np.einsum("ij,ij->i", e, d), np.einsum("ij,ij->i", e, l),
+                          np.einsum("ij,ij->i", e[end], match.tangents[end]))
+
+
+def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap, *, time=None, sequence=None,
+                  camera_B=None, fit_hysteresis: bool = False, fit_time_constant: bool = False,
+                  fit_modulus: bool = False, fit_tendon_offset: bool = False, modulus_tolerance: float = 0.06,
+                  offset_tolerance: float = 3e-4, measure_noise: bool = True, max_iterations: int = 15,
+                  tol: float = 1e-6) -> RigCalibration:
+    """Fit the PWM → tension map (and optionally E and d) to frames with known tip forces; measure the noise.
+
+    Takes the declared robot, PWM (T, n) of one or more whole sequences in time order (``time`` (T,) s and
+    ``sequence`` (T,) labels as for the map's lag and friction), ``frames`` a list of CalibrationFrame
+    (rows of that history with observed points and known forces), the starting map, the camera centre
+    ``camera_B`` (3,) m in B (anisotropic weights and noise directions; None: isotropic), the parameters to fit,
+    the priors' standard deviations (relative for the modulus, metres for the offset), and whether to measure
+    the tension error and point noise (needs at least 4 frames). Returns a RigCalibration.
+
+    Example
+    -------
+    >>> from cosserat import solve_forward
+    >>> robot = TendonRobot()
+    >>> truth = PWMTensionMap.linear(4, 0.03, deadband=10.0)
+    >>> pwm = np.vstack([np.diag([60.0] * 4), np.diag([120.0] * 4)])
+    >>> frames = [CalibrationFrame(k, solve_forward(robot, t).at(np.linspace(0, robot.length, 20)))
+    ...           for k, t in enumerate(truth.tensions(pwm))]
+    >>> cal = calibrate_rig(robot, pwm, frames, PWMTensionMap.linear(4, 0.02), measure_noise=False)
+    >>> bool(cal.converged), np.round(cal.tension_map.deadband, 3).tolist()
+    (True, [10.0, 10.0, 10.0, 10.0])
+    """
+    pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
+    n = robot.n_tendons
+    if pwm.ndim != 2 or pwm.shape[1] != n:
+        raise ValueError(f"pwm must have shape (T, {n}), got {pwm.shape}")
+    if not np.all(np.isfinite(pwm)):
+        raise ValueError("pwm must be finite")
+    T = len(pwm)
+    if len(initial.gain) != n:
+        raise ValueError(f"initial map has {len(initial.gain)} motors, the robot {n} tendons")
+    if time is not None:
+        time = np.asarray(time, dtype=float)
+        if time.shape != (T,) or not np.all(np.isfinite(time)):
+            raise ValueError(f"time must be finite with shape ({T},), got shape {time.shape}")
+    elif fit_time_constant or initial.time_constant > 0:
+        raise ValueError("time (s) is required to fit or apply a lag time constant")
+    runs = _sequences(sequence, T)
+    if time is not None and any(np.any(np.diff(time[r]) < 0) for r in runs):
+        raise ValueError("time must be non-decreasing within each sequence")
+    frames = list(frames)
+    if len(frames) < 2:
+        raise ValueError("calibration needs at least 2 frames with known tip forces and observed points")
+    for f in frames:
+        if not (0 <= int(f.index) < T):
+            raise ValueError(f"calibration frame index {f.index} outside the PWM history (T = {T})")
+    idx = np.array([int(f.index) for f in frames])
+    forces = np.array([np.asarray(f.force, float).reshape(3) for f in frames])
+    pts = [np.asarray(f.points, float) for f in frames]
+    if not np.any(np.abs(pwm[idx]) > 0):
+        raise ValueError("calibration frames need non-zero PWM: with every motor at rest the map's gains are "
+                         "not observable")
+
+    kinds = (["gain"] * n + ["deadband"] * n + ["hysteresis"] * bool(fit_hysteresis)
+             + ["time_constant"] * bool(fit_time_constant) + ["log_modulus"] * bool(fit_modulus)
+             + ["tendon_offset"] * bool(fit_tendon_offset))
+    steps = np.array([_FD_STEP[k] for k in kinds])
+    if fit_time_constant and initial.time_constant == 0:
+        # the lag's sensitivity vanishes to all orders at tc = 0: start at a quarter of the sampling interval
+        dt = np.concatenate([np.diff(time[r]) for r in runs])
+        initial = replace(initial, time_constant=0.25 * float(np.median(dt[dt > 0])) if np.any(dt > 0) else 0.05)
+    map_kinds = [k for k in kinds if k in ("hysteresis", "time_constant")]
+    prior_sd = {"log_modulus": float(modulus_tolerance), "tendon_offset": float(offset_tolerance)}
+    prior_mean = {"log_modulus": 0.0, "tendon_offset": robot.tendon_offset}
+
+    def unpack(theta):
+        th = dict()
+        for k in ("log_modulus", "tendon_offset"):
+            if k in kinds:
+                th[k] = float(theta[kinds.index(k)])
+        m = replace(initial, gain=np.maximum(theta[:n], 0.0), deadband=np.maximum(theta[n:2 * n], 0.0),
+                    **{k: max(float(theta[kinds.index(k)]), 0.0) for k in map_kinds})
+        rb = _varied(robot, th.get("log_modulus", 0.0), th.get("tendon_offset", robot.tendon_offset))
+        return m, rb
+
+    def map_tensions(m):
+        tau = np.empty_like(pwm)
+        for r in runs:
+            tau[r] = m.tensions(pwm[r], None if time is None else time[r])
+        return tau[idx]
+
+    weights = _Weights(None if camera_B is None else np.asarray(camera_B, float))
+    warms: dict = {}
+
+    def frame_residuals(rb, tau, want_jac, key):
+        """Per-frame (e, dres/dτ, match) lists at robot rb and tensions (F, n); None where a solve fails."""
+        side = CosseratSide(rb)
+        out = []
+        for j in range(len(idx)):
+            shape = solve_forward(rb, tau[j], tip_force=forces[j], warm_start=warms.get((key, j)))
+            if not shape.converged:
+                out.append(None)
+                continue
+            warms[(key, j)] = shape
+            e, J, match = matched_residuals(side, shape.base_loads, forces[j], tau[j], pts[j])
+            out.append((e, J[:, :, 3:] if want_jac else None, match))
+        return out
+
+    def stack(res):
+        rows, jacs = [], []
+        for item in res:
+            if item is None:
+                continue
+            e, J, match = item
+            r, A = weights.apply(e, J if J is not None else np.zeros(e.shape + (n,)), match)
+            rows.append(r)
+            jacs.append(A)
+        return rows, jacs
+
+    def evaluate(theta, want_jac):
+        m, rb = unpack(theta)
+        tau = map_tensions(m)
+        res = frame_residuals(rb, tau, want_jac, "base")
+        rows, jacs = stack(res)
+        ok = [r is not None for r in res]
+        prior_rows = [(theta[kinds.index(k)] - prior_mean[k]) / prior_sd[k] for k in prior_sd if k in kinds]
+        r = np.concatenate(rows + [np.asarray(prior_rows, float)])
+        if not want_jac:
+            return r, None, ok, res
+        # map parameters: chain rule through the tensions (central differences of the map: no rod solves)
+        cols = []
+        for j, h in enumerate(steps[:2 * n + len(map_kinds)]):
+            hi, lo = theta.copy(), theta.copy()
+            hi[j] += h
+            lo[j] = max(lo[j] - h, 0.0)
+            cols.append((map_tensions(unpack(hi)[0]) - map_tensions(unpack(lo)[0])) / (hi[j] - lo[j]))
+        dtau = np.stack(cols, axis=-1) if cols else np.zeros((len(idx), n, 0))
+        blocks = [A @ dtau[j] for j, A in zip([j for j in range(len(idx)) if ok[j]], jacs)]
+        J = np.vstack(blocks)
+        # rod parameters: central differences over varied robots (each a new compiled problem)
+        rod_cols = []
+        for k in ("log_modulus", "tendon_offset"):
+            if k not in kinds:
+                continue
+            j = kinds.index(k)
+            col = []
+            for sign in (1.0, -1.0):
+                th = theta.copy()
+                th[j] += sign * steps[j]
+                m2, rb2 = unpack(th)
+                res2 = frame_residuals(rb2, tau, False, (k, sign))
+                r2, _ = stack([res2[i] if ok[i] and res2[i] is not None else None for i in range(len(idx))])
+                if sum(x is not None for x in res2) != sum(ok):
+                    raise ValueError("calibration: a forward solve failed at a varied robot")
+                col.append(np.concatenate(r2))
+            rod_cols.append((col[0] - col[1]) / (2 * steps[j]))
+        if rod_cols:
+            J = np.hstack([J, np.stack(rod_cols, axis=1)])
+        P = np.zeros((len(prior_rows), len(kinds)))
+        for i, k in enumerate([k for k in prior_sd if k in kinds]):
+            P[i, kinds.index(k)] = 1.0 / prior_sd[k]
+        return r, np.vstack([J, P]), ok, res
+
+    theta = np.concatenate([initial.gain, initial.deadband] + [[getattr(initial, k)] for k in map_kinds]
+                           + [[0.0]] * bool(fit_modulus) + [[robot.tendon_offset]] * bool(fit_tendon_offset))
+    lam, converged, message = 1e-3, False, ""
+    r, J, ok, res = evaluate(theta, True)
+    if camera_B is not None:
+        weights.update([_sample(e, mt, weights.camera_B) for e, _, mt in (x for x in res if x is not None)])
+        r, J, ok, res = evaluate(theta, True)
+    it = 0
+    for it in range(1, max_iterations + 1):
+        cost = float(r @ r)
+        H, g = J.T @ J, J.T @ r
+        D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-30))
+        step_taken = False
+        for _ in range(10):
+            dtheta = -np.linalg.solve(H + lam * np.diag(D), g)
+            trial = theta + dtheta
+            trial[:2 * n + len(map_kinds)] = np.maximum(trial[:2 * n + len(map_kinds)], 0.0)
+            r_new, _, ok_new, _ = evaluate(trial, False)
+            if sum(ok_new) == sum(ok) and float(r_new @ r_new) < cost:
+                step_taken = True
+                break
+            lam *= 10
+        if not step_taken:
+            predicted = float(g @ np.linalg.lstsq(H, g, rcond=1e-12)[0])
+            converged = predicted <= 1e-10 * cost or cost < 1e-20
+            message = "converged (no further decrease)" if converged else "no descent step found"
+            break
+        lam = max(lam / 3, 1e-9)
+        rel = np.max(np.abs(trial - theta) / (np.abs(theta) + steps * 10))
+        theta = trial
+        r, J, ok, res = evaluate(theta, True)
+        if rel < tol:
+            converged, message = True, "converged"
+            break
+    else:
+        message = f"iteration limit {max_iterations} reached"
+    m, rb = unpack(theta)
+    pos = [x for x in res if x is not None]
+    rms = float(np.sqrt(np.mean(np.concatenate([np.sum(e**2, axis=1) for e, _, _ in pos])))) if pos else np.inf
+    try:
+        cov = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov = np.full((len(kinds), len(kinds)), np.inf)
+    params = {}
+    for i, k in enumerate(kinds):
+        label = f"{k}_{i}" if k in ("gain", "deadband") else k
+        if k in ("gain", "deadband"):
+            label = f"{k}_{i % n}"
+        params[label] = (float(theta[i]), float(np.sqrt(max(cov[i, i], 0.0))))
+    noise = tprior = None
+    if measure_noise and len(pos) >= 4:
+        tprior, noise = _measure_errors(rb, map_tensions(m), forces, pts, ok, weights.camera_B)
+    return RigCalibration(rb, m, noise, tprior, rms, it, bool(converged), message, int(sum(ok)), params)
+
+
+def _measure_errors(robot: TendonRobot, tau: np.ndarray, forces: np.ndarray, pts: list, ok: list, camera_B):
+    """Tension error prior and point noise from per-frame tension corrections at the calibrated model."""
+    from .estimation import ForcePrior, estimate
+    side = CosseratSide(robot)
+    deltas, samples, taus = [], [], []
+    loose = TensionPrior(absolute=1.0, relative=0.0)          # a weak prior: the data decide δτ
+    for j in np.flatnonzero(ok):
+        # F known: a hypothesis-free fit of the tension corrections alone (force pinned by a tight prior)
+        pin = ForcePrior(tuple(forces[j]), tuple(map(tuple, (1e-12 * np.eye(3)).tolist())))
+        est = estimate(side, tau[j], pts[j], prior=pin, tension_prior=loose, noise=None)
+        if not est.converged or est.tensions is None:
+            continue
+        fit = est.hypotheses[0]
+        e, _, match = matched_residuals(side, fit.x, forces[j], fit.tensions, pts[j])
+        samples.append(_sample(e, match, camera_B))
+        deltas.append(fit.tensions - tau[j])
+        taus.append(tau[j])
+    if len(samples) < 4:
+        return None, None
+    d, t = np.array(deltas), np.array(taus)
+    tprior = _fit_tension_prior(d, t)
+    noise = fit_point_noise(samples, camera_B=None if camera_B is None else tuple(camera_B))
+    return tprior, noise
+
+
+def _fit_tension_prior(delta: np.ndarray, tau: np.ndarray) -> TensionPrior:
+    """ML fit of δτ_ij ~ N(0, (a + b τ_ij)²) over frames and tendons (a, b >= 0)."""
+    from scipy.optimize import minimize
+
+    def nll(p):
+        a, b = np.exp(p)
+        sd = a + b * np.abs(tau)
+        return float(np.sum(np.log(sd) + 0.5 * (delta / sd) ** 2))
+
+    rms = max(float(np.sqrt(np.mean(delta**2))), 1e-4)
+    best = min((minimize(nll, np.log([rms * f, 0.05 * g + 1e-4]), method="Nelder-Mead") for f, g in
+                ((1.0, 0.1), (0.3, 1.0), (0.1, 2.0))), key=lambda r: r.fun)
+    a, b = np.exp(best.x)
+    return TensionPrior(absolute=float(max(a, 1e-4)), relative=float(min(b, 2.0)))

@@ -1,0 +1,260 @@
+"""The statistical model of reconstructed centreline points, and its measurement from calibration residuals.
+
+A monocular reconstruction errs differently in different directions: the image fixes where the rod is
+*across* the line of sight to a fraction of a pixel, while its depth comes from a relative depth map aligned
+on a few anchors, off by millimetres over whole stretches of the rod. At a point matched to the model curve
+with unit tangent t we therefore split the error normal to the rod into
+
+    d = the viewing ray from the camera centre, projected normal to t      ("depth" direction)
+    l = t × d                                                             ("lateral", in the image)
+
+and model each component along the arc length s as a Gaussian process with an exponential (Markov)
+covariance plus white noise,
+
+    k(s, s') = std² exp(−|s − s'| / corr) + white² δ(s, s'),
+
+the two independent of each other. Where the visible rod ends (points matched to an end of the model curve)
+the error along t counts as well, with its own ``end_std``: it carries the uncertainty of where the silhouette
+ends, which is what makes the axial force barely observable.
+
+:func:`fit_point_noise` measures these parameters (maximum likelihood) from the residuals of frames whose
+loads are known (contact-free frames, F = 0), so that the scale of the noise is measured, never assumed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+__all__ = ["PointNoise", "ResidualSample", "fit_point_noise", "whitening", "directions"]
+
+_MIN_STD = 1e-6      # m: floor of every standard deviation (keeps the covariances invertible)
+_WHITE_FLOOR = 0.02  # white std at least this fraction of the correlated std (conditioning)
+
+
+def _nonneg(name: str, v) -> float:
+    v = float(v)
+    if not np.isfinite(v) or v < 0:
+        raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class PointNoise:
+    """Gaussian error model of observed centreline points (m): depth/lateral processes along s and end errors.
+
+    ``lateral_*`` and ``depth_*`` are (correlated std (m), correlation length (m), white std (m)) of the error
+    components across and along the line of sight; ``end_std`` (m) the error along the rod of the two end
+    points; ``camera_B`` (3,) the camera centre in the base frame (None: no preferred direction, both normal
+    components take the lateral parameters).
+
+    Example
+    -------
+    >>> noise = PointNoise.isotropic(0.5e-3)
+    >>> noise.lateral_white, noise.end_std
+    (0.0005, 0.0005)
+    """
+
+    lateral_std: float = 0.0
+    lateral_corr: float = 0.0
+    lateral_white: float = 1e-3
+    depth_std: float = 0.0
+    depth_corr: float = 0.0
+    depth_white: float = 1e-3
+    end_std: float = 1e-3
+    camera_B: tuple | None = None
+
+    def __post_init__(self):
+        for name in ("lateral_std", "lateral_corr", "lateral_white", "depth_std", "depth_corr", "depth_white",
+                     "end_std"):
+            object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
+        for d in ("lateral", "depth"):
+            if getattr(self, f"{d}_std") + getattr(self, f"{d}_white") <= 0:
+                raise ValueError(f"{d}_std and {d}_white cannot both be 0 (a noise-free direction)")
+        if self.end_std <= 0:
+            raise ValueError("end_std must be > 0")
+        if self.camera_B is not None:
+            c = np.asarray(self.camera_B, dtype=float)
+            if c.shape != (3,) or not np.all(np.isfinite(c)):
+                raise ValueError(f"camera_B must be 3 finite numbers (m, base frame), got {self.camera_B!r}")
+            object.__setattr__(self, "camera_B", tuple(float(v) for v in c))
+
+    @classmethod
+    def isotropic(cls, std: float) -> "PointNoise":
+        """Independent errors of ``std`` (m) in every direction at every point (the classical assumption)."""
+        std = _nonneg("std", std)
+        return cls(lateral_white=std, depth_white=std, end_std=std)
+
+    def scaled(self, factor: float) -> "PointNoise":
+        """The same model with every standard deviation multiplied by ``factor`` (> 0)."""
+        f = float(factor)
+        if not (np.isfinite(f) and f > 0):
+            raise ValueError(f"factor must be a positive number, got {factor!r}")
+        return replace(self, **{k: getattr(self, k) * f for k in (
+            "lateral_std", "lateral_white", "depth_std", "depth_white", "end_std")})
+
+    def as_dict(self) -> dict:
+        """JSON-friendly parameters (m)."""
+        out = {k: getattr(self, k) for k in ("lateral_std", "lateral_corr", "lateral_white", "depth_std",
+                                            "depth_corr", "depth_white", "end_std")}
+        out["camera_B"] = None if self.camera_B is None else list(self.camera_B)
+        return out
+
+    def covariance(self, which: str, s: np.ndarray) -> np.ndarray:
+        """Covariance (M, M) m² of the ``which`` ("lateral" or "depth") error component at arc lengths s (M,)."""
+        std, corr, white = (getattr(self, f"{which}_{k}") for k in ("std", "corr", "white"))
+        return _kernel(np.asarray(s, float), std, corr, white)
+
+
+def _kernel(s, std, corr, white):
+    white = max(white, _WHITE_FLOOR * std, _MIN_STD)
+    ds = np.abs(s[:, None] - s[None, :])
+    K = np.eye(len(s)) * white**2
+    if std > 0:
+        K = K + std**2 * (np.exp(-ds / corr) if corr > 0 else np.eye(len(s)))
+    return K
+
+
+def directions(points: np.ndarray, tangents: np.ndarray, camera_B) -> tuple[np.ndarray, np.ndarray]:
+    """Unit depth and lateral directions (M, 3) normal to unit tangents (M, 3) at points (M, 3) m in B.
+
+    Without a camera (``camera_B`` None) the depth direction is any unit normal (the model is isotropic then).
+    """
+    t = tangents
+    if camera_B is None:
+        ref = np.where(np.abs(t[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    else:
+        ref = points - np.asarray(camera_B, float)
+    d = ref - np.sum(ref * t, axis=1, keepdims=True) * t
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    bad = n[:, 0] < 1e-12                          # a ray along the tangent: any normal will do
+    if np.any(bad):
+        alt = np.cross(t[bad], np.where(np.abs(t[bad, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+        d[bad], n[bad] = alt, np.linalg.norm(alt, axis=1, keepdims=True)
+    d = d / n
+    return d, np.cross(t, d)
+
+
+@dataclass
+class Whitening:
+    """Linear maps turning residual components into independent unit-variance ones (see :func:`whitening`).
+
+    ``rows(e, J)`` maps point residuals e (M, 3) m and their Jacobians J (M, 3, p) to (ρ (r,), A (r, p))
+    with ρ ~ N(0, I) under the model; ``log_det`` is log det of the covariance (m², for evidences).
+    """
+
+    depth: np.ndarray          # (M, 3) unit depth directions
+    lateral: np.ndarray        # (M, 3) unit lateral directions
+    tangent: np.ndarray        # (M, 3) unit tangents
+    Ld: np.ndarray             # (M, M) inverse Cholesky factor of the depth covariance
+    Ll: np.ndarray             # (M, M) same, lateral
+    end: np.ndarray            # (E,) indices of the points matched to a curve end
+    end_std: float
+    log_det: float
+
+    def rows(self, e: np.ndarray, J: np.ndarray | None = None):
+        """Whitened residual (r,) of point residuals e (M, 3) m and, with J (M, 3, p), its Jacobian (r, p)."""
+        rd = np.einsum("ij,ij->i", e, self.depth)
+        rl = np.einsum("ij,ij->i", e, self.lateral)
+        rt = np.einsum("ij,ij->i", e[self.end], self.tangent[self.end]) / self.end_std
+        rho = np.concatenate([self.Ld @ rd, self.Ll @ rl, rt])
+        if J is None:
+            return rho, None
+        Jd = np.einsum("ijp,ij->ip", J, self.depth)
+        Jl = np.einsum("ijp,ij->ip", J, self.lateral)
+        Jt = np.einsum("ijp,ij->ip", J[self.end], self.tangent[self.end]) / self.end_std
+        return rho, np.vstack([self.Ld @ Jd, self.Ll @ Jl, Jt])
+
+
+def whitening(noise: PointNoise, s: np.ndarray, points: np.ndarray, tangents: np.ndarray,
+              end: np.ndarray) -> Whitening:
+    """The whitening of residuals at matched arc lengths s (M,) m, points (M, 3) m, unit tangents (M, 3) of
+    the model curve; ``end`` (M,) bool marks points matched to an end of the curve (their along-rod error counts)."""
+    d, l = directions(points, tangents, noise.camera_B)
+    log_det = 0.0
+    inv = {}
+    M = len(s)
+    for which in ("depth", "lateral"):
+        std, white = getattr(noise, f"{which}_std"), getattr(noise, f"{which}_white")
+        if std == 0.0:                     # independent errors: a diagonal covariance
+            w = max(white, _MIN_STD)
+            inv[which] = np.eye(M) / w
+            log_det += 2.0 * M * np.log(w)
+            continue
+        C = np.linalg.cholesky(noise.covariance(which, s))
+        inv[which] = solve_triangular(C, np.eye(M), lower=True)
+        log_det += 2.0 * float(np.sum(np.log(np.diag(C))))
+    idx = np.flatnonzero(end)
+    log_det += 2.0 * len(idx) * np.log(noise.end_std)
+    return Whitening(d, l, tangents, inv["depth"], inv["lateral"], idx, noise.end_std, log_det)
+
+
+@dataclass
+class ResidualSample:
+    """One frame's residuals for :func:`fit_point_noise`: arc lengths s (M,) m, depth and lateral components
+    (M,) m, and the along-rod components (E,) m of its end-matched points."""
+
+    s: np.ndarray
+    depth: np.ndarray
+    lateral: np.ndarray
+    along_end: np.ndarray
+
+
+def _neg_log_lik(params, samples, which):
+    std, corr, white = np.exp(params)
+    total = 0.0
+    for smp in samples:
+        r = getattr(smp, which)
+        K = _kernel(smp.s, std, corr, white)
+        try:
+            C = np.linalg.cholesky(K)
+        except np.linalg.LinAlgError:
+            return np.inf
+        z = np.linalg.solve(C, r)
+        total += 0.5 * float(z @ z) + float(np.sum(np.log(np.diag(C))))
+    return total
+
+
+def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5) -> PointNoise:
+    """Maximum-likelihood PointNoise from residual samples of frames with known loads (list of ResidualSample).
+
+    Each direction's (std, corr, white) maximises the Gaussian-process likelihood of all frames together;
+    ``end_std`` is the RMS of the end points' along-rod residuals. Standard deviations are floored at
+    ``min_std`` (m). Raises ValueError with fewer than 2 samples.
+
+    Example
+    -------
+    >>> rng = np.random.default_rng(0)
+    >>> s = np.linspace(0, 0.15, 30)
+    >>> smp = [ResidualSample(s, rng.normal(0, 2e-3, 30), rng.normal(0, 3e-4, 30), rng.normal(0, 1e-3, 2))
+    ...        for _ in range(40)]
+    >>> noise = fit_point_noise(smp)
+    >>> bool(1.5e-3 < np.hypot(noise.depth_std, noise.depth_white) < 2.5e-3)
+    True
+    """
+    from scipy.optimize import minimize
+
+    samples = [smp for smp in samples if len(smp.s) >= 2]
+    if len(samples) < 2:
+        raise ValueError("fit_point_noise needs residuals of at least 2 frames")
+    out = {}
+    span = max(float(np.median([np.ptp(smp.s) for smp in samples])), 1e-3)
+    for which in ("depth", "lateral"):
+        r = np.concatenate([getattr(smp, which) for smp in samples])
+        rms = max(float(np.sqrt(np.mean(r**2))), min_std)
+        best = None
+        for c0 in (0.05, 0.3, 1.0):            # several correlation lengths (fractions of the visible span)
+            x0 = np.log([0.9 * rms, c0 * span, 0.3 * rms])
+            res = minimize(_neg_log_lik, x0, args=(samples, which), method="Nelder-Mead",
+                           options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 400})
+            if best is None or res.fun < best.fun:
+                best = res
+        std, corr, white = np.exp(best.x)
+        corr = float(np.clip(corr, 1e-4, 10 * span))
+        out[which] = (max(std, min_std), corr, max(white, min_std))
+    along = np.concatenate([smp.along_end for smp in samples])
+    end_std = max(float(np.sqrt(np.mean(along**2))) if along.size else out["lateral"][2], min_std)
+    (ls, lc, lw), (ds, dc, dw) = out["lateral"], out["depth"]
+    return PointNoise(lateral_std=ls, lateral_corr=lc, lateral_white=lw, depth_std=ds, depth_corr=dc,
+                      depth_white=dw, end_std=end_std, camera_B=camera_B)
