@@ -116,32 +116,33 @@ def _overlay_frame(seq) -> int:
 
 
 def fig_overlay(out: Path, test: list, meta: dict, config) -> list[Path]:
-    """A test frame with the reconstructed (and, if calibrated, Cosserat-fitted) and true centrelines -> paths."""
+    """A test frame with the run's reconstructed and Cosserat-fitted centrelines and the true one -> paths.
+
+    Reuses what the run computed (the physics methods' reconstructions and fitted shapes); solves nothing.
+    """
     import shape
     from . import physics
     seq = pick_sequence(test)
     k = _overlay_frame(seq)
     rgb = physics.frame_of(seq, "rgb", k)
-    cam = physics.camera_from_meta(meta)
+    rig = physics.Rig.from_meta(meta)
     fig, (ax, ax3) = plt.subplots(1, 2, figsize=(10, 4), gridspec_kw={"width_ratios": [1.35, 1]})
     ax.imshow(rgb, interpolation="nearest")
     curves = {}
     if "centreline" in seq.keys():
         curves["true centreline"] = (np.asarray(seq["centreline"][k], float), "g-")
-    try:
-        pts, _ = physics.reconstruct_points(physics.frame_of(seq, "mask", k), physics.frame_of(seq, "depth", k), meta)
-        curves["reconstructed"] = (pts, "r.")
-        tmap = config.cache.get("tension_map")
-        if tmap is not None:
-            import cosserat
-            robot = physics.robot_from_meta(meta)
-            tau = tmap.tensions(np.asarray(seq["pwm"], float), np.asarray(seq["time"], float))[k]
-            est = cosserat.estimate_tip_force(robot, tau, pts)
-            curves["Cosserat fit" + ("" if est.converged else " (not converged)")] = (est.shape.positions, "b--")
-    except ValueError as e:
-        ax.text(2, 8, f"reconstruction failed: {e}", color="w", fontsize=7)
+    recs = [(label, v) for (label, name), v in config.cache.get("reconstruction", {}).items() if name == seq.name]
+    if recs:
+        label, rec = recs[0]
+        if rec["points"][k] is not None:
+            curves[f"reconstructed ({label})"] = (rec["points"][k], "r.")
+        else:
+            ax.text(2, 8, f"reconstruction failed: {rec['failed'].get(k, '')}"[:80], color="w", fontsize=7)
+    fitted = config.cache.get("fitted_shapes", {}).get(("cosserat", seq.name), {})
+    if k in fitted:
+        curves["Cosserat fit"] = (fitted[k], "b--")
     for name, (P, style) in curves.items():
-        uv = shape.project(shape.base_to_camera(P, cam["R_CB"], cam["t_CB"]), cam["K"])
+        uv = shape.project(shape.base_to_camera(P, rig.R_CB, rig.t_CB), rig.K)
         ax.plot(uv[:, 0], uv[:, 1], style, ms=4, lw=1.5, label=name)
         ax3.plot(P[:, 0] * 1e3, P[:, 2] * 1e3, style, ms=4, lw=1.5, label=name)
     ax.set_title(f"{seq.name}, frame {k}" + (" (contact)" if "contact" in seq.keys() and seq["contact"][k] else ""))

@@ -10,6 +10,7 @@ from tqdm.auto import tqdm
 from .method import Method, Prediction, RunConfig
 from .metrics import Predictions
 from .registry import create_method
+from .views import ViewSpec, Views, describe
 
 
 @dataclass
@@ -34,9 +35,23 @@ def _runtime_row(method: Method, fit_s: float, wall_s: float, frame_s: np.ndarra
             "info": info}
 
 
+def views_for(method: Method, config: RunConfig, meta: dict, train: list) -> Views:
+    """The Views (segmentation + depth backends) that feed ``method``: its own ViewSpec or the run's, shared."""
+    spec = method.views if method.views is not None else (config.views or ViewSpec())
+    cache = config.cache.setdefault("views", {})
+    if spec not in cache:
+        cache[spec] = Views(spec, meta, train, fcn_weights=config.fcn_weights, dpt_weights=config.dpt_weights,
+                            seed=config.seed, progress=config.progress)
+    return cache[spec]
+
+
 def run_method(method: Method, train: list, test: list, meta: dict, predictions: Predictions,
                progress: bool = True) -> dict:
-    """Fit one method, predict all test sequences into ``predictions``; returns its runtime row."""
+    """Fit one method on the training sequences and predict all test sequences, both seen through the
+    method's views, into ``predictions``; returns its runtime row."""
+    views = views_for(method, method.config, meta, train)
+    train, test = [views.wrap(s) for s in train], [views.wrap(s) for s in test]
+    method.record("views", {"label": views.label, **describe(views.spec)})
     t0 = time.perf_counter()
     method.fit(train, meta)
     fit_s = time.perf_counter() - t0
@@ -59,7 +74,7 @@ def run_method(method: Method, train: list, test: list, meta: dict, predictions:
             stages.setdefault(stage, []).append(np.asarray(sec, float))
         if pred.info:
             infos[seq.name] = pred.info
-        predictions.add(method.name, seq.name, np.arange(len(true)), true, pred.forces)
+        predictions.add(method.name, seq.name, np.arange(len(true)), true, pred.forces, pred.std)
     frame_s = np.concatenate(frame_s) if frame_s else np.zeros(0)
     valid = np.concatenate(valid) if valid else np.zeros(0, bool)
     row = _runtime_row(method, fit_s, wall, frame_s, valid, infos)

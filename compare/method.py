@@ -32,6 +32,9 @@ class RunConfig:
     cache: dict = field(default_factory=dict)
     records: dict = field(default_factory=dict)
     epochs: int | None = None            # override of the networks' training epochs
+    views: object = None                 # the run's compare.views.ViewSpec (None: auto, auto)
+    fcn_weights: str | None = None       # a trained shape.fcn file for --segmentation fcn
+    dpt_weights: str | None = None       # a local DPT folder for --depth dpt
 
     def __post_init__(self):
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -55,6 +58,7 @@ class Prediction:
     valid: np.ndarray | None = None
     frame_seconds: np.ndarray | None = None
     info: dict = field(default_factory=dict)
+    std: np.ndarray | None = None        # (T, 3) N: the method's own standard deviation per axis, if it has one
 
     def __post_init__(self):
         f = np.asarray(self.forces, dtype=float)
@@ -66,6 +70,11 @@ class Prediction:
             raise ValueError(f"valid must have shape ({len(f)},), got {v.shape}")
         self.valid = v & np.all(np.isfinite(f), axis=1)
         self.forces = np.where(self.valid[:, None], f, np.nan)
+        if self.std is not None:
+            sd = np.asarray(self.std, dtype=float)
+            if sd.shape != f.shape or np.any(sd[self.valid] < 0) or not np.all(np.isfinite(sd[self.valid])):
+                raise ValueError(f"std must be ({len(f)}, 3) finite values >= 0 on valid frames, got shape {sd.shape}")
+            self.std = np.where(self.valid[:, None], sd, np.nan)
         if self.frame_seconds is not None:
             t = np.asarray(self.frame_seconds, dtype=float)
             if t.shape != (len(f),) or np.any(~np.isfinite(t)) or np.any(t < 0):
@@ -91,6 +100,7 @@ class Method:
     deflection = "3D"
     description = ""
     uses_ground_truth = False     # True for diagnostic bounds fed with true shape/tension (not estimators)
+    views = None                  # None: the run's segmentation and depth; a compare.views.ViewSpec otherwise
 
     def __init__(self, config: RunConfig):
         if not isinstance(config, RunConfig):

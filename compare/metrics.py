@@ -14,7 +14,11 @@ import numpy as np
 
 METRIC_COLUMNS = ["method", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "mre_fx", "mre_fy", "mre_fz", "mre_fc",
                   "fmax", "n_frames"]
+#: optional metric columns, written after METRIC_COLUMNS (empty for methods without an uncertainty)
+OPTIONAL_COLUMNS = ["coverage_2sigma"]
 PREDICTION_COLUMNS = ["method", "sequence", "frame", "fx", "fy", "fz", "fx_pred", "fy_pred", "fz_pred"]
+#: optional prediction columns: each method's own standard deviation per axis (nan when it has none)
+STD_COLUMNS = ["fx_std", "fy_std", "fz_std"]
 
 
 def _as_forces(a, name: str) -> np.ndarray:
@@ -30,6 +34,19 @@ def fmax_of(true) -> float:
     if len(t) == 0 or not np.all(np.isfinite(t)):
         raise ValueError("true must hold at least one frame of finite forces")
     return float(np.max(np.linalg.norm(t, axis=1)))
+
+
+def coverage_2sigma(true, pred, std) -> float:
+    """Fraction of force components (N, 3) with |F − F'| <= 2σ, over rows with finite pred and std (NaN if none).
+
+    >>> coverage_2sigma([[1.0, 0, 0]], [[0.9, 0, 0.5]], [[0.1, 0.1, 0.1]])
+    0.6666666666666666
+    """
+    t, p, s = (np.asarray(a, float).reshape(-1, 3) for a in (true, pred, std))
+    ok = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(s), axis=1)
+    if not ok.any():
+        return float("nan")
+    return float(np.mean(np.abs(p[ok] - t[ok]) <= 2.0 * s[ok]))
 
 
 def force_metrics(true, pred, fmax: float) -> dict:
@@ -68,14 +85,16 @@ class Predictions:
     def __init__(self):
         self.rows: list[tuple] = []
 
-    def add(self, method: str, sequence: str, frames, true, pred) -> None:
-        """Append one sequence's frames (T,) with true (T,3) and predicted (T,3) forces (NaN: no estimate)."""
+    def add(self, method: str, sequence: str, frames, true, pred, std=None) -> None:
+        """Append one sequence's frames (T,) with true (T,3), predicted (T,3) forces (NaN: no estimate) and
+        optionally the method's standard deviations (T,3) N."""
         t, p = _as_forces(true, "true"), _as_forces(pred, "pred")
+        sd = np.full(p.shape, np.nan) if std is None else _as_forces(std, "std")
         frames = np.asarray(frames, dtype=int)
-        if not (len(frames) == len(t) == len(p)):
-            raise ValueError("frames, true and pred must have the same length")
-        for k, a, b in zip(frames, t, p):
-            self.rows.append((str(method), str(sequence), int(k), *map(float, a), *map(float, b)))
+        if not (len(frames) == len(t) == len(p) == len(sd)):
+            raise ValueError("frames, true, pred and std must have the same length")
+        for k, a, b, c in zip(frames, t, p, sd):
+            self.rows.append((str(method), str(sequence), int(k), *map(float, a), *map(float, b), *map(float, c)))
 
     def methods(self) -> list[str]:
         """Method names in first-seen order."""
@@ -88,6 +107,10 @@ class Predictions:
         frame = np.array([r[2] for r in rows], dtype=int)
         vals = np.array([r[3:9] for r in rows], dtype=float).reshape(-1, 6)
         return seq, frame, vals[:, :3], vals[:, 3:]
+
+    def stds(self, method: str) -> np.ndarray:
+        """The method's standard deviations (N, 3) N, rows as in arrays(method) (NaN where it gave none)."""
+        return np.array([r[9:12] for r in self.rows if r[0] == method], dtype=float).reshape(-1, 3)
 
     def fmax(self) -> float:
         """Fmax (N) over the distinct evaluated frames (sequence, frame) of all methods."""
@@ -102,7 +125,11 @@ class Predictions:
         out = []
         for m in self.methods():
             _, _, t, p = self.arrays(m)
-            out.append({"method": m, **force_metrics(t, p, fmax)})
+            row = {"method": m, **force_metrics(t, p, fmax)}
+            cov = coverage_2sigma(t, p, self.stds(m))
+            if np.isfinite(cov):
+                row["coverage_2sigma"] = cov
+            out.append(row)
         return out
 
     def write_csv(self, path) -> Path:
@@ -110,9 +137,9 @@ class Predictions:
         path = Path(path)
         with open(path, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(PREDICTION_COLUMNS)
+            w.writerow(PREDICTION_COLUMNS + STD_COLUMNS)
             for r in self.rows:
-                w.writerow([r[0], r[1], r[2]] + [repr(float(v)) for v in r[3:]])
+                w.writerow([r[0], r[1], r[2]] + [repr(float(v)) for v in r[3:12]])
         return path
 
     @classmethod
@@ -124,9 +151,11 @@ class Predictions:
             missing = set(PREDICTION_COLUMNS) - set(reader.fieldnames or [])
             if missing:
                 raise ValueError(f"predictions file {path} lacks columns {sorted(missing)}")
+            has_std = all(c in (reader.fieldnames or []) for c in STD_COLUMNS)
             for row in reader:
+                std = [float(row[c]) for c in STD_COLUMNS] if has_std else [float("nan")] * 3
                 obj.rows.append((row["method"], row["sequence"], int(row["frame"]),
-                                 *(float(row[c]) for c in PREDICTION_COLUMNS[3:])))
+                                 *(float(row[c]) for c in PREDICTION_COLUMNS[3:]), *std))
         return obj
 
 
@@ -135,9 +164,10 @@ def write_metrics_csv(metrics: list[dict], path) -> Path:
     path = Path(path)
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(METRIC_COLUMNS)
+        w.writerow(METRIC_COLUMNS + OPTIONAL_COLUMNS)
         for m in metrics:
-            w.writerow([m["method"]] + [repr(float(m[c])) for c in METRIC_COLUMNS[1:-1]] + [int(m["n_frames"])])
+            w.writerow([m["method"]] + [repr(float(m[c])) for c in METRIC_COLUMNS[1:-1]] + [int(m["n_frames"])]
+                       + [repr(float(m[c])) if c in m else "" for c in OPTIONAL_COLUMNS])
     return path
 
 
@@ -145,8 +175,12 @@ def read_metrics_csv(path) -> list[dict]:
     """Read metrics.csv -> list of dicts (floats, n_frames int)."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    return [{"method": r["method"], **{c: float(r[c]) for c in METRIC_COLUMNS[1:-1]},
-             "n_frames": int(r["n_frames"])} for r in rows]
+    out = []
+    for r in rows:
+        m = {"method": r["method"], **{c: float(r[c]) for c in METRIC_COLUMNS[1:-1]}, "n_frames": int(r["n_frames"])}
+        m.update({c: float(r[c]) for c in OPTIONAL_COLUMNS if r.get(c) not in (None, "")})
+        out.append(m)
+    return out
 
 
 def metrics_from_predictions(path) -> list[dict]:

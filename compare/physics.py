@@ -1,111 +1,122 @@
-"""Shared steps of the physics methods: robot and camera from meta, monocular reconstruction of the
-centreline, the PWM -> tension calibration on the training split, and the warm-started inverse along a sequence.
+"""The physics pipelines' shared steps: the rig as the dataset describes it, the monocular reconstruction,
+the calibration of the model on the training split, and the warm-started estimate along a sequence.
+
+Nothing here assumes a rig: robot (the declared, datasheet values), camera, plate and tip geometry all come
+from the dataset's meta. What the datasheet gets wrong and how wrong the reconstruction is are measured on
+the training split (:func:`calibrate`), never tuned to a simulator:
+
+- **rig model** — cosserat.calibration.calibrate_rig on training frames whose tip force is known (contact-free
+  frames, F = 0, and contact frames with the force sensor's reading): the PWM → tension map, Young's modulus
+  and the tendon offset (priors at the declared values);
+- **priors** — the force prior is the training contact forces' mean and covariance; the prior probability of
+  contact their frequency;
+- **error model, per rod model** — cosserat.calibration.measure_errors: the point noise (depth/lateral,
+  correlated along the rod, end errors) and the tension map's error, from the same frames;
+- **uncertainty check** — the full estimator on held-out training frames with known forces: if fewer than
+  95 % of the force components lie within 2σ, the error model is scaled up until they do (the factor is
+  reported). The covariance is a promise; this is where it is kept.
 """
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 from tqdm.auto import tqdm
 
 import cosserat
 import shape
+from cosserat.calibration import CalibrationFrame, calibrate_rig, measure_errors
 
-N_POINTS = 30              # reconstructed centreline points handed to the inverse
-CALIBRATION_FRAMES = {False: 60, True: 30}     # contact-free training frames used for the tension map
-CALIBRATION_ITERATIONS = {False: 20, True: 12}
+N_POINTS = 30                     # reconstructed centreline points handed to the inverse
+#: training frames of each kind used by the calibration (default run, --quick)
+CALIBRATION_FRAMES = {False: {"free": 50, "contact": 50, "check": 80}, True: {"free": 24, "contact": 24, "check": 40}}
+CALIBRATION_ITERATIONS = {False: 15, True: 8}
+COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
+INFLATION_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)
+PLATE_POSITION_STD = 5e-4         # m: the calibrated plate's position uncertainty (the rig's calibration)
+
+
+# --- the rig -------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Rig:
+    """The rig as a dataset declares it: robot (datasheet), camera, plate and tip geometry (SI, frames of B/C)."""
+
+    robot: cosserat.TendonRobot
+    K: np.ndarray
+    R_CB: np.ndarray
+    t_CB: np.ndarray
+    base_uv: np.ndarray
+    camera_B: np.ndarray
+    plate: cosserat.Plate | None
+    plane_C: tuple | None
+    tip_cap: str
+
+    @classmethod
+    def from_meta(cls, meta: dict) -> "Rig":
+        """The Rig of a dataset's meta (robot, camera, optional plane, tip_cap); ValueError names what is missing."""
+        if "robot" not in meta:
+            raise ValueError("meta must hold 'robot' (TendonRobot keyword arguments)")
+        robot = cosserat.TendonRobot(**{k: (tuple(v) if k == "gravity" else v) for k, v in dict(meta["robot"]).items()})
+        cam = meta.get("camera")
+        if not cam or any(k not in cam for k in ("K", "R_CB", "t_CB")):
+            raise ValueError("meta must hold 'camera' with K, R_CB and t_CB")
+        K, R, t = (np.asarray(cam[k], dtype=float) for k in ("K", "R_CB", "t_CB"))
+        t = t.reshape(3)
+        tip_cap = meta.get("tip_cap", "flat")
+        if tip_cap not in ("flat", "round"):
+            raise ValueError(f"meta['tip_cap'] must be 'flat' or 'round', got {tip_cap!r}")
+        plate = cosserat.Plate.from_meta(meta.get("plane"), PLATE_POSITION_STD)
+        plane_C = None if plate is None else shape.plane_to_camera(plate.point, plate.normal, R, t)
+        return cls(robot, K, R, t, shape.base_pixel(K, R, t), -R.T @ t, plate, plane_C, tip_cap)
 
 
 def robot_from_meta(meta: dict) -> cosserat.TendonRobot:
-    """The TendonRobot described by meta["robot"] (keyword arguments, SI)."""
-    if "robot" not in meta:
-        raise ValueError("meta must hold 'robot' (TendonRobot keyword arguments)")
-    return cosserat.TendonRobot(**dict(meta["robot"]))
+    """The declared TendonRobot of meta["robot"] (keyword arguments, SI)."""
+    return Rig.from_meta(meta).robot
 
 
-def camera_from_meta(meta: dict) -> dict:
-    """meta["camera"] -> {"K" (3,3), "R_CB" (3,3), "t_CB" (3,) m, "base_uv" (2,) px of B's origin}."""
-    cam = meta.get("camera")
-    if not cam or any(k not in cam for k in ("K", "R_CB", "t_CB")):
-        raise ValueError("meta must hold 'camera' with K, R_CB and t_CB")
-    K, R, t = (np.asarray(cam[k], dtype=float) for k in ("K", "R_CB", "t_CB"))
-    return {"K": K, "R_CB": R, "t_CB": t.reshape(3), "base_uv": shape.base_pixel(K, R, t)}
+def reconstruct_points(mask, depth, rig: Rig, n_points: int = N_POINTS):
+    """One frame's mask (H,W) bool and z-depth (H,W) m -> (points (M,3) m in B base→tip, tip_observed, Reconstruction).
 
-
-def _plane_C(meta: dict, cam: dict):
-    plane = meta.get("plane")
-    if not plane or "point" not in plane or "normal" not in plane:
-        return None
-    return shape.plane_to_camera(plane["point"], plane["normal"], cam["R_CB"], cam["t_CB"])
-
-
-def reconstruct_points(mask, depth, meta: dict, n_points: int = N_POINTS):
-    """One frame's mask (H,W) bool and z-depth (H,W) m -> (points (M,3) m in B base→tip, Reconstruction).
-
-    Uses the rod length prior, the round tip cap of the rig and the known contact plane (meta["plane"]);
-    keeps only the points that depth supports. Raises ValueError when the rod cannot be reconstructed.
+    Uses the rig's rod length, tip cap and plate; keeps the points that depth supports. ``tip_observed`` is
+    True when the last point is the visible tip centre (not cut by the image border, an occluder or the
+    plate). Raises ValueError when the rod cannot be reconstructed.
     """
-    robot = meta["robot"]
-    cam = camera_from_meta(meta)
-    rec = shape.reconstruct(np.asarray(mask, bool), np.asarray(depth, float), cam["K"], cam["base_uv"],
-                            rod_radius=float(robot["radius"]), n_points=n_points,
-                            rod_length=float(robot["length"]), tip_cap="round", plane=_plane_C(meta, cam))
-    pts = rec.to_base(cam["R_CB"], cam["t_CB"])
+    rec = shape.reconstruct(np.asarray(mask, bool), np.asarray(depth, float), rig.K, rig.base_uv,
+                            rod_radius=rig.robot.radius, n_points=n_points, rod_length=rig.robot.length,
+                            tip_cap=rig.tip_cap, plane=rig.plane_C)
+    pts = rec.to_base(rig.R_CB, rig.t_CB)
     if rec.valid.sum() >= max(4, n_points // 3):
         pts = pts[rec.valid]
-    return pts, rec
+    gap = float(np.linalg.norm(pts[0]))
+    if gap > 0.2 * rig.robot.length:
+        raise ValueError(f"the reconstructed rod starts {gap * 1e3:.1f} mm from the calibrated base (a failed "
+                         "segmentation or depth alignment)")
+    tip_observed = not (rec.tip_occluded or rec.tip_on_plane) and bool(rec.valid[-1])
+    return pts, tip_observed, rec
 
 
-def reconstruct_sequence(seq, meta: dict, config, desc: str = "reconstruct") -> dict:
-    """All frames of a sequence -> {"points": list of (M,3) or None, "seconds": (T,), "failed": messages}.
-
-    Cached in ``config.cache`` by sequence name, so methods sharing a reconstruction compute it once (each
-    still reports the reconstruction time in its time per frame).
-    """
+def reconstruct_sequence(seq, rig: Rig, config, label: str, desc: str = "reconstruct") -> dict:
+    """All frames of a (viewed) sequence -> {"points": list of (M,3) or None, "tip_observed" (T,), "seconds" (T,),
+    "failed": {frame: message}}, cached in config.cache by (views label, sequence name)."""
     cache = config.cache.setdefault("reconstruction", {})
-    if seq.name in cache:
-        return cache[seq.name]
+    key = (label, seq.name)
+    if key in cache:
+        return cache[key]
     mask, depth = seq["mask"], seq["depth"]
     points, seconds, failed = [], np.zeros(len(seq)), {}
+    observed = np.zeros(len(seq), bool)
     for k in tqdm(range(len(seq)), desc=f"{desc} {seq.name}", leave=False, disable=not config.progress):
         t0 = time.perf_counter()
         try:
-            pts, _ = reconstruct_points(mask[k], depth[k], meta)
+            pts, observed[k], _ = reconstruct_points(mask[k], depth[k], rig)
         except ValueError as e:
             pts, failed[k] = None, str(e)
         seconds[k] = time.perf_counter() - t0
         points.append(pts)
-    cache[seq.name] = {"points": points, "seconds": seconds, "failed": failed, "free": clear_of_plate(points, meta)}
-    return cache[seq.name]
-
-
-CONTACT_GAP = 1e-3  # m: a reconstructed tip centre farther than this from the calibrated plate is not touching it
-
-
-def plate_normal(meta: dict):
-    """Unit normal (3,) of the calibrated plate in B, pointing towards the robot; None without a plate."""
-    plane = meta.get("plane")
-    if not plane or "point" not in plane or "normal" not in plane:
-        return None
-    normal = np.asarray(plane["normal"], float)
-    return normal / np.linalg.norm(normal)
-
-
-def clear_of_plate(points: list, meta: dict) -> np.ndarray:
-    """Per frame (T,) bool: the reconstructed tip centre lies more than CONTACT_GAP in front of the plate.
-
-    The physics pipelines know the calibrated plate (meta["plane"]) as a real rig does: a tip that is clearly
-    off it carries no contact force, so its frame is F = 0 without an inverse solve. All False without a plate.
-    """
-    free = np.zeros(len(points), bool)
-    normal = plate_normal(meta)
-    if normal is None:
-        return free
-    plane = meta["plane"]
-    for k, pts in enumerate(points):
-        if pts is not None:
-            free[k] = float((pts[-1] - np.asarray(plane["point"], float)) @ normal) > CONTACT_GAP
-    return free
+    cache[key] = {"points": points, "tip_observed": observed, "seconds": seconds, "failed": failed}
+    return cache[key]
 
 
 def frame_of(seq, key: str, k: int) -> np.ndarray:
@@ -115,139 +126,238 @@ def frame_of(seq, key: str, k: int) -> np.ndarray:
     return seq[key][k]
 
 
-def initial_tension_map(meta: dict, n: int) -> cosserat.PWMTensionMap:
-    """Nominal linear PWM -> tension map (spec-sheet gain tension_max / pwm_max when meta has it)."""
-    pwm_max = float(meta.get("pwm_max", 255.0))
-    act = meta.get("actuation") or {}
-    tension_max = float(act.get("tension_max", 10.0))
-    return cosserat.PWMTensionMap.linear(n, tension_max / pwm_max)
+# --- calibration on the training split ------------------------------------------------------------------
+def contact_of(seq) -> np.ndarray:
+    """Per-frame contact (T,) bool: the sequence's own flags, else |F| > 0 (the sensor reads a load)."""
+    if "contact" in seq.keys():
+        return np.asarray(seq["contact"], bool)
+    return np.linalg.norm(np.asarray(seq["force"], float), axis=1) > 0
 
 
-def calibration_frames(train: list, quick: bool, seed: int) -> list[tuple]:
-    """(sequence index, frame) pairs of contact-free training frames for the calibration, a seeded subsample."""
-    pairs = []
-    for i, seq in enumerate(train):
-        contact = np.asarray(seq["contact"], bool) if "contact" in seq.keys() else np.zeros(len(seq), bool)
-        pairs.extend((i, int(k)) for k in np.flatnonzero(~contact))
-    n = CALIBRATION_FRAMES[bool(quick)]
-    if len(pairs) > n:
-        rng = np.random.default_rng(seed)
-        pairs = [pairs[i] for i in np.sort(rng.choice(len(pairs), n, replace=False))]
-    return pairs
+def _pick(pairs: list, n: int, rng) -> list:
+    if len(pairs) <= n:
+        return list(pairs)
+    return [pairs[i] for i in np.sort(rng.choice(len(pairs), n, replace=False))]
 
 
-def calibrated_tension_map(train: list, meta: dict, config) -> cosserat.PWMTensionMap:
-    """PWM -> tension map fitted on reconstructed contact-free training frames (cached for the run).
+def initial_tension_map(meta: dict, n: int, scan=None) -> tuple[cosserat.PWMTensionMap, str]:
+    """The map the calibration starts from and how it was chosen.
 
-    The map's gain and deadband per motor, its hysteresis and its lag time constant are fitted; the whole
-    PWM history of every training sequence drives the map (lag, friction), the reconstructed
-    frames of the subsample carry the misfit. Falls back to the nominal map (and says so in the manifest)
-    when fewer than 2 frames reconstruct or the fit raises; the report goes to the manifest under
-    "calibration".
+    The dataset's actuation datasheet (meta["actuation"]["tension_max"] / pwm_max) when it has one; otherwise
+    the linear gain among 0.5 … 50 N at full PWM that best explains the contact-free frames ``scan``
+    (callable gain -> misfit), so that no rig constant is assumed.
     """
-    if "tension_map" in config.cache:
-        return config.cache["tension_map"]
-    robot = robot_from_meta(meta)
-    initial = initial_tension_map(meta, robot.n_tendons)
-    pairs = calibration_frames(train, config.quick, config.seed)
-    used = sorted({i for i, _ in pairs})
+    pwm_max = float(meta.get("pwm_max") or 0.0)
+    if not pwm_max > 0:
+        raise ValueError("meta['pwm_max'] must be a positive number (the PWM at full command)")
+    act = meta.get("actuation") or {}
+    if "tension_max" in act:
+        return (cosserat.PWMTensionMap.linear(n, float(act["tension_max"]) / pwm_max),
+                "datasheet: actuation.tension_max / pwm_max")
+    if scan is None:
+        raise ValueError("the dataset gives no actuation datasheet (meta['actuation']['tension_max']) and no frames "
+                         "to scan the gain on")
+    gains = np.geomspace(0.5, 50.0, 13) / pwm_max
+    misfit = [scan(g) for g in gains]
+    g = float(gains[int(np.nanargmin(misfit))])
+    return cosserat.PWMTensionMap.linear(n, g), f"scanned: {g * pwm_max:.2f} N at full PWM fits best"
+
+
+@dataclass
+class SharedCalibration:
+    """What every physics method of a run shares: the calibrated rig model, priors and the frames used."""
+
+    rig: Rig
+    robot: cosserat.TendonRobot
+    tension_map: cosserat.PWMTensionMap
+    prior: cosserat.ForcePrior
+    contact_probability: float
+    frames: dict            # kind -> list of (tensions (n,), force (3,), points, tip_observed, contact)
+    record: dict = field(default_factory=dict)
+
+
+@dataclass
+class ModelCalibration:
+    """A rod model's error model on this rig: noise, tension error, the coverage check's scale factor."""
+
+    noise: cosserat.PointNoise | None
+    tension_prior: cosserat.TensionPrior | None
+    inflation: float
+    record: dict = field(default_factory=dict)
+
+
+def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
+    """Calibrate the rig model on the training split as the views ``label`` show it (cached for the run)."""
+    cache = config.cache.setdefault("calibration", {})
+    if label in cache:
+        return cache[label]
+    t0 = time.perf_counter()
+    rig = Rig.from_meta(meta)
+    robot = rig.robot
+    counts = CALIBRATION_FRAMES[bool(config.quick)]
+    rng = np.random.default_rng(config.seed)
+    free, touch = [], []
+    for i, seq in enumerate(train):
+        c = contact_of(seq)
+        free.extend((i, int(k)) for k in np.flatnonzero(~c))
+        touch.extend((i, int(k)) for k in np.flatnonzero(c))
+    pick_free = _pick(free, counts["free"], rng)
+    pick_touch = _pick(touch, counts["contact"], rng)
+    rest = [p for p in free + touch if p not in set(pick_free) | set(pick_touch)]
+    pick_check = _pick(rest, counts["check"], rng)
+    used = sorted({i for i, _ in pick_free + pick_touch + pick_check})
     pwm = np.concatenate([np.asarray(train[i]["pwm"], float) for i in used])
     times = np.concatenate([np.asarray(train[i]["time"], float) for i in used])
     labels = np.concatenate([np.full(len(train[i]), i) for i in used])
     offset = dict(zip(used, np.cumsum([0] + [len(train[i]) for i in used[:-1]])))
-    pts = [None] * len(pwm)
-    for i, k in tqdm(pairs, desc="calibration: reconstruct frames", leave=False, disable=not config.progress):
+    observed = {}
+    for i, k in tqdm(pick_free + pick_touch + pick_check, desc="calibration: reconstruct frames", leave=False,
+                     disable=not config.progress):
         seq = train[i]
         try:
-            pts[offset[i] + k], _ = reconstruct_points(frame_of(seq, "mask", k), frame_of(seq, "depth", k), meta)
+            pts, tip_obs, _ = reconstruct_points(frame_of(seq, "mask", k), frame_of(seq, "depth", k), rig)
         except ValueError:
             continue
-    n_used = sum(p is not None for p in pts)
-    record = {"frames_requested": len(pairs), "frames_used": n_used, "initial_gain": initial.gain.tolist()}
-    t0 = time.perf_counter()
-    tmap = initial
-    if n_used >= 2:
-        try:
-            if config.progress:
-                print(f"calibrating the PWM -> tension map on {n_used} contact-free training frames ...", flush=True)
-            rep = cosserat.calibrate_tension_map(robot, pwm, pts, initial, time=times, sequence=labels,
-                                                 fit_hysteresis=True, fit_time_constant=True,
-                                                 max_iterations=CALIBRATION_ITERATIONS[bool(config.quick)])
-            tmap = rep.tension_map
-            record.update(rms_m=rep.rms, iterations=rep.iterations, converged=bool(rep.converged),
-                          message=rep.message)
-        except ValueError as e:
-            record.update(converged=False, message=f"calibration failed, nominal map used: {e}")
+        observed[(i, k)] = (pts, tip_obs, np.asarray(frame_of(seq, "force", k), float), bool(contact_of(seq)[k]))
+    cal_pairs = [p for p in pick_free + pick_touch if p in observed]
+    frames = [CalibrationFrame(int(offset[i] + k), observed[(i, k)][0],
+                               observed[(i, k)][2] if observed[(i, k)][3] else np.zeros(3)) for i, k in cal_pairs]
+    n = robot.n_tendons
+
+    def scan(gain):
+        m = cosserat.PWMTensionMap.linear(n, gain)
+        errs = []
+        for f in [f for f in frames if not np.any(f.force)][:8]:
+            sh = cosserat.solve_forward(robot, m.static(pwm[f.index])[0])
+            errs.append(np.mean(np.min(np.linalg.norm(f.points[:, None] - sh.positions[None], axis=2), axis=1)))
+        return float(np.mean(errs)) if errs else np.nan
+
+    initial, how = initial_tension_map(meta, n, scan)
+    record = {"frames_requested": {k: len(v) for k, v in (("free", pick_free), ("contact", pick_touch),
+                                                            ("check", pick_check))},
+              "frames_reconstructed": len(observed), "initial_map": how, "initial_gain": initial.gain.tolist(),
+              "declared_robot": {"youngs_modulus": robot.youngs_modulus, "tendon_offset": robot.tendon_offset}}
+    if config.progress:
+        print(f"calibrating the rig model on {len(frames)} training frames ({label}) ...", flush=True)
+    has_forces = any(np.any(f.force) for f in frames)
+    try:
+        cal = calibrate_rig(robot, pwm, frames, initial, time=times, sequence=labels, camera_B=rig.camera_B,
+                            fit_hysteresis=True, fit_time_constant=True, fit_modulus=has_forces,
+                            fit_tendon_offset=True, measure_noise=False,
+                            max_iterations=CALIBRATION_ITERATIONS[bool(config.quick)])
+        robot_c, tmap = cal.robot, cal.tension_map
+        record.update(cal.as_dict())
+    except ValueError as e:
+        robot_c, tmap = robot, initial
+        record.update(converged=False, message=f"calibration failed, nominal model used: {e}")
+    # priors from the training split: contact forces (mean, covariance) and how often the tip touches
+    F = np.concatenate([np.asarray(s["force"], float)[contact_of(s)] for s in train] + [np.zeros((0, 3))])
+    if len(F) >= 5:
+        prior = cosserat.ForcePrior(tuple(F.mean(0)), tuple(map(tuple, (np.cov(F.T) + 1e-6 * np.eye(3)).tolist())))
     else:
-        record.update(converged=False, message="too few reconstructed frames, nominal map used")
-    record.update(seconds=time.perf_counter() - t0, gain=tmap.gain.tolist(), deadband=tmap.deadband.tolist(),
-                  hysteresis=float(tmap.hysteresis), time_constant_s=float(tmap.time_constant))
-    config.records["calibration"] = record
-    config.cache["tension_map"] = tmap
-    return tmap
+        prior = cosserat.ForcePrior.for_robot(robot_c)
+    pc = float(np.clip(np.mean(np.concatenate([contact_of(s) for s in train])), 0.02, 0.98))
+    record.update(force_prior={"mean_N": list(prior.mean), "std_N": prior.std.tolist()}, contact_probability=pc,
+                  seconds=time.perf_counter() - t0)
+    tau_all = {}
+    for i in used:
+        tau_all[i] = tmap.tensions(np.asarray(train[i]["pwm"], float), np.asarray(train[i]["time"], float))
+    groups = {}
+    for kind, pairs in (("calibration", cal_pairs), ("check", [p for p in pick_check if p in observed])):
+        groups[kind] = [(tau_all[i][k], observed[(i, k)][2] if observed[(i, k)][3] else np.zeros(3),
+                         observed[(i, k)][0], observed[(i, k)][1], observed[(i, k)][3]) for i, k in pairs]
+    shared = SharedCalibration(rig, robot_c, tmap, prior, pc, groups, record)
+    config.records.setdefault("calibration", {})[label] = record
+    cache[label] = shared
+    return shared
 
 
-# a warm result with residual > 2 x the previous frame's + 0.2 mm, or > 1 mm, is solved again cold
-RETRY_RESIDUAL = (2.0, 2e-4, 1e-3)
+def calibrate_model(shared: SharedCalibration, name: str, side, estimator, config, label: str) -> ModelCalibration:
+    """Measure a rod model's error model (noise, tension error) and check its coverage on held-out frames.
 
-
-def _solve(estimate, robot, tau, pts, prev, prev_residual):
-    """One frame: warm solve, cold retry when warm fails or fits clearly worse than the last frame.
-
-    Returns (estimate, kind) with kind in {"warm", "cold", "cold-residual"}; the lower-residual converged
-    result wins when both ran.
+    ``side`` is the model's estimator side at the calibrated robot, ``estimator`` its estimate_tip_force.
     """
-    est = estimate(robot, tau, pts, prev)
-    if prev is None:
-        return est, "cold"
-    factor, offset, absolute = RETRY_RESIDUAL
-    suspicious = est.converged and (est.residual > factor * prev_residual + offset or est.residual > absolute)
-    if est.converged and not suspicious:
-        return est, "warm"
-    cold = estimate(robot, tau, pts, None)
-    if not est.converged or (cold.converged and cold.residual < est.residual):
-        return cold, "cold-residual" if suspicious else "cold"
-    return est, "warm"
+    cache = config.cache.setdefault("model_calibration", {})
+    key = (label, name)
+    if key in cache:
+        return cache[key]
+    t0 = time.perf_counter()
+    cal = shared.frames["calibration"]
+    record = {}
+    tprior, noise = None, None          # the map's tension error is part of the measured point noise
+    if len(cal) >= 4:
+        noise = measure_errors(side, np.array([c[0] for c in cal]), np.array([c[1] for c in cal]),
+                               [c[2] for c in cal], shared.rig.camera_B)
+    record["measured"] = {"noise": None if noise is None else noise.as_dict()}
+    check = shared.frames["check"]
+    inflation, coverage = 1.0, float("nan")
+    tried = []
+    if noise is not None and len(check) >= 10:
+        for factor in INFLATION_STEPS:
+            nz = noise.scaled(factor)
+            tp = None if tprior is None else cosserat.TensionPrior(tprior.absolute * factor, tprior.relative * factor)
+            z = []
+            for tau, F, pts, tip_obs, _ in check:
+                try:
+                    est = estimator(shared.robot, tau, pts, noise=nz, tension_prior=tp, prior=shared.prior,
+                                    plate=shared.rig.plate, contact_probability=shared.contact_probability,
+                                    tip_observed=tip_obs)
+                except ValueError:
+                    continue
+                if est.converged:
+                    z.append(np.abs(est.force - F) <= 2 * est.std + 1e-9)
+            coverage = float(np.mean(z)) if z else float("nan")
+            tried.append([factor, coverage, len(z)])
+            inflation = factor
+            if z and coverage >= COVERAGE_TARGET:
+                break
+        noise = noise.scaled(inflation)
+        if tprior is not None:
+            tprior = cosserat.TensionPrior(tprior.absolute * inflation, tprior.relative * inflation)
+    record.update(inflation=inflation, check_coverage_2sigma=coverage, check_frames=len(check), tried=tried,
+                  seconds=time.perf_counter() - t0)
+    out = ModelCalibration(noise, tprior, inflation, record)
+    cache[key] = out
+    return out
 
 
-def estimate_along(estimate, robot, tensions: np.ndarray, points: list, desc: str = "", progress: bool = True,
-                   free=None, normal=None):
-    """Warm-started inverse over one sequence -> (forces (T,3) NaN where untrusted, valid (T,), seconds (T,), info).
+# --- along a sequence ----------------------------------------------------------------------------------
+def estimate_along(estimator, shared: SharedCalibration, model: ModelCalibration, tensions: np.ndarray,
+                   points: list, tip_observed: np.ndarray, desc: str = "", progress: bool = True):
+    """Warm-started estimates over one sequence -> (forces (T,3), std (T,3), valid (T,), seconds (T,), info, shapes).
 
-    ``estimate(robot, tau, pts, warm_start)`` is a tip-force estimator (Cosserat, PCC, PRB). Each frame starts
-    from the last converged estimate. It is solved again cold when the warm solve does not converge, or
-    converges with a point residual clearly above the previous frame's or above 1 mm (a jump to, or a stay
-    on, another branch); the converged result with the lower residual is kept. A frame that still does not converge (or has no
-    points) is recorded invalid and written as NaN: it is never used. Frames marked ``free`` (T,) bool (the
-    tip clear of the plate, :func:`clear_of_plate`) are F = 0 without a solve. With the plate's ``normal``
-    (3,) (towards the robot) a converged estimate whose force pulls the tip towards the plate (F·n < 0) is
-    read as a free frame, F = 0: a unilateral contact can only push. This catches a tip that looked touching
-    (its cap cut by the plate) but was a few millimetres off it, whose snap onto the plate the rod model can
-    only explain by stretching it with a large pulling force.
+    ``estimator(robot, tau, pts, warm_start, **statistics)`` is a tip-force estimator (Cosserat, PCC, PRB), fed
+    the calibrated robot, priors, plate and error model. Each frame starts from the last converged estimate
+    (the estimator itself falls back to a cold start). A frame that does not converge, or has no points, is
+    invalid and NaN: never used. ``shapes`` holds each valid frame's fitted centreline (K, 3) m in B.
     """
     T = len(points)
-    forces, valid, seconds = np.full((T, 3), np.nan), np.zeros(T, bool), np.zeros(T)
-    prev, prev_res, messages = None, 0.0, {}
-    counts = {"warm": 0, "cold": 0, "cold-residual": 0, "clear of the plate": 0, "pulling: read as free": 0}
+    forces, stds = np.full((T, 3), np.nan), np.full((T, 3), np.nan)
+    valid, seconds = np.zeros(T, bool), np.zeros(T)
+    p_contact = np.full(T, np.nan)
+    prev, messages, shapes = None, {}, {}
     for k in tqdm(range(T), desc=desc, leave=False, disable=not progress):
         if points[k] is None:
             messages[k] = "no reconstruction"
             continue
-        if free is not None and free[k]:
-            forces[k], valid[k] = 0.0, True
-            counts["clear of the plate"] += 1
-            continue
         t0 = time.perf_counter()
-        est, kind = _solve(estimate, robot, tensions[k], points[k], prev, prev_res)
+        try:
+            est = estimator(shared.robot, tensions[k], points[k], prev, noise=model.noise,
+                            tension_prior=model.tension_prior, prior=shared.prior, plate=shared.rig.plate,
+                            contact_probability=shared.contact_probability, tip_observed=bool(tip_observed[k]))
+        except ValueError as e:                 # points the estimator refuses (it says why): an invalid frame
+            seconds[k] = time.perf_counter() - t0
+            messages[k], prev = str(e), None
+            continue
         seconds[k] = time.perf_counter() - t0
-        counts[kind] += 1
         if est.converged and np.all(np.isfinite(est.force)):
-            forces[k], valid[k], prev, prev_res = est.force, True, est, float(est.residual)
-            if normal is not None and float(est.force @ normal) < 0.0:
-                forces[k] = 0.0
-                counts["pulling: read as free"] += 1
+            forces[k], stds[k], valid[k], prev = est.force, est.std, True, est
+            p_contact[k] = est.contact_probability
+            shapes[k] = est.shape.positions
         else:
             messages[k] = est.message or "not converged"
-    info = {"solves": counts, "not_converged": int(T - valid.sum()),
-            "messages": {str(k): v for k, v in list(messages.items())[:10]}}
-    return forces, valid, seconds, info
+            prev = None
+    info = {"not_converged": int(T - valid.sum()), "messages": {str(k): v for k, v in list(messages.items())[:10]}}
+    if shared.rig.plate is not None and valid.any():
+        info["mean_contact_probability"] = float(np.nanmean(p_contact))
+    return forces, stds, valid, seconds, info, shapes

@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import figures, tables
+from . import figures, tables, views
 from .harness import run_comparison
 from .manifest import build_manifest, dataset_hash, write_manifest
 from .method import RunConfig
@@ -38,6 +38,16 @@ def _parser() -> argparse.ArgumentParser:
                    help="use a trained network checkpoint instead of training (NAME=PATH; a bare PATH applies "
                         "to the only network named in --methods); repeatable")
     p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs")
+    p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION,
+                   help="segmentation backend every method is fed (default auto: the dataset's estimated masks "
+                        "- the testbed's FCN-like mask_noisy, a recorded folder's mask/ - else classical)")
+    p.add_argument("--depth", default="auto", choices=views.DEPTH,
+                   help="depth backend every method is fed (default auto: testbed DPT-like relative depth "
+                        "aligned on the plate and base; recorded: the folder's depth/, else dpt)")
+    p.add_argument("--fcn-weights", default=None, metavar="FILE", help="trained shape.fcn weights for "
+                   "--segmentation fcn (default: train it on the training split's masks)")
+    p.add_argument("--dpt-weights", default=None, metavar="DIR", help="local DPT folder (save_pretrained) for "
+                   "--depth dpt")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--fresh", action="store_true", help="discard trained networks cached in OUT/work first")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -125,15 +135,20 @@ def main(argv=None) -> int:
     timings["hash_s"] = time.perf_counter() - t0
     out = Path(a.out) if a.out else Path("results") / ("compare-quick" if a.quick else "compare")
     out.mkdir(parents=True, exist_ok=True)
-    work = out / "work" / f"{digest[:12]}-{'quick' if a.quick else 'default'}-e{a.epochs or 'cfg'}-s{a.seed}"
+    spec = views.ViewSpec(a.segmentation, a.depth)
+    work = out / "work" / (f"{digest[:12]}-{'quick' if a.quick else 'default'}-e{a.epochs or 'cfg'}-s{a.seed}"
+                           f"-{a.segmentation}-{a.depth}")
     if a.fresh and work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
     test = list(ds.split("test"))
     n_test_frames = sum(len(s) for s in test)
     label = f"{Path(data).resolve().name} ({len(test)} test seq., {n_test_frames} frames)"
+    for flag, value in (("--fcn-weights", a.fcn_weights), ("--dpt-weights", a.dpt_weights)):
+        if value is not None and not Path(value).exists():
+            parser.error(f"{flag} {value}: not found")
     config = RunConfig(quick=a.quick, seed=a.seed, checkpoints=checkpoints, progress=progress, workdir=work,
-                       epochs=a.epochs)
+                       epochs=a.epochs, views=spec, fcn_weights=a.fcn_weights, dpt_weights=a.dpt_weights)
     t0 = time.perf_counter()
     result = run_comparison(ds, names, config, progress=progress)
     timings["methods_s"] = time.perf_counter() - t0

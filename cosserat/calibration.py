@@ -10,10 +10,12 @@ frames (F = the sensor's reading) — pin the model down:
    optionally the rod's Young's modulus and tendon offset, each with a Gaussian prior at the declared value
    (the datasheet's tolerance). On contact-free frames alone the modulus and the gains are nearly
    interchangeable (shape depends on τ/E); known contact forces separate them.
-2. **Tension error.** Per frame, the tension correction δτ that best explains the shape (F known): their
-   spread is the error of the map, measured (:class:`cosserat.estimation.TensionPrior`).
-3. **Point noise.** The residuals left after 2, split into depth, lateral and along-rod components, give the
-   :class:`cosserat.noise.PointNoise` by maximum likelihood.
+2. **Point noise.** The residuals left at the calibrated model — each frame's equilibrium under the mapped
+   tensions and the known force, nothing fitted per frame — split into depth, lateral and along-rod
+   components, give the :class:`cosserat.noise.PointNoise` by maximum likelihood. They hold every error the
+   estimator meets: the reconstruction's, the map's tension error (a smooth, correlated shape error) and the
+   rod model's own. (:func:`fit_tension_prior` measures the map's error as a tension prior instead, for
+   users who estimate tension corrections per frame.)
 """
 from __future__ import annotations
 
@@ -28,7 +30,7 @@ from .inverse import CosseratSide
 from .noise import PointNoise, ResidualSample, directions, fit_point_noise
 from .robot import TendonRobot
 
-__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig"]
+__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "fit_tension_prior"]
 
 # finite-difference steps per parameter kind: gain N/PWM, deadband PWM, hysteresis (-), time constant s,
 # log modulus (-), tendon offset m
@@ -94,15 +96,26 @@ def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobo
                    tendon_offset=float(offset))
 
 
+OUTLIER_FACTOR = 4.0   # noise measurement: frames beyond 4x the median RMS misfit are outliers, not noise
+ROBUST_FRAME = 3.0     # frames whose RMS misfit exceeds 3x the median are down-weighted (failed reconstructions)
+
+
 class _Weights:
-    """Anisotropic iid weights of the calibration residuals: 1/σ per direction (depth, lateral, along)."""
+    """Weights of the calibration residuals: 1/σ per direction (depth, lateral, along; anisotropic iid) and a
+    robust per-frame factor min(1, 3 median / rms) that keeps failed reconstructions from steering the fit."""
 
     def __init__(self, camera_B):
         self.camera_B = camera_B
         self.sd = None            # (depth, lateral, along) m; None: unit weights (metres)
+        self.frame = {}           # frame index -> factor (robust), 1 when absent
 
-    def apply(self, e, J, match):
-        """Weighted residual rows (r,) and Jacobian (r, p) of point residuals e (M, 3), J (M, 3, p)."""
+    def apply(self, e, J, match, j=None):
+        """Weighted residual rows (r,) and Jacobian (r, p) of point residuals e (M, 3), J (M, 3, p) of frame j."""
+        w = self.frame.get(j, 1.0)
+        r, A = self._apply(e, J, match)
+        return w * r, w * A
+
+    def _apply(self, e, J, match):
         if self.camera_B is None or self.sd is None:
             return e.ravel(), J.reshape(-1, J.shape[2])
         d, l = directions(match.points, match.tangents, self.camera_B)
@@ -114,12 +127,27 @@ class _Weights:
                 np.einsum("ijp,ij->ip", J[end], t) / self.sd[2]]
         return np.concatenate(rows), np.vstack(jacs)
 
-    def update(self, samples: list) -> None:
-        """Re-estimate the three scales (m) from residual samples (robust RMS, floored at 1 µm)."""
-        if self.camera_B is None or not samples:
+    def update(self, res: list) -> None:
+        """Re-estimate the three scales (m, robust, floored at 1 µm) and the frame factors from residuals
+        res (list of (e, J, match) or None, one per frame)."""
+        items = [(j, x) for j, x in enumerate(res) if x is not None]
+        if not items:
             return
-        comp = [np.concatenate([getattr(s, k) for s in samples]) for k in ("depth", "lateral", "along_end")]
-        self.sd = tuple(max(float(1.4826 * np.median(np.abs(c))) if c.size else 1e-3, 1e-6) for c in comp)
+        if self.camera_B is not None:
+            samples = [_sample(e, mt, self.camera_B) for _, (e, _, mt) in items]
+            comp = [np.concatenate([getattr(s, k) for s in samples]) for k in ("depth", "lateral", "along_end")]
+            self.sd = tuple(max(float(1.4826 * np.median(np.abs(c))) if c.size else 1e-3, 1e-6) for c in comp)
+        rms = {}
+        for j, (e, J, mt) in items:
+            r, _ = self._apply(e, np.zeros(e.shape + (1,)), mt)
+            rms[j] = float(np.sqrt(np.mean(r**2)))
+        med = float(np.median(list(rms.values())))
+        self.frame = {j: min(1.0, ROBUST_FRAME * med / v) if v > 0 else 1.0 for j, v in rms.items()}
+
+    @property
+    def outliers(self) -> int:
+        """Frames down-weighted as outliers."""
+        return sum(w < 1.0 for w in self.frame.values())
 
 
 def _sample(e, match, camera_B) -> ResidualSample:
@@ -155,6 +183,90 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     >>> bool(cal.converged), np.round(cal.tension_map.deadband, 3).tolist()
     (True, [10.0, 10.0, 10.0, 10.0])
     """
+    frames = list(frames)
+    loaded = [f for f in frames if np.any(np.asarray(f.force, float) != 0)]
+    free = [f for f in frames if not np.any(np.asarray(f.force, float) != 0)]
+    # stage 1: the map (and d) where nothing but the tendons loads the rod; its fit is blind to a common
+    # scale of modulus and tension (shape depends on τ/E), which stage 2 fixes with the known forces
+    base = free if len(free) >= 2 else frames
+    st = _fit_map(robot, pwm, base, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
+                  fit_tendon_offset, offset_tolerance, max_iterations, tol)
+    m, rb = st["map"], st["robot"]
+    params = dict(st["params"])
+    if fit_modulus and len(loaded) >= 2:
+        k, sd = _fit_force_scale(rb, m, pwm, loaded, time, sequence, camera_B, st["weights"], modulus_tolerance)
+        rb = replace(rb, youngs_modulus=rb.youngs_modulus * k)
+        m = replace(m, gain=m.gain * k)
+        params["log_modulus"] = (float(np.log(rb.youngs_modulus / robot.youngs_modulus)), sd)
+    noise = tprior = None
+    if measure_noise and len(frames) >= 4:
+        idx = np.array([int(f.index) for f in frames])
+        tau = _map_tensions(m, pwm, idx, time, _sequences(sequence, len(pwm)))
+        tprior, noise = _measure_errors(rb, tau, np.array([np.asarray(f.force, float) for f in frames]),
+                                        [np.asarray(f.points, float) for f in frames], [True] * len(frames),
+                                        None if camera_B is None else np.asarray(camera_B, float))
+    return RigCalibration(rb, m, noise, tprior, st["rms"], st["iterations"], st["converged"], st["message"],
+                          st["n_frames"], params)
+
+
+def _map_tensions(m: PWMTensionMap, pwm, idx, time, runs) -> np.ndarray:
+    """Tensions (F, n) N of the PWM history rows idx under map m (each sequence run through the map)."""
+    tau = np.empty_like(pwm)
+    for r in runs:
+        tau[r] = m.tensions(pwm[r], None if time is None else time[r])
+    return tau[idx]
+
+
+def _fit_force_scale(robot, m, pwm, frames, time, sequence, camera_B, weights, tolerance):
+    """The common scale k of modulus and tensions that best explains frames with known forces (log-normal prior
+    of std ``tolerance`` at 1): a grid over log k refined by a parabola; returns (k, std of log k)."""
+    idx = np.array([int(f.index) for f in frames])
+    runs = _sequences(sequence, len(pwm))
+    tau0 = _map_tensions(m, pwm, idx, time, runs)
+    w = _Weights(None if camera_B is None else np.asarray(camera_B, float))
+    w.sd = weights.sd
+    warms = {}
+
+    def cost(logk):
+        k = float(np.exp(logk))
+        rb = replace(robot, youngs_modulus=robot.youngs_modulus * k)
+        side = CosseratSide(rb)
+        total, res = 0.0, []
+        for j, f in enumerate(frames):
+            sh = solve_forward(rb, tau0[j] * k, tip_force=f.force, warm_start=warms.get(j))
+            if not sh.converged:
+                res.append(None)
+                continue
+            warms[j] = sh
+            e, J, match = matched_residuals(side, sh.base_loads, np.asarray(f.force, float), tau0[j] * k,
+                                            np.asarray(f.points, float))
+            res.append((e, None, match))
+        if not w.frame:
+            w.update(res)
+        for j, x in enumerate(res):
+            if x is None:
+                total += 1e6                     # a load the model cannot carry at this scale
+                continue
+            r, _ = w.apply(x[0], np.zeros(x[0].shape + (1,)), x[2], j)
+            total += float(r @ r)
+        return total + (logk / tolerance) ** 2
+
+    grid = np.linspace(-3 * tolerance, 3 * tolerance, 9)
+    values = np.array([cost(g) for g in grid])
+    b = int(np.argmin(values))
+    lo, hi = max(b - 1, 0), min(b + 1, len(grid) - 1)
+    x3 = np.linspace(grid[lo], grid[hi], 5)
+    v3 = np.array([cost(g) for g in x3])
+    a2, a1, _ = np.polyfit(x3, v3, 2)
+    best = float(np.clip(-a1 / (2 * a2), x3[0], x3[-1])) if a2 > 0 else float(x3[int(np.argmin(v3))])
+    sd = float(np.sqrt(2.0 / (2 * a2))) if a2 > 0 else float(tolerance)    # cost = χ²: curvature/2 = 1/σ²
+    return float(np.exp(best)), sd
+
+
+def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
+             fit_tendon_offset, offset_tolerance, max_iterations, tol) -> dict:
+    """Stage 1 of calibrate_rig: Levenberg–Marquardt on the map (and d) over frames with known forces."""
+    fit_modulus, modulus_tolerance = False, 1.0
     pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
     n = robot.n_tendons
     if pwm.ndim != 2 or pwm.shape[1] != n:
@@ -233,19 +345,23 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
 
     def stack(res):
         rows, jacs = [], []
-        for item in res:
+        for j, item in enumerate(res):
             if item is None:
                 continue
             e, J, match = item
-            r, A = weights.apply(e, J if J is not None else np.zeros(e.shape + (n,)), match)
+            r, A = weights.apply(e, J if J is not None else np.zeros(e.shape + (n,)), match, j)
             rows.append(r)
             jacs.append(A)
         return rows, jacs
 
-    def evaluate(theta, want_jac):
+    def evaluate(theta, want_jac, keep=None):
+        """Residual rows of the frames whose forward solve succeeds (only ``keep`` ones when given: a trial
+        step is judged on the frames of the point it starts from, and fails if one of them fails)."""
         m, rb = unpack(theta)
         tau = map_tensions(m)
         res = frame_residuals(rb, tau, want_jac, "base")
+        if keep is not None:
+            res = [x if keep[j] else None for j, x in enumerate(res)]
         rows, jacs = stack(res)
         ok = [r is not None for r in res]
         prior_rows = [(theta[kinds.index(k)] - prior_mean[k]) / prior_sd[k] for k in prior_sd if k in kinds]
@@ -290,11 +406,13 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
                            + [[0.0]] * bool(fit_modulus) + [[robot.tendon_offset]] * bool(fit_tendon_offset))
     lam, converged, message = 1e-3, False, ""
     r, J, ok, res = evaluate(theta, True)
-    if camera_B is not None:
-        weights.update([_sample(e, mt, weights.camera_B) for e, _, mt in (x for x in res if x is not None)])
-        r, J, ok, res = evaluate(theta, True)
+    weights.update(res)
+    r, J, ok, res = evaluate(theta, True)
     it = 0
     for it in range(1, max_iterations + 1):
+        if it in (3, 7):                      # re-weight as the model improves (scales, outlier frames)
+            weights.update(res)
+            r, J, ok, res = evaluate(theta, True)
         cost = float(r @ r)
         H, g = J.T @ J, J.T @ r
         D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-30))
@@ -303,8 +421,8 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
             dtheta = -np.linalg.solve(H + lam * np.diag(D), g)
             trial = theta + dtheta
             trial[:2 * n + len(map_kinds)] = np.maximum(trial[:2 * n + len(map_kinds)], 0.0)
-            r_new, _, ok_new, _ = evaluate(trial, False)
-            if sum(ok_new) == sum(ok) and float(r_new @ r_new) < cost:
+            r_new, _, ok_new, _ = evaluate(trial, False, keep=ok)
+            if ok_new == ok and float(r_new @ r_new) < cost:
                 step_taken = True
                 break
             lam *= 10
@@ -335,39 +453,46 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
         if k in ("gain", "deadband"):
             label = f"{k}_{i % n}"
         params[label] = (float(theta[i]), float(np.sqrt(max(cov[i, i], 0.0))))
-    noise = tprior = None
-    if measure_noise and len(pos) >= 4:
-        tprior, noise = _measure_errors(rb, map_tensions(m), forces, pts, ok, weights.camera_B)
-    return RigCalibration(rb, m, noise, tprior, rms, it, bool(converged), message, int(sum(ok)), params)
+    params["outlier_frames"] = (float(weights.outliers), 0.0)
+    return {"map": m, "robot": rb, "rms": rms, "iterations": it, "converged": bool(converged), "message": message,
+            "n_frames": int(sum(ok)), "params": params, "weights": weights}
 
 
 def _measure_errors(robot: TendonRobot, tau: np.ndarray, forces: np.ndarray, pts: list, ok: list, camera_B):
-    """Tension error prior and point noise from per-frame tension corrections at the calibrated model."""
-    from .estimation import ForcePrior, estimate
-    side = CosseratSide(robot)
-    deltas, samples, taus = [], [], []
-    loose = TensionPrior(absolute=1.0, relative=0.0)          # a weak prior: the data decide δτ
-    for j in np.flatnonzero(ok):
-        # F known: a hypothesis-free fit of the tension corrections alone (force pinned by a tight prior)
-        pin = ForcePrior(tuple(forces[j]), tuple(map(tuple, (1e-12 * np.eye(3)).tolist())))
-        est = estimate(side, tau[j], pts[j], prior=pin, tension_prior=loose, noise=None)
-        if not est.converged or est.tensions is None:
+    """Point noise of the Cosserat model at the calibrated robot and map (see measure_errors)."""
+    keep = np.flatnonzero(ok)
+    return None, measure_errors(CosseratSide(robot), tau[keep], forces[keep], [pts[j] for j in keep], camera_B)
+
+
+def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list, camera_B=None):
+    """PointNoise of a model side on frames with known forces and mapped tensions, or None with < 4 frames.
+
+    Takes the side (any rod model), the tensions the calibrated map gives (F, n) N, the known forces (F, 3) N
+    and the observed points (list of (M, 3) m in B). Each frame's equilibrium under those loads is matched to
+    its points and nothing is fitted per frame, so the residuals hold every error the estimator will face —
+    reconstruction, the map's tension error and the model's own — and their depth, lateral and along-rod
+    components (view from ``camera_B``) give the PointNoise by maximum likelihood.
+    """
+    samples, rms = [], []
+    for tau, F, pts in zip(np.asarray(tensions, float), np.asarray(forces, float), points):
+        x, ok = side.equilibrium(side.rest(F, tau), F, tau)
+        if not ok:
             continue
-        fit = est.hypotheses[0]
-        e, _, match = matched_residuals(side, fit.x, forces[j], fit.tensions, pts[j])
+        e, _, match = matched_residuals(side, x, F, tau, pts)
         samples.append(_sample(e, match, camera_B))
-        deltas.append(fit.tensions - tau[j])
-        taus.append(tau[j])
+        rms.append(float(np.sqrt(np.mean(np.sum(e**2, axis=1)))))
     if len(samples) < 4:
-        return None, None
-    d, t = np.array(deltas), np.array(taus)
-    tprior = _fit_tension_prior(d, t)
-    noise = fit_point_noise(samples, camera_B=None if camera_B is None else tuple(camera_B))
-    return tprior, noise
+        return None
+    # a Gaussian model describes the inliers; failed reconstructions (far beyond the rest) are left out and
+    # left to the estimator's misfit test ("points the model cannot explain")
+    limit = OUTLIER_FACTOR * float(np.median(rms))
+    kept = [smp for smp, v in zip(samples, rms) if v <= limit]
+    return fit_point_noise(kept, camera_B=None if camera_B is None else tuple(np.asarray(camera_B, float)))
 
 
-def _fit_tension_prior(delta: np.ndarray, tau: np.ndarray) -> TensionPrior:
-    """ML fit of δτ_ij ~ N(0, (a + b τ_ij)²) over frames and tendons (a, b >= 0)."""
+def fit_tension_prior(delta: np.ndarray, tau: np.ndarray) -> TensionPrior:
+    """TensionPrior (std = a + b τ) by maximum likelihood of tension errors delta (F, n) N at tensions tau (F, n) N:
+    ML fit of δτ_ij ~ N(0, (a + b τ_ij)²) over frames and tendons (a, b >= 0)."""
     from scipy.optimize import minimize
 
     def nll(p):

@@ -25,7 +25,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 __all__ = ["PointNoise", "ResidualSample", "fit_point_noise", "whitening", "directions"]
 
@@ -183,7 +182,7 @@ def whitening(noise: PointNoise, s: np.ndarray, points: np.ndarray, tangents: np
             log_det += 2.0 * M * np.log(w)
             continue
         C = np.linalg.cholesky(noise.covariance(which, s))
-        inv[which] = solve_triangular(C, np.eye(M), lower=True)
+        inv[which] = np.linalg.inv(C)        # (scipy's solve_triangular costs ms here; inv of 30x30 µs)
         log_det += 2.0 * float(np.sum(np.log(np.diag(C))))
     idx = np.flatnonzero(end)
     log_det += 2.0 * len(idx) * np.log(noise.end_std)

@@ -103,7 +103,7 @@ def _proximity(mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return np.exp(-0.5 * (d / sigma) ** 2) + 1e-6
 
 
-def _plane_samples(rel, mask, K, plane, plane_mask, seed, centre=None, reach=0.3, max_samples=6000):
+def _plane_samples(rel, mask, K, plane, plane_mask, seed, centre=None, reach=0.3, max_samples=2500):
     """Return (rel, plane inverse depth, uv) at up to max_samples non-rod pixels whose rays meet the plane
     (within `reach` m of the base `centre` when given: the plate is where the tip can reach)."""
     p = as_vector(plane[0], 3, "plane point")
@@ -118,17 +118,18 @@ def _plane_samples(rel, mask, K, plane, plane_mask, seed, centre=None, reach=0.3
         away &= pm
     away &= np.isfinite(rel)
     idx = np.flatnonzero(away.ravel())
-    if idx.size > max_samples:
-        idx = np.random.default_rng(seed).choice(idx, max_samples, replace=False)
     uv = np.stack([idx % W, idx // W], axis=1).astype(float)
     rays = pixel_rays(uv, K)
     inv = (rays @ n) / (p @ n)                 # 1 / z of the plane along each ray
     ok = inv > 0
     if centre is not None:
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):
             X = rays / inv[:, None]
         ok &= np.linalg.norm(X - centre, axis=1) <= reach
-    return rel.ravel()[idx[ok]], inv[ok], uv[ok]
+    keep = np.flatnonzero(ok)
+    if keep.size > max_samples:                # subsample the candidates (the plate's reach only)
+        keep = np.sort(np.random.default_rng(seed).choice(keep, max_samples, replace=False))
+    return rel.ravel()[idx[keep]], inv[keep], uv[keep]
 
 
 def _base_samples(rel, mask, K, R, t, r):
@@ -188,35 +189,42 @@ def _ransac_affine(x, y, rng, iters=400, tol=0.01, min_spread=0.03, x_all=None, 
     Degenerate consensus is rejected: sets whose y values hardly vary (under min_spread relative, e.g.
     a band of a flat wall that happens to match the plane's depth), and models that would give
     non-positive inverse depth to more than 2 % of the image's relative values x_all. With pixel
-    positions uv, pairs are drawn from neighbouring pixels (likely the same surface).
+    positions uv, pairs are drawn from neighbouring pixels (likely the same surface). All hypotheses are
+    scored at once (one (iters, N) comparison), best consensus first.
     """
-    x_ref = np.percentile(x if x_all is None else x_all, [1, 99])
-    partners = None
-    if uv is not None and len(x) > 10:
-        from scipy.spatial import cKDTree
-        tree = cKDTree(uv)
-        span = float(np.ptp(uv, axis=0).max())
-        partners = tree.query_ball_point(uv, r=max(0.08 * span, 5.0))
-    best, best_n = np.zeros(len(x), dtype=bool), -1
     if len(x) < 2:
         return np.ones(len(x), dtype=bool)
-    for _ in range(iters):
-        i, j = rng.integers(0, len(x), 2)
-        if partners is not None and len(partners[i]) > 1:
-            j = partners[i][rng.integers(0, len(partners[i]))]
-        if x[i] == x[j]:
-            continue
-        a = (y[i] - y[j]) / (x[i] - x[j])
-        b = y[i] - a * x[i]
-        if np.any(a * x_ref + b <= 0):
-            continue
-        inl = np.abs(y - (a * x + b)) <= tol * np.abs(y)
-        n = int(inl.sum())
-        if n > best_n and n >= 2:
-            lo, hi = np.percentile(y[inl], [5, 95])
-            if hi - lo >= min_spread * np.median(y[inl]):
-                best, best_n = inl, n
-    return best
+    x_ref = np.percentile(x if x_all is None else x_all, [1, 99])
+    i = rng.integers(0, len(x), iters)
+    j = rng.integers(0, len(x), iters)
+    if uv is not None and len(x) > 10:
+        from scipy.spatial import cKDTree
+        span = float(np.ptp(uv, axis=0).max())
+        near = cKDTree(uv).query_ball_point(uv[i], r=max(0.08 * span, 5.0))   # only the drawn pixels
+        j = np.array([nb[rng.integers(0, len(nb))] if len(nb) > 1 else jj for nb, jj in zip(near, j)])
+    dx = x[i] - x[j]
+    ok = dx != 0
+    a = np.where(ok, (y[i] - y[j]) / np.where(ok, dx, 1.0), 0.0)
+    b = y[i] - a * x[i]
+    ok &= np.all(a[:, None] * x_ref[None, :] + b[:, None] > 0, axis=1)
+    a, b = a[ok], b[ok]
+    if a.size == 0:
+        return np.zeros(len(x), dtype=bool)
+    # preemptive scoring: rank every hypothesis on a random subset, score the best few on all samples
+    sub = rng.choice(len(x), min(len(x), 300), replace=False)
+    pre = (np.abs(y[sub][None, :] - (a[:, None] * x[sub][None, :] + b[:, None]))
+           <= tol * np.abs(y[sub])[None, :]).sum(axis=1)
+    top = np.argsort(-pre, kind="stable")[:24]
+    a, b = a[top], b[top]
+    inl = np.abs(y[None, :] - (a[:, None] * x[None, :] + b[:, None])) <= tol * np.abs(y)[None, :]
+    counts = inl.sum(axis=1)
+    for k in np.argsort(-counts, kind="stable"):
+        if counts[k] < 2:
+            break
+        lo, hi = np.percentile(y[inl[k]], [5, 95])
+        if hi - lo >= min_spread * np.median(y[inl[k]]):
+            return inl[k]
+    return np.zeros(len(x), dtype=bool)
 
 
 def _huber_lstsq(A, y, w, iters=6, k=1.345):

@@ -1,0 +1,185 @@
+"""The physics methods: monocular reconstruction -> calibrated rig model -> the shared MAP estimator.
+
+One class, :class:`PhysicsMethod`, configured by what it is fed: the rod model (Cosserat, PCC, PRB), where
+the centreline comes from (the run's reconstruction, or the ground truth), where the tensions come from
+(the calibrated PWM map, or the recorded truth) and which views (the run's backends, or ground-truth masks
+and metric depth). The estimators proper are ``cosserat``, ``pcc`` and ``prbm``; the others are
+diagnostic bounds, marked † in the tables.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+import cosserat as rod
+from cosserat import pcc as pcc_model
+from cosserat import prbm as prb_model
+from cosserat.inverse import CosseratSide
+
+from .. import physics
+from ..method import InputTypes, Method, Prediction
+from ..registry import register
+from ..views import ORACLE
+
+
+def _cosserat_side(robot):
+    return CosseratSide(robot)
+
+
+def _pcc_side(robot):
+    return pcc_model.PCCSide(pcc_model.pcc_problem(robot))
+
+
+def _prb_side(robot):
+    return prb_model.PRBSide(prb_model.prb_chain(robot))
+
+
+MODELS = {
+    "cosserat": (rod.estimate_tip_force, _cosserat_side),
+    "pcc": (pcc_model.estimate_tip_force, _pcc_side),
+    "prbm": (prb_model.estimate_tip_force, _prb_side),
+}
+
+
+class PhysicsMethod(Method):
+    """A rod model's tip-force estimate on a rig calibrated from the training split.
+
+    Class switches: ``model`` ("cosserat" | "pcc" | "prbm"), ``shape_source`` ("reconstruction" | "truth"),
+    ``tension_source`` ("map" | "truth"), ``robot_source`` ("calibrated" | "declared"), ``views`` (None:
+    the run's backends; a ViewSpec otherwise).
+    """
+
+    family = "physics"
+    inputs = InputTypes(multi_inputs=True, pwm_info=True, time_series=False)
+    sensor = "Monocular-vision (mask + depth) + PWM"
+    model = "cosserat"
+    shape_source = "reconstruction"
+    tension_source = "map"
+    robot_source = "calibrated"
+
+    def fit(self, train, meta):
+        """Calibrate the rig model and this rod model's error model on the training split (shared per run)."""
+        super().fit(train, meta)
+        need = [k for k, on in (("centreline", self.shape_source == "truth"),
+                                ("tension", self.tension_source == "truth")) if on]
+        for seq in train[:1]:
+            missing = [k for k in need if k not in seq.keys()]
+            if missing:
+                raise ValueError(f"{self.name} needs ground-truth {missing} arrays; the dataset has none")
+        self.label_views = getattr(getattr(train[0], "views", None), "label", "raw") if train else "raw"
+        self.shared = physics.calibrate(train, meta, self.config, self.label_views)
+        estimator, side = MODELS[self.model]
+        self.estimator = estimator
+        self.robot = self.shared.robot if self.robot_source == "calibrated" else self.shared.rig.robot
+        self.errors = physics.calibrate_model(self.shared, self.model, side(self.shared.robot), estimator,
+                                              self.config, self.label_views)
+        if self.shape_source == "truth":      # an exact centreline: the residual sets the (iid) noise scale
+            self.errors = physics.ModelCalibration(None, None, 1.0, {"noise": "iid, from the fit's residual"})
+        if self.tension_source == "truth":
+            self.errors = physics.ModelCalibration(self.errors.noise, None, self.errors.inflation,
+                                                   self.errors.record)
+        self.record("error_model", self.errors.record)
+        self.record("robot", {"source": self.robot_source, "youngs_modulus_Pa": self.robot.youngs_modulus,
+                              "tendon_offset_m": self.robot.tendon_offset})
+
+    def predict(self, sequence) -> Prediction:
+        """Reconstruct (or read the true centreline), map PWM to tensions, estimate frame by frame (warm start)."""
+        T = len(sequence)
+        if self.shape_source == "truth":
+            points = list(np.asarray(sequence["centreline"], float))
+            observed, rec_s, failed = np.ones(T, bool), np.zeros(T), {}
+        else:
+            rec = physics.reconstruct_sequence(sequence, self.shared.rig, self.config, self.label_views)
+            points, observed, rec_s, failed = rec["points"], rec["tip_observed"], rec["seconds"], rec["failed"]
+        if self.tension_source == "truth":
+            tau = np.asarray(sequence["tension"], float)
+        else:
+            tau = self.shared.tension_map.tensions(np.asarray(sequence["pwm"], float),
+                                                   np.asarray(sequence["time"], float))
+        shared = self.shared if self.robot_source == "calibrated" else _with_robot(self.shared, self.robot)
+        forces, std, valid, seconds, info, shapes = physics.estimate_along(
+            self.estimator, shared, self.errors, tau, points, observed, desc=f"{self.name} {sequence.name}",
+            progress=self.config.progress)
+        self.config.cache.setdefault("fitted_shapes", {})[(self.name, sequence.name)] = shapes
+        info["reconstruction_failed"] = len(failed)
+        info["stage_seconds"] = {"reconstruction": rec_s, "inverse": seconds}
+        return Prediction(forces, valid, seconds + rec_s, info, std=std)
+
+
+def _with_robot(shared, robot):
+    from dataclasses import replace
+    return replace(shared, robot=robot)
+
+
+@register
+class CosseratMethod(PhysicsMethod):
+    """Cosserat rod on the monocular reconstruction."""
+
+    name = "cosserat"
+    label = "Cosserat (monocular)"
+    description = ("the run's mask + depth -> 3-D centreline (shape.reconstruct) -> rig model calibrated on the "
+                   "training split (PWM map, modulus, tendon offset, error model) -> MAP Cosserat estimate with "
+                   "plate contact vs free by evidence, warm-started along the sequence")
+
+
+@register
+class PCCMethod(PhysicsMethod):
+    """Piecewise constant curvature (4 arcs, virtual work) on the monocular reconstruction."""
+
+    name = "pcc"
+    label = "PCC (monocular)"
+    model = "pcc"
+    description = "as cosserat, with the piecewise-constant-curvature model (4 arcs, virtual-work statics)"
+
+
+@register
+class PRBMethod(PhysicsMethod):
+    """Pseudo-rigid-body chain (pinocchio) on the monocular reconstruction."""
+
+    name = "prbm"
+    label = "PRB (monocular)"
+    model = "prbm"
+    description = (f"as cosserat, with the pseudo-rigid-body model (pinocchio chain of {prb_model.DEFAULT_JOINTS} "
+                   "3-DOF spring joints, k = EI/h, GJ/h)")
+
+
+@register
+class CosseratMetricDepth(PhysicsMethod):
+    """The Cosserat pipeline fed ground-truth masks and metric depth (an RGB-D bound)."""
+
+    name = "cosserat-metric"
+    label = "Cosserat (true mask + metric depth)"
+    uses_ground_truth = True
+    views = ORACLE
+    sensor = "True mask + metric depth + PWM"
+    description = ("as cosserat, fed the ground-truth mask and metric depth instead of the run's backends "
+                   "(calibrated on the same views): what a perfect RGB-D sensor would give")
+
+
+@register
+class CosseratTrueTension(PhysicsMethod):
+    """The Cosserat pipeline with the recorded body tensions instead of the calibrated map."""
+
+    name = "cosserat-tension"
+    label = "Cosserat (monocular shape, true tension)"
+    uses_ground_truth = True
+    tension_source = "truth"
+    inputs = InputTypes(multi_inputs=True, pwm_info=None, time_series=False)
+    sensor = "Monocular-vision (mask + depth) + true tension"
+    description = ("as cosserat, with the recorded body tensions instead of the calibrated PWM map: "
+                   "the gap to cosserat is the map's share of the error")
+
+
+@register
+class CosseratOracle(PhysicsMethod):
+    """Cosserat estimate on the true centreline and tensions with the declared (datasheet) robot."""
+
+    name = "cosserat-oracle"
+    label = "Cosserat (true shape + tension, datasheet rod)"
+    uses_ground_truth = True
+    shape_source = "truth"
+    tension_source = "truth"
+    robot_source = "declared"
+    inputs = InputTypes(multi_inputs=None, pwm_info=None, time_series=False)
+    sensor = "Ground-truth centreline + tension"
+    description = ("ground-truth centreline and body tensions with the declared robot: the error left is "
+                   "what the datasheet gets wrong (and the solver's), not the sensing's")
