@@ -684,6 +684,11 @@ class SplatRenderer:
         specular = (np.asarray(spec, np.float32)[..., None] * (ndh ** np.asarray(shin, np.float32))[..., None]) * light
         return (diffuse + specular).astype(np.float32)
 
+    def background_depth(self) -> np.ndarray:
+        """(H, W) float32 z-depth (m) of the static scene (wall, plate, clamp ...) at the pixel centres."""
+        c = self.ss // 2
+        return self._static_depth[c::self.ss, c::self.ss].astype(np.float32)
+
     # -- frames --
     def surfel_spacing(self, centreline_B) -> float:
         """Surfel spacing (m) for a centreline (K, 3) in B: SPACING_PX supersampled pixels at its nearest point."""
