@@ -25,7 +25,7 @@ closes the scene). The mask is the rod's anti-aliased coverage > 0.5.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
