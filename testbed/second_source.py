@@ -250,9 +250,10 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
     Example
     -------
     >>> import tempfile
-    >>> s = write_rig(tempfile.mkdtemp(), "free400", n_sequences=1, n_frames=1, seed=0)
-    >>> s["rig"], s["frames"]
-    ('free400', 1)
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     s = write_rig(d, "flat320", n_sequences=1, n_frames=1, seed=0)
+    >>> s["rig"], s["frames"], s["size"]
+    ('flat320', 1, (320, 240))
     """
     if rig_name not in RIGS:
         raise ValueError(f"rig_name must be one of {sorted(RIGS)}, got {rig_name!r}")

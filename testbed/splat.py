@@ -400,7 +400,11 @@ def rod_surfels(centreline_B, radius: float, spacing: float, eye_B, tip_cap: str
     clip = np.zeros(n_tube, np.int8)
     clip[s[st] > L - 3.0 * rho] = 1
     clip[s[st] < 3.0 * rho] = 2
-    clip_list = [(t_tip, float(t_tip @ tip), np.zeros(3), np.inf), (-T[0], float(-(T[0] @ C[0])), np.zeros(3), np.inf)]
+    # planar discs bulge out of the curved tube by <= rho^2 / 2r: the clips allow twice that, so that the
+    # seam between the tube and the end face stays closed
+    eps = rho * rho / r
+    clip_list = [(t_tip, float(t_tip @ tip) + eps, np.zeros(3), np.inf),
+                 (-T[0], float(-(T[0] @ C[0])) + eps, np.zeros(3), np.inf)]
     clips_ = [clip]
     if tip_cap == "flat":
         if t_tip @ (eye - tip) > 0:                                     # end face seen from its front
@@ -424,7 +428,7 @@ def rod_surfels(centreline_B, radius: float, spacing: float, eye_B, tip_cap: str
             normals.append(np.tile(t_tip, (nf, 1)))
             albedos.append(np.concatenate(face_shade)[:, None] * alb)
             curv.append(np.zeros(nf))
-            clip_list.append((np.zeros(3), 1.0, tip, r * r))            # the face ends at its rim
+            clip_list.append((np.zeros(3), 1.0, tip, (r + eps) ** 2))   # the face ends at its rim
             clips_.append(np.full(nf, 3, np.int8))
     else:
         n_pol = int(math.ceil(0.5 * math.pi * r / h))

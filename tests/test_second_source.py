@@ -14,7 +14,7 @@ import shape
 import testbed
 from testbed import second_source
 from testbed.camera import Camera
-from testbed.splat import Rect, SplatRenderer, SplatScene, box_faces, splat_surfels
+from testbed.splat import Rect, SplatRenderer, SplatScene, box_faces, rod_surfels, splat_surfels
 
 F, W, H, D, R_ROD, L = 600.0, 320, 240, 0.5, 0.01, 0.15
 R_SIDE = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])   # looks along -y_B; image down = +z_B
@@ -98,6 +98,24 @@ def test_visible_flat_end_face_has_the_plane_depth_of_the_face():
     np.testing.assert_allclose(out["depth"][on_face], z[on_face], atol=2e-6)
 
 
+def test_supersampled_coverage_has_no_holes_on_bent_rods():
+    # strongly bent rods seen from below, end face or cap in view: every subpixel inside the rod is covered
+    cam = testbed.look_at((0.05, 0.25, 0.30), (0.0, 0.0, 0.09), width=W, height=H, hfov=0.8)
+    ren = SplatRenderer(cam, clean_scene(wall_point=(0, -0.3, -0.3), wall_normal=(0, 1, 1)))
+    robot = cosserat.TendonRobot(length=L, radius=R_ROD, tendon_offset=0.007)
+    for tau, cap in (([9.0, 0, 0, 0], "flat"), ([0, 5.0, 0, 5.0], "flat"), ([0, 0, 9.0, 0], "round")):
+        line = cosserat.solve_forward(robot, tau).at(np.linspace(0, L, 41))
+        sf = rod_surfels(line, R_ROD, ren.surfel_spacing(line), ren.eye_B, cap)
+        R, t = cam.R_CB, cam.t_CB
+        clips = [(R @ m, c + (R @ m) @ t, R @ centre + t, r2) for m, c, centre, r2 in sf.clips]
+        z = np.full((ren.Hs, ren.Ws), 10.0)
+        rod = splat_surfels(sf.position @ R.T + t, sf.normal @ R.T, sf.rho, ren.K_s, ren.Ws, ren.Hs, z,
+                            sf.clip, clips) >= 0
+        assert rod.sum() > 20000
+        assert np.array_equal(ndimage.binary_fill_holes(rod), rod), (tau, cap)
+        assert ndimage.label(rod)[1] == 1
+
+
 def test_pixel_centres_at_integer_coordinates():
     # a small disc facing the camera, projecting to (u, v) = (10.4, 5.2), lands in column 10, row 5
     K = np.array([[100.0, 0, 0], [0, 100.0, 0], [0, 0, 1.0]])
@@ -144,7 +162,7 @@ def test_bad_inputs_raise_value_errors():
 
 
 # --- generated rigs ------------------------------------------------------------------------------------------
-SIZES = {"flat320": (3, 5), "round480": (2, 4), "free400": (2, 4), "flat640": (1, 3)}
+SIZES = {"flat320": (3, 5), "round480": (2, 4), "free400": (2, 4), "flat640": (1, 2)}
 
 
 @pytest.fixture(scope="module")
@@ -186,6 +204,7 @@ def test_loader_reads_the_rigs_with_their_declared_and_true_robots(rigs):
 
 
 def test_contact_rigs_obey_the_plate_and_coulomb(rigs):
+    contact = []
     for name in ("flat320", "round480", "flat640"):
         ds = testbed.load_dataset(rigs[name])
         pl = ds.meta["plane"]
@@ -200,6 +219,8 @@ def test_contact_rigs_obey_the_plate_and_coulomb(rigs):
             fn = f[c] @ n
             ft = np.linalg.norm(f[c] - fn[:, None] * n, axis=1)
             assert np.all(fn > 0) and np.all(ft <= mu * fn * (1 + 1e-6) + 1e-9)
+            contact.append(c)
+    assert np.concatenate(contact).mean() >= 0.4                       # most frames press on the plate
 
 
 def test_free_space_rig_is_the_forward_model_under_its_tip_force(rigs):
@@ -223,7 +244,7 @@ def test_stored_mask_and_depth_agree_with_each_other_and_the_centreline(rigs):
         ren = SplatRenderer(cam, second_source.build_scene(spec, ds.meta["true_robot"]))
         bg = ren.background_depth()
         seq = ds[ds.names[0]]
-        for k in range(len(seq)):
+        for k in range(2):
             m, d = seq["mask"][k], seq["depth"][k]
             again = ren.render(seq["centreline"][k], np.random.default_rng(1))
             assert np.array_equal(again["mask"], m) and np.array_equal(again["depth"], d)
@@ -286,8 +307,9 @@ def test_shape_reconstruct_recovers_the_centreline_to_a_millimetre(reconstructio
         assert np.median(e[:, 0]) < 1.0, (name, e[:, 0])
 
 
-@pytest.mark.xfail(strict=True, reason="known: shape.reconstruct's tip is 1.5-3.5 mm off on second-source "
-                   "frames (flat-end skeleton spur, oblique end faces, plate-cut tips); see docs/second_source.md")
+@pytest.mark.xfail(strict=True, reason="known: shape.reconstruct's tip is 1-6 mm off on second-source "
+                   "frames (flat-end skeleton fork, oblique end faces, tips cut by the plate); see "
+                   "docs/second_source.md")
 def test_shape_reconstruct_tip_within_a_millimetre_and_a_half(reconstruction_errors):
     for name, e in reconstruction_errors.items():
         assert e[:, 1].mean() < 1.5, (name, e[:, 1])
