@@ -243,10 +243,11 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
     try:
         cal = calibrate_rig(robot, pwm, frames, initial, time=times, sequence=labels, camera_B=rig.camera_B,
                             fit_hysteresis=True, fit_time_constant=True, fit_modulus=has_forces,
-                            fit_tendon_offset=True, measure_noise=False,
+                            fit_tendon_offset=False, measure_noise=True,
                             max_iterations=CALIBRATION_ITERATIONS[bool(config.quick)])
         robot_c, tmap = cal.robot, cal.tension_map
         record.update(cal.as_dict())
+        record.pop("noise", None)              # each rod model measures its own (calibrate_model)
     except ValueError as e:
         robot_c, tmap = robot, initial
         record.update(converged=False, message=f"calibration failed, nominal model used: {e}")

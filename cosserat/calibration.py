@@ -27,7 +27,7 @@ from .actuation import PWMTensionMap
 from .estimation import TensionPrior, matched_residuals
 from .forward import solve_forward
 from .inverse import CosseratSide
-from .noise import PointNoise, ResidualSample, directions, fit_point_noise
+from .noise import PointNoise, ResidualSample, directions, fit_point_noise, whitening
 from .robot import TendonRobot
 
 __all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "fit_tension_prior"]
@@ -96,6 +96,8 @@ def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobo
                    tendon_offset=float(offset))
 
 
+MIN_FREE_FRAMES = 20   # contact-free frames enough to calibrate the map on them alone ...
+PWM_COVERAGE = 0.8     # ... if they reach 80 % of every motor's largest PWM
 OUTLIER_FACTOR = 4.0   # noise measurement: frames beyond 4x the median RMS misfit are outliers, not noise
 ROBUST_FRAME = 3.0     # frames whose RMS misfit exceeds 3x the median are down-weighted (failed reconstructions)
 
@@ -104,10 +106,11 @@ class _Weights:
     """Weights of the calibration residuals: 1/σ per direction (depth, lateral, along; anisotropic iid) and a
     robust per-frame factor min(1, 3 median / rms) that keeps failed reconstructions from steering the fit."""
 
-    def __init__(self, camera_B):
+    def __init__(self, camera_B, noise: PointNoise | None = None):
         self.camera_B = camera_B
         self.sd = None            # (depth, lateral, along) m; None: unit weights (metres)
         self.frame = {}           # frame index -> factor (robust), 1 when absent
+        self.noise = noise        # a measured PointNoise: whiten with it (correlated errors count once)
 
     def apply(self, e, J, match, j=None):
         """Weighted residual rows (r,) and Jacobian (r, p) of point residuals e (M, 3), J (M, 3, p) of frame j."""
@@ -116,10 +119,17 @@ class _Weights:
         return w * r, w * A
 
     def _apply(self, e, J, match):
+        # the first and last points always carry an along-rod row (zero where matched inside the curve: the
+        # residuals of matched_residuals have no tangential part there), so the row count never changes
+        ends = np.zeros(len(e), bool)
+        ends[[0, -1]] = True
+        if self.noise is not None:
+            W = whitening(self.noise, match.s, match.points, match.tangents, ends)
+            return W.rows(e, J)
         if self.camera_B is None or self.sd is None:
             return e.ravel(), J.reshape(-1, J.shape[2])
         d, l = directions(match.points, match.tangents, self.camera_B)
-        end = np.flatnonzero(~match.interior)
+        end = np.flatnonzero(ends)
         t = match.tangents[end]
         rows = [np.einsum("ij,ij->i", e, d) / self.sd[0], np.einsum("ij,ij->i", e, l) / self.sd[1],
                 np.einsum("ij,ij->i", e[end], t) / self.sd[2]]
@@ -133,7 +143,7 @@ class _Weights:
         items = [(j, x) for j, x in enumerate(res) if x is not None]
         if not items:
             return
-        if self.camera_B is not None:
+        if self.camera_B is not None and self.noise is None:
             samples = [_sample(e, mt, self.camera_B) for _, (e, _, mt) in items]
             comp = [np.concatenate([getattr(s, k) for s in samples]) for k in ("depth", "lateral", "along_end")]
             self.sd = tuple(max(float(1.4826 * np.median(np.abs(c))) if c.size else 1e-3, 1e-6) for c in comp)
@@ -185,28 +195,56 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     """
     frames = list(frames)
     loaded = [f for f in frames if np.any(np.asarray(f.force, float) != 0)]
+    camera = None if camera_B is None else np.asarray(camera_B, float)
+    runs = _sequences(sequence, len(np.atleast_2d(pwm)))
+    # stage 1: the map (and d), modulus at the declared value, independent weights per direction, on the
+    # contact-free frames where there are enough of them (only the tendons load the rod: the cleanest view of
+    # the map), else on every frame with its known force
     free = [f for f in frames if not np.any(np.asarray(f.force, float) != 0)]
-    # stage 1: the map (and d) where nothing but the tendons loads the rod; its fit is blind to a common
-    # scale of modulus and tension (shape depends on τ/E), which stage 2 fixes with the known forces
-    base = free if len(free) >= 2 else frames
+    base = free if _covers(free, frames, np.atleast_2d(np.asarray(pwm, float))) else frames
     st = _fit_map(robot, pwm, base, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
                   fit_tendon_offset, offset_tolerance, max_iterations, tol)
+    noise = None
+    if measure_noise and len(frames) >= 4:
+        # stage 2: again, whitened by the noise those residuals show (errors correlated along the rod then
+        # count once, so the priors keep what the data cannot tell apart)
+        noise = _noise_at(st["robot"], st["map"], pwm, base, time, runs, camera)
+        if noise is not None:
+            st = _fit_map(robot, pwm, base, st["map"], time, sequence, camera_B, fit_hysteresis,
+                          fit_time_constant, fit_tendon_offset, offset_tolerance, max_iterations, tol,
+                          start=st["robot"], noise=noise)
     m, rb = st["map"], st["robot"]
     params = dict(st["params"])
+    # stage 3: the common scale of modulus and tensions, which shapes alone cannot see (they depend on τ/E),
+    # fixed by the frames whose tip force the sensor measured
     if fit_modulus and len(loaded) >= 2:
         k, sd = _fit_force_scale(rb, m, pwm, loaded, time, sequence, camera_B, st["weights"], modulus_tolerance)
         rb = replace(rb, youngs_modulus=rb.youngs_modulus * k)
         m = replace(m, gain=m.gain * k)
         params["log_modulus"] = (float(np.log(rb.youngs_modulus / robot.youngs_modulus)), sd)
-    noise = tprior = None
+    tprior = None
     if measure_noise and len(frames) >= 4:
-        idx = np.array([int(f.index) for f in frames])
-        tau = _map_tensions(m, pwm, idx, time, _sequences(sequence, len(pwm)))
-        tprior, noise = _measure_errors(rb, tau, np.array([np.asarray(f.force, float) for f in frames]),
-                                        [np.asarray(f.points, float) for f in frames], [True] * len(frames),
-                                        None if camera_B is None else np.asarray(camera_B, float))
+        noise = _noise_at(rb, m, pwm, frames, time, runs, camera)
     return RigCalibration(rb, m, noise, tprior, st["rms"], st["iterations"], st["converged"], st["message"],
                           st["n_frames"], params)
+
+
+def _covers(free: list, frames: list, pwm: np.ndarray) -> bool:
+    """Whether the contact-free frames can calibrate the map alone: at least MIN_FREE_FRAMES of them, reaching
+    PWM_COVERAGE of every motor's largest PWM among all the frames (a map fitted at low PWM does not extrapolate)."""
+    if len(free) < MIN_FREE_FRAMES:
+        return False
+    top_all = np.max(pwm[[int(f.index) for f in frames]], axis=0)
+    top_free = np.max(pwm[[int(f.index) for f in free]], axis=0)
+    return bool(np.all(top_free >= PWM_COVERAGE * top_all))
+
+
+def _noise_at(robot, m, pwm, frames, time, runs, camera):
+    """The PointNoise of frames (known forces) at a calibrated robot and map (see measure_errors)."""
+    idx = np.array([int(f.index) for f in frames])
+    tau = _map_tensions(m, pwm, idx, time, runs)
+    return measure_errors(CosseratSide(robot), tau, np.array([np.asarray(f.force, float) for f in frames]),
+                          [np.asarray(f.points, float) for f in frames], camera)
 
 
 def _map_tensions(m: PWMTensionMap, pwm, idx, time, runs) -> np.ndarray:
@@ -223,7 +261,7 @@ def _fit_force_scale(robot, m, pwm, frames, time, sequence, camera_B, weights, t
     idx = np.array([int(f.index) for f in frames])
     runs = _sequences(sequence, len(pwm))
     tau0 = _map_tensions(m, pwm, idx, time, runs)
-    w = _Weights(None if camera_B is None else np.asarray(camera_B, float))
+    w = _Weights(None if camera_B is None else np.asarray(camera_B, float), weights.noise)
     w.sd = weights.sd
     warms = {}
 
@@ -264,9 +302,11 @@ def _fit_force_scale(robot, m, pwm, frames, time, sequence, camera_B, weights, t
 
 
 def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
-             fit_tendon_offset, offset_tolerance, max_iterations, tol) -> dict:
-    """Stage 1 of calibrate_rig: Levenberg–Marquardt on the map (and d) over frames with known forces."""
+             fit_tendon_offset, offset_tolerance, max_iterations, tol, start=None, noise=None) -> dict:
+    """Levenberg–Marquardt on the map (and d, prior at the declared ``robot``'s) over frames with known forces,
+    from the map ``initial`` and the robot ``start``; whitened by ``noise`` when given."""
     fit_modulus, modulus_tolerance = False, 1.0
+    start = robot if start is None else start
     pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
     n = robot.n_tendons
     if pwm.ndim != 2 or pwm.shape[1] != n:
@@ -326,7 +366,7 @@ def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteres
             tau[r] = m.tensions(pwm[r], None if time is None else time[r])
         return tau[idx]
 
-    weights = _Weights(None if camera_B is None else np.asarray(camera_B, float))
+    weights = _Weights(None if camera_B is None else np.asarray(camera_B, float), noise)
     warms: dict = {}
 
     def frame_residuals(rb, tau, want_jac, key):
@@ -390,9 +430,9 @@ def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteres
                 th[j] += sign * steps[j]
                 m2, rb2 = unpack(th)
                 res2 = frame_residuals(rb2, tau, False, (k, sign))
-                r2, _ = stack([res2[i] if ok[i] and res2[i] is not None else None for i in range(len(idx))])
-                if sum(x is not None for x in res2) != sum(ok):
-                    raise ValueError("calibration: a forward solve failed at a varied robot")
+                # a frame whose solve fails at the varied robot keeps its base residual (no derivative)
+                r2, _ = stack([(res2[i] if res2[i] is not None else res[i]) if ok[i] else None
+                               for i in range(len(idx))])
                 col.append(np.concatenate(r2))
             rod_cols.append((col[0] - col[1]) / (2 * steps[j]))
         if rod_cols:
@@ -403,7 +443,7 @@ def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteres
         return r, np.vstack([J, P]), ok, res
 
     theta = np.concatenate([initial.gain, initial.deadband] + [[getattr(initial, k)] for k in map_kinds]
-                           + [[0.0]] * bool(fit_modulus) + [[robot.tendon_offset]] * bool(fit_tendon_offset))
+                           + [[0.0]] * bool(fit_modulus) + [[start.tendon_offset]] * bool(fit_tendon_offset))
     lam, converged, message = 1e-3, False, ""
     r, J, ok, res = evaluate(theta, True)
     weights.update(res)
@@ -456,12 +496,6 @@ def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteres
     params["outlier_frames"] = (float(weights.outliers), 0.0)
     return {"map": m, "robot": rb, "rms": rms, "iterations": it, "converged": bool(converged), "message": message,
             "n_frames": int(sum(ok)), "params": params, "weights": weights}
-
-
-def _measure_errors(robot: TendonRobot, tau: np.ndarray, forces: np.ndarray, pts: list, ok: list, camera_B):
-    """Point noise of the Cosserat model at the calibrated robot and map (see measure_errors)."""
-    keep = np.flatnonzero(ok)
-    return None, measure_errors(CosseratSide(robot), tau[keep], forces[keep], [pts[j] for j in keep], camera_B)
 
 
 def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list, camera_B=None):

@@ -203,8 +203,9 @@ def load_recorded(root, depth_backend: Callable | None = None, mask_backend: Cal
 
 
 def write_recorded(ds: Dataset, out, names: list[str] | None = None, depth: str = "npy",
-                   with_mask: bool = True, with_tension: bool = True) -> Path:
-    """Export sequences of a Dataset to the recorded folder layout at out (depth "npy", "png" or "none")."""
+                   with_mask: bool = True, with_tension: bool = True, with_centreline: bool = True) -> Path:
+    """Export sequences of a Dataset to the recorded folder layout at out (depth "npy", "png" or "none");
+    ground-truth tensions and centrelines (diagnostics) only when asked."""
     import json
     if depth not in ("npy", "png", "none"):
         raise ValueError(f"depth must be 'npy', 'png' or 'none', got {depth!r}")
@@ -243,7 +244,7 @@ def write_recorded(ds: Dataset, out, names: list[str] | None = None, depth: str 
             w.writerow(header)
             for row in np.stack(cols, axis=1):
                 w.writerow([f"{v:.9g}" for v in row])
-        if "centreline" in seq:
+        if with_centreline and "centreline" in seq:
             np.save(folder / "centreline.npy", np.asarray(seq["centreline"], float))
         for k in range(len(seq)):
             cv2.imwrite(str(folder / "rgb" / f"{k:06d}.png"), cv2.cvtColor(seq["rgb"][k], cv2.COLOR_RGB2BGR))

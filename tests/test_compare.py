@@ -53,11 +53,18 @@ def test_quick_run_writes_every_file(run):
 def test_csv_columns_follow_the_conventions(run):
     with open(run / "metrics.csv") as f:
         assert f.readline().strip().split(",") == ["method", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "mre_fx",
-                                                   "mre_fy", "mre_fz", "mre_fc", "fmax", "n_frames"]
+                                                   "mre_fy", "mre_fz", "mre_fc", "fmax", "n_frames",
+                                                   "coverage_2sigma"]
     with open(run / "predictions.csv") as f:
         assert f.readline().strip().split(",") == ["method", "sequence", "frame", "fx", "fy", "fz", "fx_pred",
-                                                   "fy_pred", "fz_pred"]
-    assert [r["method"] for r in _read(run / "metrics.csv")] == METHODS.split(",")
+                                                   "fy_pred", "fz_pred", "fx_std", "fy_std", "fz_std"]
+    rows = _read(run / "metrics.csv")
+    assert [r["method"] for r in rows] == METHODS.split(",")
+    for r in rows:      # the physics rows report their uncertainty's coverage, the networks none
+        is_physics = compare.create_method(r["method"]).family == "physics"
+        assert (r["coverage_2sigma"] != "") == is_physics, r["method"]
+        if is_physics:
+            assert 0.0 <= float(r["coverage_2sigma"]) <= 1.0
 
 
 def test_predictions_cover_the_test_split_with_true_forces(run, tiny):
@@ -94,11 +101,13 @@ def test_metrics_recomputed_from_predictions_agree(run):
         assert m["mre_fc"] == pytest.approx(100 * sum(dn) / len(dn) / fmax)
 
 
-def test_oracle_recovers_the_synthetic_force(run):
+def test_the_oracle_row_is_measured_on_every_frame_with_the_datasheet_rod(run):
     m = {r["method"]: r for r in read_metrics_csv(run / "metrics.csv")}
-    # ground-truth centreline and tension of the testbed: only the solver's error remains
-    assert m["cosserat-oracle"]["mre_fc"] < 1.0
-    assert m["cosserat-oracle"]["n_frames"] > 0
+    man = json.loads((run / "manifest.json").read_text())
+    # the true centreline and tension with the declared robot: what is left is the datasheet's error
+    assert m["cosserat-oracle"]["n_frames"] == man["dataset"]["n_test_frames"]
+    assert man["records"]["cosserat-oracle"]["robot"]["source"] == "declared"
+    assert np.isfinite(m["cosserat-oracle"]["mre_fc"]) and "coverage_2sigma" in m["cosserat-oracle"]
 
 
 def test_related_work_table_holds_every_cited_row(run):
@@ -130,7 +139,7 @@ def test_ablation_table_has_measured_and_cited_rows(run):
     assert len(tm) == 2 and any("cited" in ln and "| 0.84 |" in ln for ln in tm)
     assert any("measured on tb" in ln for ln in tm)
     assert r"\bottomrule" in (run / "table_ablation.tex").read_text()
-    oracle = [ln for ln in lines if ln.startswith("| Cosserat (oracle")]
+    oracle = [ln for ln in lines if ln.startswith("| Cosserat (true shape")]
     assert len(oracle) == 1 and "†" in oracle[0] and "**" not in oracle[0]   # a bound, never "best"
     assert "**" in md
 
@@ -142,11 +151,14 @@ def test_manifest_records_the_run(run, tiny):
     assert man["seeds"]["run"] == 0
     assert man["packages"]["numpy"] == np.__version__
     assert "commit" in man["git"]
-    assert man["records"]["calibration"]["frames_used"] >= 2
+    label = man["records"]["cosserat"]["views"]["label"]
+    assert label == "stored+relative"                          # the monocular default on testbed data
+    assert man["records"]["calibration"][label]["frames_used"] >= 2
     for name in METHODS.split(","):
         entry = man["methods"][name]
         assert entry["n_frames_total"] == entry["n_valid"] + entry["n_failed"]
         assert entry["ms_per_frame"] > 0
+        assert man["records"][name]["views"]["label"] == label  # networks and physics saw the same inputs
 
 
 def test_unknown_method_fails_listing_the_known_ones(capsys):
@@ -163,7 +175,7 @@ def test_unknown_method_fails_listing_the_known_ones(capsys):
 
 def test_recorded_layout_runs_and_skips_the_oracle(tiny, tmp_path):
     import testbed
-    rec = testbed.write_recorded(testbed.load_dataset(tiny), tmp_path / "rec")
+    rec = testbed.write_recorded(testbed.load_dataset(tiny), tmp_path / "rec", with_tension=False)
     out = tmp_path / "out"
     assert main(["--methods", "cosserat-oracle,pcc", "--data", str(rec), "--quick", "--out", str(out),
                  "--no-progress"]) == 0
@@ -230,7 +242,7 @@ def test_prediction_marks_untrusted_frames_nan():
 
 def test_latex_tables_have_consistent_rows(run):
     import re
-    for name, cols in (("table_related_work.tex", 8), ("table_ablation.tex", 13)):
+    for name, cols in (("table_related_work.tex", 8), ("table_ablation.tex", 14)):
         tex = (run / name).read_text()
         assert len(re.findall(r"(?<!\\)\{", tex)) == len(re.findall(r"(?<!\\)\}", tex))
         body = tex.split(r"\midrule", 1)[1]
@@ -264,33 +276,27 @@ def test_checkpoint_is_used_instead_of_training(run, tiny, tmp_path):
         main(["--methods", "tmcalexpwmnet", "--checkpoint", str(tmp_path / "missing.pt")])
 
 
-def test_physics_pipelines_call_a_tip_clear_of_the_plate_free():
-    from compare.physics import CONTACT_GAP, clear_of_plate
-    meta = {"plane": {"point": [0.0, 0.0, 0.1], "normal": [0.0, 0.0, -2.0], "friction": 0.5}}
-    on = np.array([[0, 0, 0], [0, 0, 0.05], [0, 0, 0.1]], float)
-    off = on - [0, 0, 2 * CONTACT_GAP]
-    np.testing.assert_array_equal(clear_of_plate([on, off, None], meta), [False, True, False])
-    assert not clear_of_plate([off], {}).any()
-
-
-def test_estimate_along_reads_a_pulling_plate_as_free_and_never_uses_failures():
+def test_estimate_along_never_uses_failures_and_warm_starts_from_the_last_good_frame():
     from types import SimpleNamespace
 
-    from compare.physics import estimate_along
-    normal = np.array([0.0, 0.0, -1.0])                     # plate below the tip, normal towards the robot
-    answers = iter([((0.1, 0.0, -0.5), True), ((0.0, 0.2, 3.0), True), ((0.0, 0.0, -0.2), False),
-                    ((0.0, 0.0, -0.3), False)])     # the last one: the cold retry of frame 2
+    from compare.physics import ModelCalibration, estimate_along
+    answers = iter([((0.1, 0.0, -0.5), True), ((0.0, 0.2, 3.0), False), ((0.0, 0.0, -0.2), True)])
+    starts = []
 
-    def fake(robot, tau, pts, warm):
+    def fake(robot, tau, pts, warm, **kw):
+        starts.append(warm)
         f, ok = next(answers)
-        return SimpleNamespace(force=np.array(f), converged=ok, residual=1e-4, message="" if ok else "diverged")
+        return SimpleNamespace(force=np.array(f), converged=ok, residual=1e-4, std=np.full(3, 0.01),
+                               contact_probability=0.5, message="" if ok else "diverged",
+                               shape=SimpleNamespace(positions=np.zeros((3, 3))))
 
+    shared = SimpleNamespace(robot=None, prior=None, contact_probability=0.5, rig=SimpleNamespace(plate=None))
     pts = np.zeros((5, 3))
-    forces, valid, _, info = estimate_along(fake, None, np.zeros((4, 4)), [pts, pts, pts, pts], progress=False,
-                                            free=np.array([False, False, False, True]), normal=normal)
-    np.testing.assert_allclose(forces[0], [0.1, 0.0, -0.5])  # pushes: kept
-    np.testing.assert_allclose(forces[1], 0.0)               # would pull the tip onto the plate: free
-    assert np.all(np.isnan(forces[2])) and not valid[2]      # not converged (also after a cold retry): unused
-    np.testing.assert_allclose(forces[3], 0.0)               # clear of the plate: free without a solve
-    assert valid[[0, 1, 3]].all()
-    assert info["solves"]["pulling: read as free"] == 1 and info["solves"]["clear of the plate"] == 1
+    forces, std, valid, _, info, shapes = estimate_along(fake, shared, ModelCalibration(None, None, 1.0),
+                                                         np.zeros((4, 4)), [pts, pts, None, pts],
+                                                         np.ones(4, bool), progress=False)
+    np.testing.assert_allclose(forces[0], [0.1, 0.0, -0.5])
+    assert np.all(np.isnan(forces[1])) and not valid[1] and np.all(np.isnan(std[1]))   # not converged: unused
+    assert np.all(np.isnan(forces[2])) and info["messages"]["2"] == "no reconstruction"
+    assert valid[[0, 3]].all() and sorted(shapes) == [0, 3]
+    assert starts[0] is None and starts[1] is not None and starts[2] is None   # never warm from a failure

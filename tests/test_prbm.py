@@ -271,12 +271,12 @@ def test_inverse_rejects_foreign_warm_starts_and_bad_chains():
 # --- compare registry ----------------------------------------------------------------------------------
 def test_registered_as_the_prbm_compare_method():
     from compare import registry
-    from compare.methods.cosserat import ReconstructionMethod
+    from compare.methods.physics import MODELS, PhysicsMethod
     assert "prbm" in registry.available_methods()
     method = registry.create_method("prbm")
-    assert isinstance(method, ReconstructionMethod) and method.family == "physics"
+    assert isinstance(method, PhysicsMethod) and method.family == "physics"
     tau, F = np.array([1.0, 0.0, 0.2, 0.0]), np.array([0.02, 0.03, 0.0])
     truth = prbm.solve_forward(ROBOT, tau, tip_force=F)
-    est = method.estimator(ROBOT, tau, truth.at(np.linspace(0, ROBOT.length, 20)), None)
+    est = MODELS[method.model][0](ROBOT, tau, truth.at(np.linspace(0, ROBOT.length, 20)), None)
     assert est.converged and est.shape.model == "prbm"
     np.testing.assert_allclose(est.force, F, atol=1e-6)
