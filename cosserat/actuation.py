@@ -28,7 +28,7 @@ from .fitting import POINT_SCALE, _linear_system
 from .forward import solve_forward
 from .inverse import CosseratFit
 from .robot import TendonRobot
-from .validation import as_points
+from .validation import as_count, as_points, as_tolerance
 
 
 @dataclass(frozen=True)
@@ -50,20 +50,39 @@ class PWMTensionMap:
 
     def __post_init__(self):
         for name in ("deadband", "gain", "saturation"):
-            arr = np.asarray(getattr(self, name), dtype=float)
-            if arr.ndim != 1 or not np.all(np.isfinite(arr) | (name == "saturation")) or np.any(arr < 0):
-                raise ValueError(f"{name} must be a 1-D array of values >= 0, got {arr}")
+            value = getattr(self, name)
+            try:
+                arr = np.array(value, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be a 1-D array of numbers (one per motor), got {value!r}") from None
+            if arr.ndim != 1 or arr.size == 0:
+                raise ValueError(f"{name} must be a 1-D array with one entry per motor, got shape {arr.shape}")
+            bad = np.isnan(arr) | (arr < 0) | (np.isinf(arr) if name != "saturation" else False)
+            if np.any(bad):
+                allowed = "finite values >= 0" if name != "saturation" else "values >= 0 (inf: no saturation)"
+                raise ValueError(f"{name} must hold {allowed}, got {arr} (motor {int(np.flatnonzero(bad)[0])})")
             object.__setattr__(self, name, arr)
         if not (len(self.deadband) == len(self.gain) == len(self.saturation)):
-            raise ValueError("deadband, gain and saturation must have one entry per motor")
+            raise ValueError(f"deadband, gain and saturation must have one entry per motor, got "
+                             f"{len(self.deadband)}, {len(self.gain)} and {len(self.saturation)}")
         for name in ("hysteresis", "time_constant"):
             value = getattr(self, name)
-            if not np.isfinite(value) or value < 0:
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}") from None
+            if isinstance(value, bool) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+            object.__setattr__(self, name, v)
 
     @classmethod
     def linear(cls, n_motors: int, gain: float, deadband: float = 0.0, saturation: float = np.inf):
         """A map with the same gain (N/PWM), deadband (PWM) and saturation (N) on every motor."""
+        if isinstance(n_motors, bool) or not isinstance(n_motors, (int, np.integer)) or n_motors < 1:
+            raise ValueError(f"n_motors must be a positive integer, got {n_motors!r}")
+        for name, v in (("gain", gain), ("deadband", deadband), ("saturation", saturation)):
+            if isinstance(v, (list, tuple, np.ndarray)):
+                raise ValueError(f"{name} of PWMTensionMap.linear must be one number (the same on every motor)")
         return cls(np.full(n_motors, float(deadband)), np.full(n_motors, float(gain)),
                    np.full(n_motors, float(saturation)))
 
@@ -83,7 +102,17 @@ class PWMTensionMap:
         if self.time_constant > 0:
             if time is None:
                 raise ValueError("time (s) is required when the map has a lag time constant")
-            tau = first_order_lag(tau, np.asarray(time, dtype=float), self.time_constant)
+            try:
+                t = np.asarray(time, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"time must be numbers (s), got {time!r}") from None
+            if t.shape != (len(pwm),) or not np.all(np.isfinite(t)):
+                raise ValueError(f"time must be finite seconds of shape ({len(pwm)},), got shape {t.shape}"
+                                 + ("" if t.shape != (len(pwm),) else " with non-finite values"))
+            if np.any(np.diff(t) < 0):
+                k = int(np.flatnonzero(np.diff(t) < 0)[0]) + 1
+                raise ValueError(f"time must not decrease: frame {k} at {t[k]} s comes after {t[k - 1]} s")
+            tau = first_order_lag(tau, t, self.time_constant)
         if self.hysteresis > 0:
             tau = capstan_play(tau, self.hysteresis)
         return tau
@@ -172,7 +201,17 @@ def calibrate_tension_map(robot: TendonRobot, pwm, points, initial: PWMTensionMa
     >>> bool(rep.converged), np.round(rep.tension_map.deadband, 3).tolist()
     (True, [10.0, 10.0, 10.0, 10.0])
     """
-    pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
+    if not isinstance(robot, TendonRobot):
+        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
+    if not isinstance(initial, PWMTensionMap):
+        raise ValueError(f"initial must be a PWMTensionMap, got {type(initial).__name__}")
+    max_iterations = as_count("max_iterations", max_iterations, 1, 1000,
+                              lambda k: "too long: every iteration solves the rod on every calibration frame")
+    tol = as_tolerance("tol", tol, 1e-1, unit="(relative parameter change)")
+    try:
+        pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
+    except (TypeError, ValueError):
+        raise ValueError("pwm must be a (T, n) array of numbers") from None
     n = robot.n_tendons
     if pwm.ndim != 2 or pwm.shape[1] != n:
         raise ValueError(f"pwm must have shape (T, {n}), got {pwm.shape}")
@@ -248,6 +287,11 @@ def calibrate_tension_map(robot: TendonRobot, pwm, points, initial: PWMTensionMa
 
     r, J = evaluate(theta, True)
     it = 0
+    if not np.any(J):
+        # the tensions do not depend on any parameter (e.g. no PWM beyond the deadbands): nothing to fit
+        rms = float(np.sqrt(np.mean(r.reshape(-1, 3) ** 2) * 3))
+        return CalibrationReport(unpack(theta), rms, 0, False, len(idx),
+                                 "not determined: " + _undetermined(J, kinds, n) + "; the map was not fitted")
     for it in range(1, max_iterations + 1):
         cost = float(r @ r)
         H, g = J.T @ J, J.T @ r
@@ -277,4 +321,27 @@ def calibrate_tension_map(robot: TendonRobot, pwm, points, initial: PWMTensionMa
     else:
         message = f"iteration limit {max_iterations} reached"
     rms = float(np.sqrt(np.mean(r.reshape(-1, 3) ** 2) * 3))
+    undetermined = _undetermined(J, kinds, n)
+    if undetermined:
+        converged, message = False, f"not determined by these frames: {undetermined}; the other parameters: {message}"
     return CalibrationReport(unpack(theta), rms, it, converged, len(idx), message)
+
+
+def _undetermined(J: np.ndarray, kinds: list, n: int) -> str:
+    """Which map parameters the misfit does not depend on (zero columns of its Jacobian J), in words; '' if none.
+
+    A motor whose PWM never exceeds its deadband on any observed free frame leaves its gain and deadband free;
+    a PWM that never reverses leaves the friction free only in combination with the gain (not flagged here).
+    """
+    norms = np.linalg.norm(J, axis=0)
+    flat = norms <= 1e-12 * max(float(norms.max()), 1e-300) if np.any(norms) else np.ones(len(norms), bool)
+    if not np.any(flat):
+        return ""
+    names = []
+    for j in np.flatnonzero(flat):
+        kind = kinds[j]
+        names.append(f"{kind} of motor {int(j % n)}" if kind in ("gain", "deadband") else kind)
+    motors = sorted({int(j % n) for j in np.flatnonzero(flat) if kinds[j] in ("gain", "deadband")})
+    hint = (f" (the PWM of motor(s) {motors} never exceeds the deadband on an observed contact-free frame)"
+            if motors else "")
+    return ", ".join(names) + hint

@@ -5,11 +5,20 @@ import numpy as np
 
 from .newton import levenberg_marquardt
 from .robot import TendonRobot
-from .shooting import DEFAULT_STEPS, shooting_problem
+from .shooting import DEFAULT_STEPS, MAX_STEPS, shooting_problem, steps_cost
 from .solution import Shape
-from .validation import as_tensions, as_vector
+from .validation import as_count, as_tensions, as_tolerance, as_vector
 
 FORWARD_TOL = 1e-9  # N: tip load balance (forces, moments / L)
+MAX_TOL = 1e-3      # N: a looser balance would accept shapes that are not equilibria
+MAX_ITERATIONS = 10_000
+
+
+def check_solver_options(n_steps, tol, max_iterations) -> tuple[int, float, int]:
+    """Validated (n_steps, tol, max_iterations) of a Cosserat solve; ValueError naming the bad one."""
+    return (as_count("n_steps", n_steps, 2, MAX_STEPS, steps_cost), as_tolerance("tol", tol, MAX_TOL),
+            as_count("max_iterations", max_iterations, 1, MAX_ITERATIONS,
+                     lambda n: "too long: each iteration evaluates a Jacobian"))
 
 
 def straight_guess(robot: TendonRobot, tip_force: np.ndarray, tip_moment: np.ndarray) -> np.ndarray:
@@ -58,6 +67,8 @@ def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_m
     """Equilibrium Shape of ``robot`` for tendon tensions (n,) N, tip force (3,) N and tip moment (3,) N m in B.
 
     Shooting on the base loads with damped Newton; ``warm_start`` (a previous Shape) speeds up sequences.
+    ``n_steps`` (2 … 200 RK4 steps), ``tol`` (0 < tol <= 1e-3 N) and ``max_iterations`` (1 … 10 000) are
+    checked: anything else is a ValueError that says why.
     Check ``shape.converged``: a failed solve is reported, never returned as if it were an equilibrium.
 
     Example
@@ -69,10 +80,11 @@ def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_m
     """
     if not isinstance(robot, TendonRobot):
         raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
+    n_steps, tol, max_iterations = check_solver_options(n_steps, tol, max_iterations)
     tau = as_tensions(tensions, robot.n_tendons)
     F = as_vector("tip_force", tip_force, 3)
     M = np.zeros(3) if tip_moment is None else as_vector("tip_moment", tip_moment, 3)
-    problem = shooting_problem(robot, int(n_steps))
+    problem = shooting_problem(robot, n_steps)
     x0 = warm_start_loads(warm_start)
     if x0 is None:
         x0 = straight_guess(robot, F, M)

@@ -28,9 +28,17 @@ from .newton import levenberg_marquardt
 from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
 from .tendons import skew
-from .validation import as_points, as_tensions, as_vector
+from .validation import as_count, as_points, as_tensions, as_tolerance, as_vector
 
 DEFAULT_SEGMENTS = 4
+MAX_SEGMENTS = 64   # the symbolic problem's build time grows as ~n^1.5..2: 32 segments ~1.3 s, 64 ~3.5 s
+MAX_TOL = 1e-3      # N
+
+
+def segments_cost(n: int) -> str:
+    """Build time and memory of the symbolic PCC problem with n segments (measured on 2 cores)."""
+    return (f"about {3.5 * (n / 64) ** 2:.0f} s and {0.35 * (n / 64) ** 2:.1f} GB to build its symbolic "
+            f"problem (grows as n^2; the default is {DEFAULT_SEGMENTS})")
 NODES_PER_SEGMENT = 4
 _GAUSS = np.polynomial.legendre.leggauss(3)
 
@@ -53,9 +61,10 @@ class PCCProblem:
     """Symbolic PCC statics of one robot at one segment count: equilibrium residual and sampled centreline."""
 
     def __init__(self, robot: TendonRobot, n_segments: int = DEFAULT_SEGMENTS):
-        if int(n_segments) < 1:
-            raise ValueError(f"n_segments must be >= 1, got {n_segments!r}")
-        self.robot, self.n_segments = robot, int(n_segments)
+        if not isinstance(robot, TendonRobot):
+            raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
+        n_segments = as_count("n_segments", n_segments, 1, MAX_SEGMENTS, segments_cost)
+        self.robot, self.n_segments = robot, n_segments
         n, L = self.n_segments, robot.length
         ell = L / n
         q = ca.SX.sym("q", 2 * n)
@@ -125,8 +134,10 @@ def _warm_state(warm_start, n_segments):
 
 
 def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), n_segments: int = DEFAULT_SEGMENTS,
-                  warm_start=None, tol: float = 1e-10) -> Shape:
+                  warm_start=None, tol: float = 1e-10, max_iterations: int = 60) -> Shape:
     """PCC equilibrium Shape for tensions (n,) N and tip force (3,) N in B (``shape.model == "pcc"``).
+
+    ``n_segments`` 1 … 64, ``tol`` in (0, 1e-3] N, ``max_iterations`` 1 … 10 000 (ValueError otherwise).
 
     Example
     -------
@@ -135,15 +146,20 @@ def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), n_seg
     >>> round(float(shape.strains[-1, 4]), 4) == round(1.0 * robot.tendon_offset / robot.EI, 4)
     True
     """
+    if not isinstance(robot, TendonRobot):
+        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
+    n_segments = as_count("n_segments", n_segments, 1, MAX_SEGMENTS, segments_cost)
+    tol = as_tolerance("tol", tol, MAX_TOL)
+    max_iterations = as_count("max_iterations", max_iterations, 1, 10_000)
     tau = as_tensions(tensions, robot.n_tendons)
     F = as_vector("tip_force", tip_force, 3)
-    problem = pcc_problem(robot, int(n_segments))
+    problem = pcc_problem(robot, n_segments)
     warm = _warm_state(warm_start, problem.n_segments)
     q0 = warm.state if warm is not None else np.zeros(2 * problem.n_segments)
     rep = levenberg_marquardt(
         lambda q: np.asarray(problem.evaluate(q, tau, F)[0]).ravel(),
         lambda q: _residual_and_jacobian(problem, q, tau, F),
-        q0, tol=tol)
+        q0, tol=tol, max_iterations=max_iterations)
     rep.x = np.asarray(rep.x)
     return _shape(problem, rep.x, tau, F, rep)
 

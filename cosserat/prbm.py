@@ -27,7 +27,7 @@ from .newton import levenberg_marquardt
 from .prbm_chain import DEFAULT_JOINTS, DEFAULT_ROUTING_GAP, PRBChain, prb_chain
 from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
-from .validation import as_points, as_tensions, as_vector
+from .validation import as_count, as_points, as_tensions, as_tolerance, as_vector
 
 __all__ = ["solve_forward", "estimate_tip_force", "PRBFit", "PRBChain", "prb_chain", "DEFAULT_JOINTS",
            "DEFAULT_ROUTING_GAP"]
@@ -97,7 +97,8 @@ def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_m
     (a previous PRB Shape or estimate, or joint angles (nv,) rad). ``n_joints`` spring joints, 3 DOF each with
     ``torsion`` else 2; ``routing_gap`` places the tendon routing points gap·h/2 before and after each joint.
     The Shape's nodes are the link midpoints s = 0, h, …, L with the link axes as tangents; ``shape.state``
-    holds the joint angles.
+    holds the joint angles. ``n_joints`` 1 … 100 (memory grows as n³), ``tol`` in (0, 1e-3] N and
+    ``max_iterations`` 1 … 10 000 are checked (ValueError otherwise).
 
     Example
     -------
@@ -106,6 +107,8 @@ def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_m
     True
     """
     chain = _chain(robot, n_joints, torsion, routing_gap)
+    tol = as_tolerance("tol", tol, 1e-3)
+    max_iterations = as_count("max_iterations", max_iterations, 1, 10_000)
     tau = as_tensions(tensions, robot.n_tendons)
     F = as_vector("tip_force", tip_force, 3)
     M = None if tip_moment is None else as_vector("tip_moment", tip_moment, 3)

@@ -35,8 +35,16 @@ import numpy as np
 import pinocchio as pin
 
 from .robot import TendonRobot
+from .validation import as_count
 
 DEFAULT_JOINTS = 10
+MAX_JOINTS = 100    # memory and time of one statics evaluation grow as n^3 (dense (n m, 3, nv) Jacobians)
+
+
+def joints_cost(n: int) -> str:
+    """Memory and time of a PRB solve with n joints (measured: 80 joints ~0.9 GB and ~1 s on 2 cores)."""
+    return (f"about {1.7e-6 * n ** 3:.1f} GB of memory and {2e-6 * n ** 3:.0f} s per solve (grows as n^3; "
+            f"the default is {DEFAULT_JOINTS})")
 DEFAULT_ROUTING_GAP = 0.2   # routing points δ = gap·h/2 from each joint (1.0: on disks at the link midpoints)
 _E3 = np.array([0.0, 0.0, 1.0])
 
@@ -118,8 +126,7 @@ class PRBChain:
                  routing_gap: float = DEFAULT_ROUTING_GAP):
         if not isinstance(robot, TendonRobot):
             raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
-        if isinstance(n_joints, bool) or int(n_joints) != n_joints or int(n_joints) < 1:
-            raise ValueError(f"n_joints must be a positive integer, got {n_joints!r}")
+        n_joints = as_count("n_joints", n_joints, 1, MAX_JOINTS, joints_cost)
         if not isinstance(torsion, (bool, np.bool_)):
             raise ValueError(f"torsion must be True or False, got {torsion!r}")
         self.robot = robot

@@ -17,8 +17,17 @@ import numpy as np
 
 from . import rod
 from .robot import TendonRobot
+from .validation import as_count
 
 DEFAULT_STEPS = 20
+MAX_STEPS = 200     # RK4 steps: the VM's unrolled graph costs ~0.05 s and ~3.5 MB per step to build
+
+
+def steps_cost(n: int) -> str:
+    """What building the shooting problem at n RK4 steps takes on CasADi's VM (measured, 2 cores)."""
+    return f"about {0.05 * n:.0f} s and {3.5 * n / 1000:.1f} GB to build on CasADi's VM (default {DEFAULT_STEPS})"
+
+
 BLOCKS = ("x", "tensions", "force", "moment")
 
 
@@ -109,8 +118,8 @@ def shooting_problem(robot: TendonRobot, n_steps: int = DEFAULT_STEPS) -> Shooti
     callables with the same results, compiled C or the :class:`ShootingProblem` on CasADi's VM."""
     from .compiled import compiled_problem  # late import: the VM path does not need the optional backend
 
-    if int(n_steps) >= 2:
-        fast = compiled_problem(robot, int(n_steps))
-        if fast is not None:
-            return fast
+    n_steps = as_count("n_steps", n_steps, 2, MAX_STEPS, steps_cost)
+    fast = compiled_problem(robot, n_steps)
+    if fast is not None:
+        return fast
     return ShootingProblem(robot, n_steps)

@@ -43,3 +43,39 @@ def as_points(value, base_tolerance: float) -> np.ndarray:
             f"points must be ordered base -> tip and start near the base (origin of B): the first point is "
             f"{d0 * 1e3:.1f} mm from it (tolerance {base_tolerance * 1e3:.1f} mm)")
     return arr
+
+
+def as_tolerance(name: str, value, upper: float, unit: str = "N") -> float:
+    """Return a solver tolerance as a float in (0, upper], or raise ValueError naming ``name``.
+
+    NaN would make every convergence test false (the solver then reports a misleading failure), 0 can never be
+    met, and a tolerance above ``upper`` would accept shapes that are not equilibria.
+    """
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(v) or not 0.0 < v <= upper:
+        raise ValueError(f"{name} must be a finite number in (0, {upper:g}] {unit}, got {value!r}")
+    return v
+
+
+def as_count(name: str, value, minimum: int, maximum: int | None = None, cost=None) -> int:
+    """Return an integer option in [minimum, maximum], or raise ValueError naming ``name``.
+
+    ``cost(n) -> str`` describes what n would take (memory, time); it is quoted when n exceeds ``maximum``.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        if isinstance(value, (float, np.floating)) and np.isfinite(value) and float(value).is_integer():
+            value = int(value)
+        else:
+            raise ValueError(f"{name} must be an integer, got {value!r}")
+    value = int(value)
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        why = f": {name}={value} would take {cost(value)}" if cost is not None else ""
+        raise ValueError(f"{name} must be <= {maximum}{why}")
+    return value
