@@ -6,6 +6,7 @@ runtime.csv, table_ablation.md/.tex, table_related_work.md/.tex, fig_*.png/.pdf 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import time
@@ -18,6 +19,7 @@ from .method import RunConfig
 from .metrics import write_metrics_csv
 from .registry import UnknownMethodError, available_methods, method_class, parse_method_list
 
+MAX_THREADS = 256
 RUNTIME_COLUMNS = ["method", "family", "fit_s", "predict_s", "ms_per_frame", "ms_per_frame_median",
                    "n_frames_total", "n_valid", "n_failed"]
 
@@ -61,8 +63,49 @@ def _checkpoints(items: list, names: list) -> dict:
             name, path = nets[0], item
         if not Path(path).is_file():
             raise ValueError(f"--checkpoint file not found: {path}")
+        from learned import load_checkpoint     # verified now (digest, finite weights, name, spec), before any compute
+        try:
+            load_checkpoint(path, expected_name=name)
+        except ValueError as e:
+            raise ValueError(f"--checkpoint {name}={path}: {e}") from None
         out[name] = str(Path(path).resolve())
     return out
+
+
+class _OutLock:
+    """``--out`` claimed for one run: a folder (created), writable, and not in use by another compare.run."""
+
+    NAME = ".compare.lock"
+
+    def __init__(self, out: Path):
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out} exists and is not a folder")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            self.file = open(out / self.NAME, "a+")
+        except OSError as e:
+            raise ValueError(f"--out {out} cannot be written ({e.strerror or e}); choose another folder") from None
+        try:
+            import fcntl
+        except ImportError:                # no advisory locks on this platform: writable is all we check
+            return
+        try:
+            fcntl.flock(self.file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.file.seek(0)
+            holder = self.file.read().strip() or "another process"
+            self.file.close()
+            raise ValueError(f"--out {out} is in use by another compare.run ({holder}); wait for it to finish "
+                             "or choose another --out") from None
+        self.file.seek(0)
+        self.file.truncate()
+        self.file.write(f"pid {os.getpid()}, started {time.strftime('%Y-%m-%dT%H:%M:%S')}\n")
+        self.file.flush()
+
+    def release(self) -> None:
+        if not self.file.closed:
+            self.file.truncate(0)
+            self.file.close()        # closing drops the lock
 
 
 def _write_runtime(path: Path, runtime: list) -> None:
@@ -88,6 +131,15 @@ def _method_descriptions(result) -> dict:
 
 def main(argv=None) -> int:
     """Parse arguments, run the comparison, write every output; returns the exit status."""
+    locks: list = []
+    try:
+        return _main(argv, locks)
+    finally:
+        for lock in locks:
+            lock.release()
+
+
+def _main(argv, locks: list) -> int:
     t_start = time.perf_counter()
     started = time.strftime("%Y-%m-%dT%H:%M:%S")
     parser = _parser()
@@ -102,8 +154,12 @@ def main(argv=None) -> int:
         checkpoints = _checkpoints(a.checkpoint, names)
         if a.seed < 0:
             raise ValueError(f"--seed must be >= 0, got {a.seed}")
-        if a.threads < 1:
-            raise ValueError(f"--threads must be >= 1, got {a.threads}")
+        if not 1 <= a.threads <= MAX_THREADS:
+            raise ValueError(f"--threads must be between 1 and {MAX_THREADS}, got {a.threads}")
+        if a.epochs is not None and not 1 <= a.epochs <= 100_000:
+            raise ValueError(f"--epochs must be between 1 and 100000, got {a.epochs}")
+        out = Path(a.out) if a.out else Path("results") / ("compare-quick" if a.quick else "compare")
+        locks.append(_OutLock(out))       # before any compute: a folder, writable, not in use
     except UnknownMethodError as e:
         parser.error(str(e))
     except ValueError as e:
@@ -123,8 +179,6 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     digest = dataset_hash(data, progress=progress)
     timings["hash_s"] = time.perf_counter() - t0
-    out = Path(a.out) if a.out else Path("results") / ("compare-quick" if a.quick else "compare")
-    out.mkdir(parents=True, exist_ok=True)
     work = out / "work" / f"{digest[:12]}-{'quick' if a.quick else 'default'}-e{a.epochs or 'cfg'}-s{a.seed}"
     if a.fresh and work.exists():
         shutil.rmtree(work)

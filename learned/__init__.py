@@ -6,7 +6,7 @@
     forces = learned.load_predictor(path).predict_sequence(seq)      # (T, 3) N
 """
 from .alexnet import AlexNetEncoder
-from .checkpoint import load_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint
 from .config import CONFIGS, NetConfig, get_config
 from .metrics import force_metrics
 from .model import MODEL_NAMES, ForceNet, ModelSpec, build_model, build_pwm_net
@@ -15,4 +15,4 @@ from .training import train_model
 
 __all__ = ["AlexNetEncoder", "CONFIGS", "NetConfig", "get_config", "MODEL_NAMES", "ForceNet",
            "ModelSpec", "build_model", "build_pwm_net", "train_model", "load_predictor",
-           "Predictor", "load_checkpoint", "force_metrics"]
+           "Predictor", "load_checkpoint", "CheckpointError", "force_metrics"]

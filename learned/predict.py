@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint, model_from_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
 from .data import prepare_sequence
 from .model import ALL_VIEWS, ForceNet
 
@@ -83,14 +83,16 @@ class Predictor:
 
 
 def load_predictor(checkpoint_path: str | os.PathLike, device: Any = None,
-                   lstm_mode: str = "window") -> Predictor:
+                   lstm_mode: str = "window", expected_name: str | None = None) -> Predictor:
     """Checkpoint file written by ``train_model`` -> Predictor (ValueError if missing or invalid).
 
-    Example: ``load_predictor("runs/m/mcalexnet.pt").predict_sequence(ds.split("test")[0])``.
+    The file is verified (see :func:`learned.checkpoint.load_checkpoint`); ``expected_name`` also requires
+    it to hold that network. Example:
+    ``load_predictor("runs/m/mcalexnet.pt", expected_name="mcalexnet").predict_sequence(ds.split("test")[0])``.
     """
-    ckpt = load_checkpoint(checkpoint_path)
+    ckpt = load_checkpoint(checkpoint_path, expected_name=expected_name)
     if ckpt["name"] == "pwmnet":
-        raise ValueError(f"checkpoint_path {str(checkpoint_path)!r} holds the PWM pre-training "
-                         f"network, not a force model")
-    return Predictor(model_from_checkpoint(ckpt), device=device, lstm_mode=lstm_mode,
+        raise CheckpointError(f"checkpoint_path {str(checkpoint_path)!r} holds the PWM pre-training "
+                              f"network, not a force model")
+    return Predictor(model_from_checkpoint(ckpt, str(checkpoint_path)), device=device, lstm_mode=lstm_mode,
                      checkpoint=ckpt)

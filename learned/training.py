@@ -14,7 +14,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DistributedSampler
 from tqdm.auto import tqdm
 
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import CheckpointError, check_optimizer_state, load_checkpoint, save_checkpoint
 from .config import NetConfig, get_config
 from .data import FrameStore, compute_stats
 from .distributed import DistContext, setup_distributed
@@ -64,7 +64,10 @@ def _epoch_seed(seed: int, epoch: int) -> int:
 
 
 def _rng_state() -> dict[str, Any]:
-    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
+    """The RNG states as plain data and tensors (what a weights_only checkpoint holds)."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    state = {"torch": torch.get_rng_state(),
+             "numpy": [kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(cached)],
              "python": random.getstate()}
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
@@ -73,7 +76,8 @@ def _rng_state() -> dict[str, Any]:
 
 def _set_rng_state(state: dict[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
+    kind, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((kind, np.asarray(keys, dtype=np.int64).astype(np.uint32), pos, has_gauss, cached))
     random.setstate(state["python"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -137,10 +141,15 @@ def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: 
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     start, history, best = 0, [], math.inf
     if path.exists():
-        ckpt = load_checkpoint(path, expected_name=model.name)
+        ckpt = load_checkpoint(path, expected_name=model.name)       # verified: digest, finite weights, name
         _check_resumable(ckpt, cfg, seed, path)
-        model.load_state_dict(ckpt["state"])
-        opt.load_state_dict(ckpt["optimizer"])
+        check_optimizer_state(ckpt, str(path))
+        try:
+            model.load_state_dict(ckpt["state"])
+            opt.load_state_dict(ckpt["optimizer"])
+        except (RuntimeError, ValueError, KeyError) as exc:
+            raise CheckpointError(f"checkpoint {str(path)!r} does not resume this run: "
+                                  f"{str(exc).strip().splitlines()[0][:300]}") from None
         start, history, best = ckpt["epoch"], list(ckpt["history"]), ckpt["best_val"]
         _set_rng_state(ckpt["rng"])
     net = model
@@ -181,6 +190,10 @@ def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: 
             loss.backward()
             if cfg.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+            if not math.isfinite(loss.item()):
+                raise ValueError(f"{model.name}: the training loss became {loss.item()} in epoch {epoch + 1} "
+                                 f"(diverged: lower the learning rate, or check the data for NaN/inf); "
+                                 f"the checkpoint of the last finished epoch, if any, stays in {path}")
             opt.step()
             total += torch.tensor([loss.item() * count.item(), count.item()], dtype=torch.float64)
             bar.set_postfix(loss=f"{loss.item():.4f}")

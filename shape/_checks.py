@@ -34,16 +34,21 @@ def as_depth(depth, shape: tuple[int, int] | None = None, name: str = "depth") -
 
 
 def check_depth(depth, shape: tuple[int, int], name: str = "depth") -> np.ndarray:
-    """Return `depth` as a float (H, W) array without copying (invalid values are left to the reader)."""
+    """Return metric `depth` as a float (H, W) array without copying (invalid values are left to the reader).
+
+    Integer depth is refused: it is a sensor's raw output (typically 16-bit millimetres), not metres.
+    """
     arr = np.asarray(depth)
     if arr.ndim != 2:
         raise ValueError(f"{name} must be a 2-D (H, W) array, got shape {arr.shape}")
     if arr.shape != tuple(shape):
         raise ValueError(f"{name} shape {arr.shape} does not match mask shape {tuple(shape)}")
     if not np.issubdtype(arr.dtype, np.floating):
-        if not np.issubdtype(arr.dtype, np.number):
-            raise ValueError(f"{name} must be numeric, got dtype {arr.dtype}")
-        arr = arr.astype(np.float64)
+        if np.issubdtype(arr.dtype, np.integer) or arr.dtype == bool:
+            raise ValueError(f"{name} must be float z-depth in metres, got integer dtype {arr.dtype} (raw sensor "
+                             "units such as millimetres?): convert first, e.g. depth.astype(np.float32) / 1000 "
+                             "for millimetres")
+        raise ValueError(f"{name} must be numeric float metres, got dtype {arr.dtype}")
     return arr
 
 

@@ -16,6 +16,8 @@ _BAND = np.linspace(-0.6, 0.6, 7)   # lateral depth samples, in units of the sil
 _CUT_IN = 0.5     # a cut edge's inside pixel lies within this many radii of the plane
 _CUT_COUNT = 2    # cut stations near the tip needed to call the tip touching the plane
 _MIN_SIN = 0.3                      # cap of the 1/sin(view angle) radius correction
+MAX_DEPTH_M = 50.0                  # m: a rod seen farther away than this is a units error (millimetres)
+DEPTH_SCALE_FACTOR = 30.0           # silhouette-implied radius vs rod_radius beyond this factor: wrong depth units
 
 
 @dataclass(frozen=True)
@@ -77,7 +79,7 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
         if occ.shape != mask.shape:
             raise ValueError(f"occluder shape {occ.shape} does not match mask shape {mask.shape}")
     path = trace_skeleton(mask, base_uv)
-    _check_depth_on_rod(depth, path)
+    _check_depth_on_rod(depth, path, K, r)
     curve = _ImageCurve.from_path(path).refined(path, depth, K, r, plane, occ)
     base_occ, tip_occ = _end_occlusion(curve, path, occ)
     caps = ("open" if base_occ else "flat", "open" if tip_occ else tip_cap)
@@ -322,14 +324,30 @@ def _march_to_edge(path: SkeletonPath, start, direction, max_len: float) -> floa
     return float(max(steps[out[0]] - 0.25, 0.0))
 
 
-def _check_depth_on_rod(depth: np.ndarray, path: SkeletonPath) -> None:
-    """Raise ValueError when the depth image holds no finite positive value on the rod's pixels."""
+def _check_depth_on_rod(depth: np.ndarray, path: SkeletonPath, K=None, r: float = 0.0) -> None:
+    """Raise ValueError when the depth image holds no finite positive value on the rod's pixels, or (given K and
+    the rod radius r) when its scale cannot be metres: the silhouette width then implies an absurd radius."""
     r0, c0 = path.offset
     h, w = path.component.shape
     crop = depth[r0:r0 + h, c0:c0 + w]
     vals = crop[path.component]
-    if not (np.isfinite(vals) & (vals > 0)).any():
+    ok = np.isfinite(vals) & (vals > 0)
+    if not ok.any():
         raise ValueError("depth has no finite positive values on the rod pixels (all NaN, inf or <= 0)")
+    if K is None:
+        return
+    z = float(np.median(vals[ok]))
+    if z > MAX_DEPTH_M:
+        raise ValueError(f"depth on the rod is {z:.4g} (median), more than {MAX_DEPTH_M:g} m: depth must be metres "
+                         "(millimetres? divide by 1000)")
+    if r > 0:
+        implied = path.half_width * z / float(K[0, 0])          # radius the silhouette width implies at that depth
+        ratio = implied / r
+        if not 1.0 / DEPTH_SCALE_FACTOR < ratio < DEPTH_SCALE_FACTOR:
+            raise ValueError(f"depth scale does not fit the rod: at the median depth {z:.4g} m on the rod the "
+                             f"silhouette ({2 * path.half_width:.1f} px wide) implies a radius of {implied:.3g} m, "
+                             f"{ratio:.3g} x rod_radius = {r:g} m; depth must be metric z-depth in metres "
+                             "(millimetres, or relative depth not aligned?)")
 
 
 def _sample_depth(curve: _ImageCurve, depth: np.ndarray, f: float):

@@ -52,7 +52,7 @@ class NetworkMethod(Method):
             reused = (out / f"{self.model_name}.pt").exists()
             try:
                 path = self._train(train, out)
-                self.predictor = learned.load_predictor(path, device="cpu")
+                self.predictor = learned.load_predictor(path, device="cpu", expected_name=self.model_name)
             except (RuntimeError, KeyError, ValueError) as e:
                 if not reused:
                     raise
@@ -63,7 +63,7 @@ class NetworkMethod(Method):
                     stale.unlink()
                 reused = False
                 path = self._train(train, out)
-                self.predictor = learned.load_predictor(path, device="cpu")
+                self.predictor = learned.load_predictor(path, device="cpu", expected_name=self.model_name)
             self.record("trained", {"config": "small", **self._epochs(), "checkpoint": str(path),
                                     "seconds_this_run": time.perf_counter() - t0,
                                     "reused_finished_checkpoint": reused})
@@ -72,7 +72,7 @@ class NetworkMethod(Method):
                 raise ValueError(f"checkpoint for {self.name} not found: {path}")
             self.record("checkpoint", str(path))
             try:
-                self.predictor = learned.load_predictor(path, device="cpu")
+                self.predictor = learned.load_predictor(path, device="cpu", expected_name=self.model_name)
             except (RuntimeError, KeyError) as e:
                 raise ValueError(f"checkpoint {path} does not load as {self.name}: {str(e).splitlines()[0]}") from e
         history = getattr(self.predictor, "history", []) or []
