@@ -163,28 +163,48 @@ def meta_to_numpy(meta: dict) -> dict:
     return meta
 
 
-def _load_testbed(root: Path) -> Dataset:
+def _load_testbed(root: Path, validate: bool | str = True) -> Dataset:
     meta = storage.read_json(root / "meta.json")
     if meta.get("format") != storage.FORMAT:
         raise DatasetError(f"{root / 'meta.json'}: not a testbed dataset (format {meta.get('format')!r})")
-    names = list(meta.get("names", []))
+    names = meta.get("names", [])
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or not names:
+        raise DatasetError(f"{root / 'meta.json'}: 'names' must be a non-empty list of sequence names")
+    if len(set(names)) != len(names):
+        raise DatasetError(f"{root / 'meta.json'}: 'names' lists a sequence twice")
+    hint = f"resume with `python -m testbed.generate --out {root}`"
     missing = [n for n in names if not (root / f"{n}.h5").exists()]
     if missing:
         raise DatasetError(f"{root}: incomplete dataset, {len(missing)} of {len(names)} sequence files missing "
-                           f"(e.g. {missing[0]}.h5); resume with `python -m testbed.generate --out {root}`")
-    for n in names:                      # cheap header check of every file: corrupt data fails early
-        storage.open_sequence(root / f"{n}.h5").close()
+                           f"(e.g. {missing[0]}.h5); {hint}")
+    from .validate import validate_split
+    validate_split(meta.get("split"), names, root / "meta.json")
+    checksums = meta.get("checksums") if isinstance(meta.get("checksums"), dict) else {}
+    for n in names:                      # every file before any compute: its SHA-256, else its header
+        path = root / f"{n}.h5"
+        if validate and n in checksums and storage.file_sha256(path) != checksums[n]:
+            raise DatasetError(f"{path}: damaged: its SHA-256 differs from the one recorded in meta.json; {hint} "
+                               "(regenerates it)")
+        if validate == "full":
+            storage.verify_sequence(path, meta.get("n_frames"), (meta.get("width"), meta.get("height")))
+        else:
+            storage.open_sequence(path).close()
     # the testbed's renderer draws the rod as capsules: every testbed dataset has round tip caps
     meta.setdefault("tip_cap", "round")
     meta_to_numpy(meta)
     return Dataset(meta, names, lambda n: H5Sequence(root / f"{n}.h5"), root)
 
 
-def load_dataset(path, depth_backend: Callable | None = None, mask_backend: Callable | None = None) -> Dataset:
+def load_dataset(path, depth_backend: Callable | None = None, mask_backend: Callable | None = None,
+                 validate: bool | str = True) -> Dataset:
     """Open a testbed HDF5 folder or a recorded-real folder (CONVENTIONS.md) as a lazy Dataset.
 
     ``depth_backend(rgb (H,W,3) uint8) -> (H,W) float m`` and ``mask_backend(rgb) -> (H,W) bool`` fill in
     depth/mask that a recorded folder lacks; without them such a sequence simply has no "depth"/"mask".
+    ``validate`` (default True) checks the whole folder before anything is computed: a recorded folder's
+    calibration, tables, split and every image header (:mod:`testbed.validate`); a testbed folder's split
+    and every file's SHA-256 against meta.json. ``"full"`` also decodes every image / reads every array;
+    False keeps only the cheap checks. Problems raise one DatasetError naming file, field and frame.
 
     Example
     -------
@@ -195,9 +215,11 @@ def load_dataset(path, depth_backend: Callable | None = None, mask_backend: Call
     root = Path(path)
     if not root.is_dir():
         raise DatasetError(f"{root}: dataset folder not found")
+    if validate not in (True, False, "full"):
+        raise ValueError(f"validate must be True, False or 'full', got {validate!r}")
     if (root / "meta.json").exists():
-        return _load_testbed(root)
+        return _load_testbed(root, validate)
     if (root / "calibration.json").exists():
         from .recorded import load_recorded
-        return load_recorded(root, depth_backend=depth_backend, mask_backend=mask_backend)
+        return load_recorded(root, depth_backend=depth_backend, mask_backend=mask_backend, validate=validate)
     raise DatasetError(f"{root}: neither a testbed dataset (meta.json) nor a recorded dataset (calibration.json)")

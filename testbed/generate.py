@@ -2,9 +2,10 @@
 
 Every sequence depends only on (seed, sequence index, rig, frames), so generation is deterministic,
 parallel (multiprocessing by default, ``--backend ray`` for a Ray cluster, ``--backend serial``) and
-resumable: rerunning the same command on the same folder skips finished sequence files, removes stale
-temporary files and regenerates any corrupt file. Options that change the data (seed, frames, size, ...)
-must match the existing ``meta.json``, otherwise the run is refused.
+resumable: rerunning the command on the same folder (``--out DIR`` alone is enough: the arguments are
+stored in its meta.json) skips finished sequence files whose checksum verifies, removes stale temporary
+files and regenerates any corrupt file. Options that change the data (seed, frames, size, ...) must match
+the existing ``meta.json``, otherwise the run is refused.
 """
 from __future__ import annotations
 
@@ -88,11 +89,12 @@ def make_sequence(rig: Rig, index: int, seed: int, n_frames: int, degraded: bool
 
 
 def _work(job):
-    """Worker: generate one sequence and write it atomically; returns (index, frames, attrs)."""
+    """Worker: generate one sequence and write it atomically; returns (index, frames, SHA-256 of the file)."""
     rig, index, seed, n_frames, degraded, out = job
     arrays, attrs = make_sequence(rig, index, seed, n_frames, degraded)
-    storage.write_sequence(Path(out) / f"{sequence_name(index)}.h5", arrays, attrs)
-    return index, n_frames, attrs
+    path = Path(out) / f"{sequence_name(index)}.h5"
+    storage.write_sequence(path, arrays, attrs)
+    return index, n_frames, storage.file_sha256(path)
 
 
 def _init_worker():
@@ -115,7 +117,13 @@ def _diff_keys(a, b, prefix=""):
     return [] if a == b else [prefix.rstrip(".")]
 
 
-def _pending(out: Path, names: list[str]) -> list[int]:
+def _pending(out: Path, names: list[str], checksums: dict, n_frames: int, size: tuple[int, int]) -> list[int]:
+    """Indices of the sequences still to write; every existing file is verified, a failing one removed.
+
+    A file whose SHA-256 is recorded in ``checksums`` must match it; one without (written by an interrupted
+    run) is read in full (every array's Fletcher-32 checksum) and its shapes checked, then its SHA-256 is
+    recorded. ``checksums`` is updated in place.
+    """
     for tmp in out.glob(".*.tmp"):                 # interrupted writes
         tmp.unlink(missing_ok=True)
     todo = []
@@ -123,10 +131,17 @@ def _pending(out: Path, names: list[str]) -> list[int]:
         path = out / f"{name}.h5"
         if path.exists():
             try:
-                storage.open_sequence(path).close()
+                digest = storage.file_sha256(path)
+                if checksums.get(name) not in (None, digest):
+                    raise storage.DatasetError(f"{path}: SHA-256 differs from the one recorded in meta.json "
+                                               "(the file changed or is damaged)")
+                if name not in checksums:
+                    storage.verify_sequence(path, n_frames, size)
+                checksums[name] = digest
                 continue
-            except storage.DatasetError as e:
+            except (storage.DatasetError, OSError) as e:
                 print(f"testbed.generate: regenerating {path.name}: {e}", file=sys.stderr)
+                checksums.pop(name, None)
                 path.unlink()
         todo.append(i)
     return todo
@@ -156,19 +171,24 @@ def _run_jobs(jobs, backend: str, workers: int, progress: bool, ray_address: str
         return tqdm(total=sum(j[3] for j in jobs), unit="frame", desc="testbed", disable=not progress,
                     dynamic_ncols=True)
 
+    checksums = {}
     if backend == "serial" or (backend == "multiprocessing" and workers == 1):
         with bar() as b:
             for job in jobs:
-                b.update(_work(job)[1])
+                index, n, digest = _work(job)
+                checksums[sequence_name(index)] = digest
+                b.update(n)
     elif backend == "multiprocessing":
         with _pool(jobs[0][0], workers) as pool, bar() as b:     # fork before tqdm starts its thread
-            for _, n, _ in pool.imap_unordered(_work, jobs, chunksize=1):
+            for index, n, digest in pool.imap_unordered(_work, jobs, chunksize=1):
+                checksums[sequence_name(index)] = digest
                 b.update(n)
     elif backend == "ray":
         with bar() as b:
-            _run_ray(jobs, workers, b, ray_address)
+            checksums.update(_run_ray(jobs, workers, b, ray_address))
     else:
         raise ValueError(f"backend must be 'multiprocessing', 'ray' or 'serial', got {backend!r}")
+    return checksums
 
 
 def _warm(rig: Rig) -> None:
@@ -193,13 +213,13 @@ def _pool(rig: Rig, workers: int):
     return ctx.Pool(workers, initializer=_init_worker)
 
 
-def _run_ray(jobs, workers: int, bar, ray_address: str | None) -> None:
+def _run_ray(jobs, workers: int, bar, ray_address: str | None) -> dict:
     """Fan the sequences out as Ray tasks; the driver writes the files (no shared file system needed)."""
     try:
         import ray
     except ImportError:
         raise ValueError("backend 'ray' needs the ray package (pip install 'softforce[ray]')") from None
-    started = False
+    started, checksums = False, {}
     if not ray.is_initialized():
         if ray_address:
             ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
@@ -213,11 +233,14 @@ def _run_ray(jobs, workers: int, bar, ray_address: str | None) -> None:
             done, _ = ray.wait(list(pending), num_returns=1)
             job = pending.pop(done[0])
             arrays, attrs = ray.get(done[0])
-            storage.write_sequence(Path(job[5]) / f"{sequence_name(job[1])}.h5", arrays, attrs)
+            path = Path(job[5]) / f"{sequence_name(job[1])}.h5"
+            storage.write_sequence(path, arrays, attrs)
+            checksums[sequence_name(job[1])] = storage.file_sha256(path)
             bar.update(job[3])
     finally:
         if started:
             ray.shutdown()
+    return checksums
 
 
 def _ray_task(job):
@@ -226,64 +249,168 @@ def _ray_task(job):
     return make_sequence(rig, index, seed, n_frames, degraded)
 
 
+MAX_SIDE = 8192              # pixels per image side
+MAX_WORKERS = 256
+MAX_SEQUENCES = 1_000_000
+MAX_FRAMES = 100_000
+
+
+def sequence_bytes(width: int, height: int, n_frames: int) -> int:
+    """Estimated peak memory (bytes) of one worker generating one sequence at width x height.
+
+    Measured: the renderer's working set is ~400 B per pixel; the frames of a sequence (rgb, depth, mask, their
+    degraded copies) ~12 B per pixel and frame, held twice while the file is written.
+    """
+    return int(width * height * (400 + 24 * n_frames))
+
+
+def _physical_memory() -> int | None:
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def _integer(name: str, v, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+        raise ValueError(f"{name} must be an integer from {lo} to {hi}, got {v!r}")
+    return int(v)
+
+
+def _check_size(width: int, height: int, n_frames: int, workers: int) -> None:
+    for name, v in (("width", width), ("height", height)):
+        _integer(name, v, 8, MAX_SIDE)
+    need = sequence_bytes(width, height, n_frames)
+    have = _physical_memory()
+    if have is not None and need * workers > 0.8 * have:
+        raise ValueError(f"{width}x{height} pixels with {n_frames} frames per sequence needs about "
+                         f"{need / 1e9:.1f} GB per worker ({workers} worker(s)); this machine has "
+                         f"{have / 1e9:.1f} GB: use a smaller size, fewer frames or fewer workers")
+
+
 def generate_dataset(out, n_sequences: int = 50, n_frames: int = 35, seed: int = 0, rig: Rig | None = None,
                      width: int | None = None, height: int | None = None, degraded: bool = True,
                      workers: int | None = None, backend: str = "multiprocessing", progress: bool = True,
                      ray_address: str | None = None, stop_after: int | None = None) -> Path:
     """Generate (or resume) a dataset of n_sequences x n_frames frames at 5 Hz into folder out; returns out.
 
-    ``width``/``height`` (pixels) re-size the rig's camera (same field of view); ``stop_after`` stops after
-    that many newly written sequences (for tests of interrupted runs).
+    ``width``/``height`` (pixels, 8 … 8192) re-size the rig's camera (same field of view); ``stop_after`` stops
+    after that many newly written sequences (for tests of interrupted runs). Sizes whose estimated memory
+    (:func:`sequence_bytes` per worker) exceeds 80 % of the machine's are refused. ``out`` must be new, empty or
+    a dataset folder of this generator: the generation arguments are stored in its ``meta.json`` (so that
+    ``python -m testbed.generate --out DIR`` alone resumes), and on resume every existing sequence file is
+    verified (its recorded SHA-256, or a full read of every checksummed array) and regenerated if it fails.
 
     Example
     -------
     >>> path = generate_dataset("/tmp/tb", n_sequences=2, n_frames=5, seed=1, progress=False)  # doctest: +SKIP
     """
-    for name, v, lo in (("n_sequences", n_sequences, 1), ("n_frames", n_frames, 1)):
-        if isinstance(v, bool) or int(v) != v or v < lo:
-            raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+    n_sequences = _integer("n_sequences", n_sequences, 1, MAX_SEQUENCES)
+    n_frames = _integer("n_frames", n_frames, 1, MAX_FRAMES)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    n_sequences, n_frames, seed = int(n_sequences), int(n_frames), int(seed)
+    seed = int(seed)
+    if not isinstance(degraded, (bool, np.bool_)):
+        raise ValueError(f"degraded must be True or False, got {degraded!r}")
+    if backend not in ("multiprocessing", "ray", "serial"):
+        raise ValueError(f"backend must be 'multiprocessing', 'ray' or 'serial', got {backend!r}")
+    if stop_after is not None:
+        stop_after = _integer("stop_after", stop_after, 0, MAX_SEQUENCES)
+    workers = max(1, min(os.cpu_count() or 1, 2)) if workers is None else _integer("workers", workers, 1,
+                                                                                     MAX_WORKERS)
     rig = rig or default_rig()
+    if not isinstance(rig, Rig):
+        raise ValueError(f"rig must be a testbed Rig, got {type(rig).__name__}")
     if width is not None or height is not None:
-        rig = rig.with_size(int(width or rig.camera.width), int(height or rig.camera.height))
-    workers = max(1, min(os.cpu_count() or 1, 2) if workers is None else int(workers))
+        w = rig.camera.width if width is None else _integer("width", width, 8, MAX_SIDE)
+        h = rig.camera.height if height is None else _integer("height", height, 8, MAX_SIDE)
+        rig = rig.with_size(w, h)
+    size = (rig.camera.width, rig.camera.height)
+    _check_size(*size, n_frames, 1 if backend == "ray" else workers)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    config = _config(rig, n_sequences, n_frames, seed, degraded)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out} exists and is not a folder")
     meta_path = out / "meta.json"
+    if out.is_dir() and not meta_path.exists() and any(p for p in out.iterdir() if not p.name.startswith(".")):
+        raise ValueError(f"{out} is a non-empty folder without a testbed meta.json: refusing to write a dataset "
+                         "into it (use a new or empty folder)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{out}: cannot create the dataset folder ({e.strerror or e})") from None
+    config = _config(rig, n_sequences, n_frames, seed, degraded)
+    checksums: dict = {}
     if meta_path.exists():
         old = storage.read_json(meta_path)
         if old.get("config") != config:
             diff = _diff_keys(old.get("config", {}), config)
             raise ValueError(f"{out} holds a dataset generated with other parameters (differs in {diff[:6]}); "
-                             "use another --out folder or delete it")
+                             "use another --out folder or delete it" + _resume_hint(out, old))
+        checksums = {k: v for k, v in dict(old.get("checksums") or {}).items() if isinstance(v, str)}
     names = [sequence_name(i) for i in range(n_sequences)]
     split = default_split(names, np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_SPLIT_KEY,))))
+    generation = {"n_sequences": n_sequences, "n_frames": n_frames, "seed": seed, "width": size[0],
+                  "height": size[1], "degraded": bool(degraded),
+                  "default_rig": rig.as_dict() == default_rig(*size).as_dict()}
     meta = {"format": storage.FORMAT, "generator_version": GENERATOR_VERSION, "config": config,
+            "generation": generation,
             "robot": rig.robot, "tip_cap": "round", "plane": rig.plane(), "camera": rig.camera.as_dict(),
             "pwm_max": rig.actuation.pwm_max, "actuation": rig.actuation.as_dict(),
             "trajectory": rig.trajectory.as_dict(), "fps": rig.fps, "seed": seed, "n_sequences": n_sequences,
             "n_frames": n_frames, "width": rig.camera.width, "height": rig.camera.height,
             "plate": {"half_size": rig.plate_half, "thickness": rig.plate_thickness},
             "centreline_samples": "41, uniform in reference arc length from 0 to length inclusive",
-            "names": names, "split": split, "complete": False}
-    if not meta_path.exists():
+            "names": names, "split": split, "complete": False, "checksums": checksums}
+    try:
         storage.write_json(meta_path, meta)
-    todo = _pending(out, names)
+    except OSError as e:
+        raise ValueError(f"{out}: cannot write meta.json ({e.strerror or e})") from None
+    todo = _pending(out, names, checksums, n_frames, size)
     if stop_after is not None:
-        todo = todo[: int(stop_after)]
+        todo = todo[:stop_after]
     jobs = [(rig, i, seed, n_frames, degraded, str(out)) for i in todo]
     t0 = time.perf_counter()
     if jobs:
-        _run_jobs(jobs, backend, workers, progress, ray_address)
-    if stop_after is None or not _pending(out, names):
+        checksums.update(_run_jobs(jobs, backend, workers, progress, ray_address))
+    meta["checksums"] = dict(sorted(checksums.items()))
+    if all(n in checksums for n in names):
         meta["complete"] = True
         meta["summary"] = _summary(out, names)
         meta["summary"]["last_run_seconds"] = time.perf_counter() - t0
-        storage.write_json(meta_path, meta)
+    storage.write_json(meta_path, meta)
     return out
+
+
+def _resume_hint(out: Path, old: dict) -> str:
+    g = old.get("generation")
+    if not isinstance(g, dict):
+        return ""
+    if not g.get("default_rig", True):
+        return "; it was made with a custom rig: resume it with generate_dataset(..., rig=...) from Python"
+    return (f"; to resume it: python -m testbed.generate --out {out} (its arguments: --sequences "
+            f"{g.get('n_sequences')} --frames {g.get('n_frames')} --seed {g.get('seed')} --size "
+            f"{g.get('width')}x{g.get('height')}{' --no-degraded' if not g.get('degraded', True) else ''})")
+
+
+def stored_arguments(out) -> dict | None:
+    """The generation arguments stored in a dataset folder's meta.json (None if it has none).
+
+    Keys n_sequences, n_frames, seed, width, height, degraded. Folders of older versions hold only ``config``;
+    the arguments are read from it.
+    """
+    meta_path = Path(out) / "meta.json"
+    if not meta_path.is_file():
+        return None
+    meta = storage.read_json(meta_path)
+    g = meta.get("generation")
+    if isinstance(g, dict):
+        return {k: g[k] for k in ("n_sequences", "n_frames", "seed", "width", "height", "degraded") if k in g}
+    cfg = meta.get("config")
+    if isinstance(cfg, dict) and isinstance(cfg.get("rig"), dict):
+        cam = cfg["rig"].get("camera", {})
+        return {"n_sequences": cfg.get("n_sequences"), "n_frames": cfg.get("n_frames"), "seed": cfg.get("seed"),
+                "width": cam.get("width"), "height": cam.get("height"), "degraded": cfg.get("degraded", True)}
+    return None
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -293,35 +420,63 @@ def _size(text: str) -> tuple[int, int]:
         w, h = (int(x) for x in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT or 'full', got {text!r}") from None
-    if w < 8 or h < 8:
-        raise argparse.ArgumentTypeError(f"size must be at least 8x8 pixels, got {text!r}")
+    if not (8 <= w <= MAX_SIDE and 8 <= h <= MAX_SIDE):
+        raise argparse.ArgumentTypeError(f"size must be from 8x8 to {MAX_SIDE}x{MAX_SIDE} pixels, got {text!r}")
     return w, h
+
+
+def _count(name: str, lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} must be from {lo} to {hi}, got {v}")
+        return v
+    return parse
 
 
 def main(argv=None) -> int:
     """Command line entry point; returns the exit status."""
     p = argparse.ArgumentParser(prog="python -m testbed.generate", description=__doc__.splitlines()[0])
-    p.add_argument("--out", required=True, help="dataset folder (created; resumed if it exists)")
-    p.add_argument("--sequences", type=int, default=50, help="number of sequences (default 50)")
-    p.add_argument("--frames", type=int, default=35, help="frames per sequence at 5 Hz (default 35)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--size", type=_size, default=DEFAULT_SIZE,
+    p.add_argument("--out", required=True, help="dataset folder (created; resumed if it exists, with the "
+                   "arguments stored in it unless given)")
+    p.add_argument("--sequences", type=_count("n_sequences (--sequences)", 1, MAX_SEQUENCES), default=None,
+                   help="number of sequences (default 50)")
+    p.add_argument("--frames", type=_count("n_frames (--frames)", 1, MAX_FRAMES), default=None,
+                   help="frames per sequence at 5 Hz (default 35)")
+    p.add_argument("--seed", type=_count("seed (--seed)", 0, 2**63 - 1), default=None, help="random seed (default 0)")
+    p.add_argument("--size", type=_size, default=None,
                    help=f"image size WIDTHxHEIGHT or 'full' ({FULL_SIZE[0]}x{FULL_SIZE[1]}); default "
                         f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}")
-    p.add_argument("--workers", type=int, default=None, help="parallel workers (default: min(2, CPUs))")
+    p.add_argument("--workers", type=_count("workers (--workers)", 1, MAX_WORKERS), default=None,
+                   help="parallel workers (default: min(2, CPUs))")
     p.add_argument("--backend", choices=("multiprocessing", "ray", "serial"), default="multiprocessing")
     p.add_argument("--ray-address", default=None, help="address of a running Ray cluster (backend ray)")
-    p.add_argument("--no-degraded", action="store_true", help="skip depth_relative and mask_noisy")
+    p.add_argument("--no-degraded", action="store_true", default=None, help="skip depth_relative and mask_noisy")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     try:
-        out = generate_dataset(a.out, a.sequences, a.frames, a.seed, width=a.size[0], height=a.size[1],
-                               degraded=not a.no_degraded, workers=a.workers, backend=a.backend,
+        stored = stored_arguments(a.out) if Path(a.out).is_dir() else None
+    except storage.DatasetError as e:
+        p.error(str(e))
+    stored = stored or {}
+    n_sequences = a.sequences if a.sequences is not None else stored.get("n_sequences", 50)
+    n_frames = a.frames if a.frames is not None else stored.get("n_frames", 35)
+    seed = a.seed if a.seed is not None else stored.get("seed", 0)
+    size = a.size if a.size is not None else (stored.get("width", DEFAULT_SIZE[0]),
+                                              stored.get("height", DEFAULT_SIZE[1]))
+    degraded = not a.no_degraded if a.no_degraded is not None else stored.get("degraded", True)
+    try:
+        out = generate_dataset(a.out, n_sequences, n_frames, seed, width=size[0], height=size[1],
+                               degraded=degraded, workers=a.workers, backend=a.backend,
                                progress=not a.quiet, ray_address=a.ray_address)
     except ValueError as e:
         p.error(str(e))
-    s = storage.read_json(out / "meta.json")["summary"]
-    print(f"{out}: {a.sequences} sequences x {a.frames} frames, contact {100 * s['contact_fraction']:.0f} %, "
+    meta = storage.read_json(out / "meta.json")
+    s = meta["summary"]
+    print(f"{out}: {n_sequences} sequences x {n_frames} frames, contact {100 * s['contact_fraction']:.0f} %, "
           f"|F| max {s['force_norm_max']:.2f} N")
     return 0
 

@@ -7,10 +7,13 @@ Layout of a testbed dataset folder::
 
 A sequence file exists under its final name only once it is complete; partially written files carry a
 ``.tmp`` suffix and are removed or overwritten on resume. Every array carries a Fletcher-32 checksum, so
-a damaged file raises ``DatasetError`` when read instead of returning wrong numbers.
+a damaged file raises ``DatasetError`` when read instead of returning wrong numbers. ``verify_sequence``
+reads every array (so every checksum) of a file; the generator also records each finished file's SHA-256
+in ``meta.json`` ("checksums"), checked by ``load_dataset`` and on resume.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -18,13 +21,15 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-__all__ = ["DatasetError", "write_json", "read_json", "write_sequence", "open_sequence",
-           "SEQUENCE_KEYS", "IMAGE_KEYS"]
+__all__ = ["DatasetError", "write_json", "read_json", "write_sequence", "open_sequence", "verify_sequence",
+           "file_sha256", "SEQUENCE_KEYS", "IMAGE_KEYS"]
 
 #: per-frame arrays every testbed sequence file holds
 SEQUENCE_KEYS = ("rgb", "depth", "mask", "pwm", "tension", "force", "contact", "centreline", "time")
 #: image-like arrays, stored chunked one frame per chunk and compressed
 IMAGE_KEYS = ("rgb", "depth", "mask", "depth_relative", "mask_noisy")
+#: arrays that are finite in every frame of a valid file (anchor, for one, is NaN without contact)
+FINITE_KEYS = ("pwm", "tension", "force", "centreline", "time")
 FORMAT = "softforce-testbed"
 
 
@@ -105,3 +110,50 @@ def open_sequence(path) -> h5py.File:
         why = f"missing arrays {missing}" if missing else "not a complete testbed sequence file"
         raise DatasetError(f"{path}: {why}")
     return f
+
+
+def file_sha256(path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def verify_sequence(path, n_frames: int | None = None, size: tuple[int, int] | None = None) -> None:
+    """Read every array of a sequence file (verifying every Fletcher-32 checksum) and check its shapes.
+
+    ``n_frames`` and ``size`` (width, height) are what the file must hold. DatasetError naming the file and
+    the array otherwise.
+    """
+    path = Path(path)
+    with open_sequence(path) as f:
+        key = None
+        try:
+            attrs = json.loads(f.attrs["attrs_json"])
+            if not isinstance(attrs, dict):
+                raise ValueError("attributes are not a JSON object")
+            shapes = {}
+            for key in f.keys():
+                data = f[key][...]
+                if key in FINITE_KEYS and not np.all(np.isfinite(data)):
+                    raise ValueError("non-finite values")
+                shapes[key] = data.shape
+            key = None
+        except Exception as e:  # h5py/zlib/fletcher32 errors come in many types
+            where = f"array {key!r}" if key else "attributes"
+            raise DatasetError(f"{path}: {where} corrupt ({str(e).splitlines()[0] if str(e) else type(e).__name__})"
+                               ) from None
+    T = shapes["time"][0] if shapes["time"] else 0
+    for key, shape in shapes.items():
+        if not shape or shape[0] != T:
+            raise DatasetError(f"{path}: array {key!r} has shape {shape}, not {T} frames like 'time'")
+    if n_frames is not None and T != n_frames:
+        raise DatasetError(f"{path}: holds {T} frames, the dataset {n_frames}")
+    if size is not None:
+        w, h = size
+        for key in IMAGE_KEYS:
+            if key in shapes and tuple(shapes[key][1:3]) != (h, w):
+                raise DatasetError(f"{path}: array {key!r} frames are {shapes[key][2]}x{shapes[key][1]} pixels, "
+                                   f"the dataset's {w}x{h}")
