@@ -255,7 +255,10 @@ def _robot_problems(robot: dict, key: str) -> list[str]:
 
 
 def check_calibration(calib: dict, path: Path, problems: Problems) -> bool:
-    """Schema and geometry of calibration.json (normalises the plane normal and R_CB in place); True if usable."""
+    """Schema and geometry of calibration.json (normalises the plane normal and R_CB in place).
+
+    Returns True when its structure is usable for checking the rest of the folder (geometry problems are
+    recorded in ``problems`` either way)."""
     errors = _schema_errors(calib, CALIBRATION_SCHEMA)
     for e in errors:
         problems.add(path, e)
@@ -266,7 +269,6 @@ def check_calibration(calib: dict, path: Path, problems: Problems) -> bool:
         problems.add(path, f"{p}: must be a finite number, got {calib_value(calib, p)}")
     if bad:
         return False
-    n0 = len(problems)
     K = np.asarray(calib["K"], float)
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         problems.add(path, f"K: focal lengths must be positive pixels, got fx = {K[0, 0]:g}, fy = {K[1, 1]:g}")
@@ -315,7 +317,7 @@ def check_calibration(calib: dict, path: Path, problems: Problems) -> bool:
     pwm_max = calib.get("pwm_max")
     if pwm_max is not None and pwm_max <= 0:
         problems.add(path, f"pwm_max must be > 0 (the PWM full scale), got {pwm_max!r}")
-    return len(problems) == n0
+    return True
 
 
 def calib_value(calib, dotted: str):
@@ -339,7 +341,7 @@ def _read_table(path: Path, problems: Problems):
         with open(path, newline="") as f:
             rows = list(csv.reader(f))
     except FileNotFoundError:
-        problems.add(path, "frames.csv not found")
+        problems.add(path, "file not found (every sequence folder needs a frames.csv)")
         return None
     except (OSError, UnicodeDecodeError, csv.Error) as e:
         problems.add(path, f"unreadable ({e})")
@@ -401,21 +403,23 @@ def check_frames(folder: Path, n_tendons: int, problems: Problems) -> RecordedSe
 
     def where(k: int) -> str:
         f = data[k, col["frame"]]
-        name = f"{int(f):06d}" if np.isfinite(f) and float(f).is_integer() and 0 <= f <= 999999 else repr(f)
+        name = f"{int(f):06d}" if np.isfinite(f) and float(f).is_integer() and 0 <= f <= 999999 else repr(float(f))
         return f"line {lines[k]} (frame {name})"
 
     for c in ("exclude", "contact"):
         if c in col:
             v = data[:, col[c]]
             for k in np.flatnonzero(~np.isin(v, (0.0, 1.0)))[:5]:
-                problems.add(path, f"{where(k)}: {c} must be 0 or 1, got {v[k]!r}")
+                problems.add(path, f"{where(k)}: {c} must be 0 or 1, got {float(v[k])!r}")
     if len(problems) > n0:
         return None
     keep = np.ones(len(data), bool) if "exclude" not in col else data[:, col["exclude"]] == 0.0
     frame = data[:, col["frame"]]
-    for k in np.flatnonzero(~(np.isfinite(frame) & (np.mod(frame, 1.0) == 0) & (frame >= 0) & (frame <= 999999)))[:5]:
+    with np.errstate(invalid="ignore"):
+        integral = np.isfinite(frame) & (np.mod(frame, 1.0) == 0) & (frame >= 0) & (frame <= 999999)
+    for k in np.flatnonzero(~integral)[:5]:
         problems.add(path, f"line {lines[k]}: frame must be an integer 0 … 999999 (it names rgb/%06d.png), "
-                           f"got {frame[k]!r}")
+                           f"got {float(frame[k])!r}")
     if len(problems) > n0:
         return None
     values, first = np.unique(frame, return_index=True)
@@ -428,7 +432,7 @@ def check_frames(folder: Path, n_tendons: int, problems: Problems) -> RecordedSe
         bad = [c for c in used if not np.isfinite(data[k, col[c]])]
         if bad:
             problems.add(path, f"{where(k)}: {', '.join(bad)} {'is' if len(bad) == 1 else 'are'} not finite "
-                               f"({', '.join(repr(data[k, col[c]]) for c in bad)}); fix it or drop the frame with "
+                               f"({', '.join(repr(float(data[k, col[c]])) for c in bad)}); fix it or drop the frame with "
                                "a column 'exclude' = 1")
         if len(problems) - n0 > MAX_PROBLEMS:
             return None
@@ -441,7 +445,8 @@ def check_frames(folder: Path, n_tendons: int, problems: Problems) -> RecordedSe
     kept_idx = np.flatnonzero(keep)
     for j in np.flatnonzero(np.diff(t) <= 0)[:5]:
         a, b = kept_idx[j], kept_idx[j + 1]
-        problems.add(path, f"{where(b)}: time {t[j + 1]!r} s does not increase after {where(a)} at {t[j]!r} s "
+        problems.add(path, f"{where(b)}: time {float(t[j + 1])!r} s does not increase after {where(a)} at "
+                           f"{float(t[j])!r} s "
                            "(time must increase strictly, row by row)")
     if want_t[0] in col:
         tens = data[np.ix_(kept_idx, [col[c] for c in want_t])]
@@ -500,8 +505,9 @@ def _check_png(path: Path, kind: str, sizes: _Sizes, problems: Problems, full: b
           "depth": bits == 16 and colour == 0}[kind]
     if not ok:
         want = {"rgb": "8-bit RGB", "mask": "8-bit (or 1-bit) grayscale", "depth": "16-bit grayscale millimetres"}
-        problems.add(path, f"{kind} image is a {bits}-bit {_PNG_KIND.get(colour, f'type {colour}')} PNG, not "
-                           f"{want[kind]}" + (" (8-bit depth cannot hold millimetres)" if kind == "depth" else ""))
+        problems.add(path, f"{kind} image is {bits}-bit {_PNG_KIND.get(colour, f'colour type {colour}')}, not "
+                           f"{want[kind]}" + (" (8 bits cannot hold millimetres)" if kind == "depth" and bits < 16
+                                              else ""))
         return False
     if not sizes.check(path, w, h, problems):
         return False
@@ -528,7 +534,7 @@ def check_images(info: RecordedSequenceInfo, sizes: _Sizes, problems: Problems, 
         exts = [e for e in (".npy", ".png") if (folder / "depth" / f"{f}{e}").is_file()]
         if len(exts) == 2:
             problems.add(folder / "depth" / f"{f}.npy", f"frame {f} has both depth/{f}.npy and depth/{f}.png: keep one")
-        elif exts:
+        if exts:
             have[f] = exts[0]
     if have and len(have) < len(info.frames):
         missing = [f for f in info.frames if f not in have]
@@ -617,7 +623,8 @@ def check_centreline(info: RecordedSequenceInfo, n_rows: int, problems: Problems
 def validate_split(split, names: list, path, problems: Problems | None = None) -> dict:
     """A split {part: [names]} checked: train and test present, lists of known names, no duplicate, no overlap."""
     own = problems is None
-    problems = problems or Problems(Path(path).parent)
+    if own:
+        problems = Problems(Path(path).parent)
     errors = _schema_errors(split, _SPLIT_SCHEMA)
     for e in errors:
         problems.add(path, e)
@@ -683,6 +690,8 @@ def validate_recorded(root, images: bool | str = True) -> RecordedInfo:
     if not ok:
         problems.raise_if_any()
     n_tendons = int(calib["robot"].get("n_tendons", 4))
+    if n_tendons < 1:
+        problems.raise_if_any()
     sizes = _Sizes()
     seqs = {}
     for name in names:
