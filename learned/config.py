@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
@@ -64,8 +65,13 @@ class NetConfig:
                              f"({self.attn_heads})")
         if self.pwm_query not in PWM_QUERIES:
             raise ValueError(f"pwm_query must be one of {PWM_QUERIES}, got {self.pwm_query!r}")
-        if not (self.lr > 0 and self.weight_decay >= 0 and self.grad_clip >= 0):
-            raise ValueError("lr must be > 0, weight_decay and grad_clip >= 0")
+        for key in ("lr", "weight_decay", "grad_clip", "width", "dropout", "val_fraction"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{key} must be a finite number, got {value!r}")
+        if not (0 < self.lr <= 1e3 and self.weight_decay >= 0 and self.grad_clip >= 0):
+            raise ValueError(f"lr must be in (0, 1000], weight_decay and grad_clip >= 0; got lr={self.lr!r}, "
+                             f"weight_decay={self.weight_decay!r}, grad_clip={self.grad_clip!r}")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction!r}")
         if self.image_size < 32:

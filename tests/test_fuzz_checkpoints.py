@@ -1,0 +1,180 @@
+"""Fuzz corpus of hostile and damaged checkpoints: nothing in a checkpoint runs, damaged weights are refused
+by their digest, non-finite weights and another network's checkpoint are refused, resume refuses a corrupt
+checkpoint naming the file. A file either fails with a CheckpointError or loads exactly what was saved.
+"""
+import os
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import learned
+from learned.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint, save_checkpoint
+from learned.tiny import tiny_dataset
+
+torch.set_num_threads(1)
+TINY = dict(config="small", progress=False, batch_size=8)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ck")
+    ds = tiny_dataset(2, frames=6, height=16, width=16)
+    path = learned.train_model("scalexnet", ds, epochs=1, out_dir=root / "run", **TINY)
+    return {"path": path, "ds": ds, "ckpt": load_checkpoint(path), "bytes": path.read_bytes()}
+
+
+def _edit(trained, tmp_path, change, name="scalexnet.pt"):
+    """A copy of the checkpoint with ``change(dict)`` applied, written by save_checkpoint (a valid digest)."""
+    ckpt = {k: v for k, v in load_checkpoint(trained["path"]).items()}
+    change(ckpt)
+    return save_checkpoint(tmp_path / name, ckpt)
+
+
+class _Payload:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_checkpoint_cannot_run_code(trained, tmp_path):
+    marker = tmp_path / "PWNED"
+    evil = dict(trained["ckpt"], extra=_Payload(marker))
+    torch.save(evil, tmp_path / "evil.pt")
+    with pytest.raises(CheckpointError, match=r"evil.pt.*not a safe.*system"):
+        learned.load_predictor(tmp_path / "evil.pt")
+    assert not marker.exists()
+
+
+def test_corrupted_weight_bytes_are_refused_by_the_digest(trained, tmp_path):
+    state = trained["ckpt"]["state"]
+    key = max(state, key=lambda k: state[k].numel())               # the largest weight tensor
+    raw = state[key].contiguous().numpy().tobytes()
+    data = bytearray(trained["bytes"])
+    i = data.index(raw[:64]) + 128                                 # inside its stored bytes
+    data[i:i + 256] = bytes((b ^ 0xA5) for b in data[i:i + 256])
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=r"bad.pt.*(corrupt|not a readable)"):
+        learned.load_predictor(bad)
+
+
+def test_truncated_junk_and_empty_files_are_refused(trained, tmp_path):
+    for name, content in (("half.pt", trained["bytes"][: len(trained["bytes"]) // 2]), ("junk.pt", b"\x80\x04junk"),
+                          ("empty.pt", b""), ("text.pt", b"hello")):
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(CheckpointError, match=name):
+            learned.load_checkpoint(tmp_path / name)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        learned.load_checkpoint(tmp_path)                         # a folder
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda c: c["state"].__setitem__(next(iter(c["state"])), c["state"][next(iter(c["state"]))] * np.nan),
+     "non-finite weights"),
+    (lambda c: c["state"].__setitem__(next(iter(c["state"])), c["state"][next(iter(c["state"]))] + np.inf),
+     "non-finite weights"),
+    (lambda c: c.update(name="mcalexnet"), "spec"),
+    (lambda c: c.update(name="alexnet"), "unknown model"),
+    (lambda c: c["spec"].update(views=["rgb", "depth"]), "spec"),
+    (lambda c: c.update(config={**c["config"], "image_size": 0}), "invalid config"),
+    (lambda c: c.update(config={**c["config"], "no_such_field": 1}), "invalid config"),
+    (lambda c: c["normalisation"].update(out_std=[0.0, 1.0, 1.0]), "normalisation 'out_std'"),
+    (lambda c: c["normalisation"].update(rgb_mean=[np.nan] * 3), "normalisation 'rgb_mean'"),
+    (lambda c: c.update(epoch=-1), "epoch"),
+    (lambda c: c.pop("normalisation"), "lacks fields"),
+    (lambda c: c.update(state={"a": "not a tensor"}), "dict of tensors"),
+])
+def test_inconsistent_checkpoints_are_refused(trained, tmp_path, change, match):
+    path = _edit(trained, tmp_path, change)
+    with pytest.raises(CheckpointError, match=match) as e:
+        learned.load_predictor(path)
+    assert str(path) in str(e.value)
+
+
+def test_weights_that_do_not_fit_the_network_are_refused(trained, tmp_path):
+    def drop(c):
+        c["state"].pop(next(iter(c["state"])))
+    path = _edit(trained, tmp_path, drop)
+    with pytest.raises(CheckpointError, match=r"do not fit the 'scalexnet' network"):
+        learned.load_predictor(path)
+
+
+def test_old_format_and_foreign_dicts_are_refused(trained, tmp_path):
+    old = {k: v for k, v in trained["ckpt"].items() if k != "digest"}
+    old["format"] = "softforce-learned-v1"
+    torch.save(old, tmp_path / "v1.pt")
+    with pytest.raises(CheckpointError, match="old format"):
+        learned.load_checkpoint(tmp_path / "v1.pt")
+    torch.save({"hello": torch.zeros(2)}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a learned checkpoint"):
+        learned.load_checkpoint(tmp_path / "other.pt")
+    torch.save(dict(trained["ckpt"], digest="0" * 64), tmp_path / "digest.pt")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        learned.load_checkpoint(tmp_path / "digest.pt")
+
+
+def test_another_networks_checkpoint_is_refused(trained):
+    with pytest.raises(CheckpointError, match="holds model 'scalexnet', not 'mcalexnet'"):
+        learned.load_predictor(trained["path"], expected_name="mcalexnet")
+
+
+def test_resume_refuses_a_corrupt_checkpoint_naming_it(trained, tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    data = bytearray(trained["bytes"])
+    data[len(data) // 2:len(data) // 2 + 256] = bytes(256)
+    (run / "scalexnet.pt").write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=r"scalexnet.pt"):
+        learned.train_model("scalexnet", trained["ds"], epochs=2, out_dir=run, **TINY)
+
+
+def test_resume_refuses_a_non_finite_optimiser_state(trained, tmp_path):
+    def poison(c):
+        st_ = next(iter(c["optimizer"]["state"].values()))
+        st_["exp_avg"] = st_["exp_avg"] * np.nan
+    _edit(trained, tmp_path / "run", poison)
+    with pytest.raises(CheckpointError, match="non-finite optimiser state"):
+        learned.train_model("scalexnet", trained["ds"], epochs=2, out_dir=tmp_path / "run", **TINY)
+
+
+def test_training_that_diverges_stops_with_a_message(tmp_path):
+    ds = tiny_dataset(3, frames=12, height=16, width=16)
+    with pytest.raises(ValueError, match=r"training loss became (nan|inf) in epoch"):
+        learned.train_model("scalexnet", ds, epochs=3, out_dir=tmp_path, lr=1e3, **TINY)
+    with pytest.raises(ValueError, match="non-finite values"):
+        ds[0]._arrays["force"] = ds[0]["force"] * np.nan          # NaN targets are refused before training
+        learned.train_model("scalexnet", ds, epochs=1, out_dir=tmp_path / "nan", **TINY)
+
+
+def test_a_saved_checkpoint_round_trips_exactly(trained, tmp_path):
+    path = _edit(trained, tmp_path, lambda c: None)
+    again = load_checkpoint(path)
+    for k, v in trained["ckpt"]["state"].items():
+        assert torch.equal(again["state"][k], v)
+    model = model_from_checkpoint(again)
+    assert zipfile.is_zipfile(path) and model.name == "scalexnet"
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(where=st.floats(0.0, 0.999), length=st.integers(1, 256), seed=st.integers(0, 2**32 - 1))
+def test_random_damage_is_refused_or_changes_nothing(trained, tmp_path_factory, where, length, seed):
+    data = bytearray(trained["bytes"])
+    i = int(where * len(data))
+    data[i:i + length] = np.random.default_rng(seed).integers(0, 256, len(data[i:i + length]),
+                                                               dtype=np.uint8).tobytes()
+    path = tmp_path_factory.mktemp("dmg") / "c.pt"
+    path.write_bytes(bytes(data))
+    try:
+        got = load_checkpoint(path)
+    except CheckpointError as e:
+        assert str(path) in str(e)
+        return
+    assert got["digest"] == trained["ckpt"]["digest"]              # only padding was hit: the same content
+    for k, v in trained["ckpt"]["state"].items():
+        assert torch.equal(got["state"][k], v)
