@@ -207,7 +207,7 @@ def calibrate_tension_map(robot: TendonRobot, pwm, points, initial: PWMTensionMa
         raise ValueError(f"initial must be a PWMTensionMap, got {type(initial).__name__}")
     max_iterations = as_count("max_iterations", max_iterations, 1, 1000,
                               lambda k: "too long: every iteration solves the rod on every calibration frame")
-    tol = as_tolerance("tol", tol, 1e-1, unit="(relative parameter change)")
+    tol = as_tolerance("tol", tol, 1e-1, unit="(relative parameter change)", lower=1e-15)
     try:
         pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
     except (TypeError, ValueError):

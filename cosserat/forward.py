@@ -67,7 +67,7 @@ def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_m
     """Equilibrium Shape of ``robot`` for tendon tensions (n,) N, tip force (3,) N and tip moment (3,) N m in B.
 
     Shooting on the base loads with damped Newton; ``warm_start`` (a previous Shape) speeds up sequences.
-    ``n_steps`` (2 … 200 RK4 steps), ``tol`` (0 < tol <= 1e-3 N) and ``max_iterations`` (1 … 10 000) are
+    ``n_steps`` (2 … 200 RK4 steps), ``tol`` (1e-12 … 1e-3 N) and ``max_iterations`` (1 … 10 000) are
     checked: anything else is a ValueError that says why.
     Check ``shape.converged``: a failed solve is reported, never returned as if it were an equilibrium.
 

@@ -137,7 +137,7 @@ def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), n_seg
                   warm_start=None, tol: float = 1e-10, max_iterations: int = 60) -> Shape:
     """PCC equilibrium Shape for tensions (n,) N and tip force (3,) N in B (``shape.model == "pcc"``).
 
-    ``n_segments`` 1 … 64, ``tol`` in (0, 1e-3] N, ``max_iterations`` 1 … 10 000 (ValueError otherwise).
+    ``n_segments`` 1 … 64, ``tol`` in [1e-12, 1e-3] N, ``max_iterations`` 1 … 10 000 (ValueError otherwise).
 
     Example
     -------

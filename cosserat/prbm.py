@@ -97,7 +97,7 @@ def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_m
     (a previous PRB Shape or estimate, or joint angles (nv,) rad). ``n_joints`` spring joints, 3 DOF each with
     ``torsion`` else 2; ``routing_gap`` places the tendon routing points gap·h/2 before and after each joint.
     The Shape's nodes are the link midpoints s = 0, h, …, L with the link axes as tangents; ``shape.state``
-    holds the joint angles. ``n_joints`` 1 … 100 (memory grows as n³), ``tol`` in (0, 1e-3] N and
+    holds the joint angles. ``n_joints`` 1 … 100 (memory grows as n³), ``tol`` in [1e-12, 1e-3] N and
     ``max_iterations`` 1 … 10 000 are checked (ValueError otherwise).
 
     Example

@@ -58,7 +58,8 @@ class TendonRobot:
         if not math.isfinite(rho) or rho < 0.0:
             raise ValueError(f"density must be a finite number >= 0, got {self.density!r}")
         set_("density", rho)
-        if isinstance(self.n_tendons, bool) or int(self.n_tendons) != self.n_tendons or self.n_tendons < 1:
+        if isinstance(self.n_tendons, bool) or not isinstance(self.n_tendons, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(self.n_tendons) or int(self.n_tendons) != self.n_tendons or self.n_tendons < 1:
             raise ValueError(f"n_tendons must be a positive integer, got {self.n_tendons!r}")
         set_("n_tendons", int(self.n_tendons))
         g = np.asarray(self.gravity, dtype=float)

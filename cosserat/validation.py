@@ -45,11 +45,12 @@ def as_points(value, base_tolerance: float) -> np.ndarray:
     return arr
 
 
-def as_tolerance(name: str, value, upper: float, unit: str = "N") -> float:
-    """Return a solver tolerance as a float in (0, upper], or raise ValueError naming ``name``.
+def as_tolerance(name: str, value, upper: float, unit: str = "N", lower: float = 1e-12) -> float:
+    """Return a solver tolerance as a float in [lower, upper], or raise ValueError naming ``name``.
 
-    NaN would make every convergence test false (the solver then reports a misleading failure), 0 can never be
-    met, and a tolerance above ``upper`` would accept shapes that are not equilibria.
+    NaN would make every convergence test false (the solver then reports a misleading failure), a tolerance
+    below round-off (``lower``) can never be met, and one above ``upper`` would accept shapes that are not
+    equilibria.
     """
     if isinstance(value, bool):
         raise ValueError(f"{name} must be a number, got {value!r}")
@@ -57,8 +58,9 @@ def as_tolerance(name: str, value, upper: float, unit: str = "N") -> float:
         v = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(v) or not 0.0 < v <= upper:
-        raise ValueError(f"{name} must be a finite number in (0, {upper:g}] {unit}, got {value!r}")
+    if not np.isfinite(v) or not lower <= v <= upper:
+        raise ValueError(f"{name} must be a finite number from {lower:g} (round-off) to {upper:g} {unit}, "
+                         f"got {value!r}")
     return v
 
 
@@ -76,6 +78,10 @@ def as_count(name: str, value, minimum: int, maximum: int | None = None, cost=No
     if value < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {value}")
     if maximum is not None and value > maximum:
-        why = f": {name}={value} would take {cost(value)}" if cost is not None else ""
+        try:
+            what = cost(value) if cost is not None else None
+        except (OverflowError, ValueError):
+            what = "more memory and time than any machine has"
+        why = f": {name}={value} would take {what}" if what else ""
         raise ValueError(f"{name} must be <= {maximum}{why}")
     return value
