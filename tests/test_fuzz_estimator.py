@@ -1,0 +1,58 @@
+"""Points that do not determine the tip force (too few, collinear along the base tangent, identical) must
+give ``converged=False`` with the reason, for every estimator (issue #15). The estimators are being
+rewritten by the lead: these cases are expected to fail until then, and will be enabled with the rewrite.
+"""
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import cosserat
+from cosserat import TendonRobot, pcc, prbm
+
+ROBOT = TendonRobot()
+ESTIMATORS = {"cosserat": cosserat.estimate_tip_force, "pcc": pcc.estimate_tip_force,
+              "prbm": prbm.estimate_tip_force}
+pending = pytest.mark.xfail(strict=False, reason="estimator rewrite pending")
+
+
+def _not_determined(est):
+    assert not est.converged, f"converged with F = {est.force}"
+    assert est.message and est.message != "converged"
+
+
+@pending
+@pytest.mark.parametrize("name", list(ESTIMATORS))
+def test_three_points_along_the_axis(name):
+    pts = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.05], [0.0, 0.0, 0.10]])
+    _not_determined(ESTIMATORS[name](ROBOT, np.zeros(4), pts))        # was: converged, Fz = 28.5 N
+
+
+@pending
+@pytest.mark.parametrize("name", list(ESTIMATORS))
+def test_identical_points(name):
+    pts = np.tile([[0.0, 0.0, 0.001]], (40, 1))
+    _not_determined(ESTIMATORS[name](ROBOT, [1.0, 0, 0, 0], pts))     # was (PRB): converged to F = 0
+
+
+@pending
+@pytest.mark.parametrize("name", list(ESTIMATORS))
+def test_points_collinear_with_the_base_tangent_over_part_of_the_rod(name):
+    pts = np.stack([np.zeros(20), np.zeros(20), np.linspace(0.0, 0.08, 20)], axis=1)
+    _not_determined(ESTIMATORS[name](ROBOT, np.zeros(4), pts))
+
+
+@pending
+@settings(max_examples=10, deadline=None)
+@given(name=st.sampled_from(list(ESTIMATORS)), m=st.integers(3, 6), spread=st.floats(0.0, 1e-6))
+def test_a_few_nearly_coincident_points(name, m, spread):
+    rng = np.random.default_rng(m)
+    pts = np.array([0.0, 0.0, 0.0005]) + spread * rng.standard_normal((m, 3))
+    _not_determined(ESTIMATORS[name](ROBOT, [0.5, 0, 0, 0], pts))
+
+
+def test_points_of_a_real_shape_still_converge():
+    """The control case (not pending): a bent rod's centreline determines the force."""
+    truth = cosserat.solve_forward(ROBOT, [1.0, 0, 0, 0], tip_force=(0.05, 0.0, 0.0))
+    est = cosserat.estimate_tip_force(ROBOT, [1.0, 0, 0, 0], truth.at(np.linspace(0, ROBOT.length, 30)))
+    assert est.converged and np.allclose(est.force, (0.05, 0.0, 0.0), atol=1e-4)
