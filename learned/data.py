@@ -42,6 +42,9 @@ def prepare_sequence(seq: Any, views: Iterable[str], image_size: int,
     pwm = _array(seq, "pwm").astype(np.float32)
     if pwm.ndim != 2 or pwm.shape[1] != N_PWM or pwm.shape[0] < 1:
         raise ValueError(f"sequence {name!r}: pwm must be (T, {N_PWM}), got {pwm.shape}")
+    if not np.all(np.isfinite(pwm)):
+        raise ValueError(f"sequence {name!r}: pwm has non-finite values (frame "
+                         f"{int(np.flatnonzero(~np.isfinite(pwm).all(axis=1))[0])})")
     t = pwm.shape[0]
     out: dict[str, torch.Tensor] = {"pwm": torch.from_numpy(pwm)}
     for view in views:

@@ -97,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    if not 1 <= args.threads <= 256:
+        p.error(f"--threads must be between 1 and 256, got {args.threads}")
     import torch
 
     import testbed

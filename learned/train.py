@@ -35,13 +35,19 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Parse arguments, load the dataset, train; prints the final checkpoint path."""
     args = _parser().parse_args(argv)
+    for flag, value, lo in (("--epochs", args.epochs, 0), ("--pretrain-epochs", args.pretrain_epochs, 0),
+                            ("--batch-size", args.batch_size, 1), ("--stop-after", args.stop_after, 0)):
+        if value is not None and value < lo:
+            _parser().error(f"{flag} must be >= {lo}, got {value}")
     import torch
 
     import testbed
 
     from .training import train_model
 
-    if args.threads:
+    if args.threads is not None:
+        if not 1 <= args.threads <= 256:
+            _parser().error(f"--threads must be between 1 and 256, got {args.threads}")
         torch.set_num_threads(args.threads)
     data = args.data if args.data is not None else testbed.default_dataset()
     dataset = testbed.load_dataset(data)

@@ -47,6 +47,12 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    for flag, value in (("--threads", args.threads), ("--epochs", args.epochs), ("--batch-size", args.batch_size),
+                        ("--width", args.width), ("--max-frames", args.max_frames)):
+        if value < 1:
+            ap.error(f"{flag} must be >= 1, got {value}")
+    if not (args.lr > 0 and args.lr < float("inf")):
+        ap.error(f"--lr must be a positive finite number, got {args.lr}")
     torch.set_num_threads(args.threads)
     data = args.data
     if data is None:

@@ -99,3 +99,21 @@ def test_a_stale_lock_file_of_a_dead_run_does_not_block(tmp_path):
     lock = _OutLock(out)
     assert str(os.getpid()) in (out / _OutLock.NAME).read_text()
     lock.release()
+
+
+@pytest.mark.parametrize("module, argv, fragment", [
+    ("learned.train", ["--model", "scalexnet", "--out", "OUT", "--threads", "0"], "--threads"),
+    ("learned.train", ["--model", "scalexnet", "--out", "OUT", "--batch-size", "0"], "--batch-size"),
+    ("learned.train", ["--model", "scalexnet", "--out", "OUT", "--epochs", "-1"], "--epochs"),
+    ("learned.evaluate", ["--out", "OUT", "--threads", "0"], "--threads"),
+    ("shape.train_segmentation", ["--threads", "0"], "--threads"),
+    ("shape.train_segmentation", ["--lr", "nan"], "--lr"),
+])
+def test_other_command_lines_refuse_zero_threads_and_counts(tmp_path, capsys, module, argv, fragment):
+    import importlib
+    mod = importlib.import_module(module)
+    argv = [str(tmp_path / "out") if a == "OUT" else a for a in argv]
+    with pytest.raises(SystemExit) as e:
+        mod.main(argv)
+    assert e.value.code == 2 and fragment in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
