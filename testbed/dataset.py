@@ -177,8 +177,9 @@ def _load_testbed(root: Path, validate: bool | str = True) -> Dataset:
     if missing:
         raise DatasetError(f"{root}: incomplete dataset, {len(missing)} of {len(names)} sequence files missing "
                            f"(e.g. {missing[0]}.h5); {hint}")
-    from .validate import validate_split
+    from .validate import validate_split, validate_testbed_meta
     validate_split(meta.get("split"), names, root / "meta.json")
+    validate_testbed_meta(meta, root / "meta.json")
     checksums = meta.get("checksums") if isinstance(meta.get("checksums"), dict) else {}
     for n in names:                      # every file before any compute: its SHA-256, else its header
         path = root / f"{n}.h5"

@@ -95,6 +95,11 @@ class Rig:
             set_(k, v)
         if not isinstance(self.camera, Camera):
             raise ValueError("camera must be a testbed.camera.Camera")
+        if not isinstance(self.actuation, ActuationModel):
+            raise ValueError(f"actuation must be a testbed.motors.ActuationModel, got {type(self.actuation).__name__}")
+        if not isinstance(self.trajectory, TrajectoryConfig):
+            raise ValueError(f"trajectory must be a testbed.trajectory.TrajectoryConfig, got "
+                             f"{type(self.trajectory).__name__}")
         if self.actuation.n_motors != robot["n_tendons"]:
             raise ValueError(f"actuation has {self.actuation.n_motors} motors but the robot has "
                              f"{robot['n_tendons']} tendons")
@@ -104,7 +109,8 @@ class Rig:
         if not math.isfinite(fps) or fps <= 0:
             raise ValueError(f"fps must be a positive frame rate (1/s), got {self.fps!r}")
         set_("fps", fps)
-        if int(self.substeps) != self.substeps or self.substeps < 1:
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, float, np.integer)) \
+                or not math.isfinite(self.substeps) or int(self.substeps) != self.substeps or self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
         set_("substeps", int(self.substeps))
 

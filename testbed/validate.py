@@ -37,7 +37,7 @@ import numpy as np
 
 from .storage import DatasetError
 
-__all__ = ["validate_recorded", "validate_split", "RecordedSequenceInfo", "RecordedInfo", "CALIBRATION_SCHEMA",
+__all__ = ["validate_recorded", "validate_split", "validate_testbed_meta", "RecordedSequenceInfo", "RecordedInfo", "CALIBRATION_SCHEMA",
            "MAX_IMAGE_SIDE", "MAX_DEPTH_M"]
 
 MAX_IMAGE_SIDE = 8192          # pixels: larger images are refused before anything decodes them
@@ -648,6 +648,33 @@ def validate_split(split, names: list, path, problems: Problems | None = None) -
     if own:
         problems.raise_if_any()
     return split
+
+
+def validate_testbed_meta(meta: dict, path: Path) -> None:
+    """The rig description in a testbed meta.json (camera, robot, plane, pwm_max, tip_cap) checked like a
+    calibration.json; DatasetError listing the problems."""
+    problems = Problems(Path(path).parent)
+    cam = meta.get("camera") if isinstance(meta.get("camera"), dict) else {}
+    calib = {k: cam[k] for k in ("K", "R_CB", "t_CB") if k in cam}
+    for k in ("robot", "plane", "pwm_max", "tip_cap"):
+        if k in meta:
+            calib[k] = meta[k]
+    if isinstance(calib.get("robot"), dict):
+        calib["robot"] = {k: v for k, v in calib["robot"].items()}
+    if isinstance(calib.get("plane"), dict):
+        calib["plane"] = dict(calib["plane"])
+    if "pwm_max" not in calib:
+        problems.add(path, "missing key 'pwm_max'")
+    if check_calibration(calib, Path(path), problems):
+        w, h = cam.get("width"), cam.get("height")
+        if not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_IMAGE_SIDE for v in (w, h)):
+            problems.add(path, f"camera width/height must be pixel counts 1 … {MAX_IMAGE_SIDE}, got {w!r}, {h!r}")
+        else:
+            check_principal_point(calib, w, h, Path(path), problems)
+    problems.raise_if_any()
+    cam.update({k: calib[k] for k in ("R_CB",) if k in calib})
+    if "plane" in calib and isinstance(meta.get("plane"), dict):
+        meta["plane"]["normal"] = calib["plane"]["normal"]
 
 
 # --------------------------------------------------------------------------- the pass

@@ -146,7 +146,13 @@ def test_a_folder_that_is_not_a_testbed_dataset_is_never_written_into(made, tmp_
     (lambda m: m.update(names=["seq_00000", "seq_00000"]), "twice"),
     (lambda m: m.update(split={"train": ["seq_00000", "seq_00001"], "test": ["seq_00001"]}), "more than one part"),
     (lambda m: m.update(split={"train": ["seq_00000"]}), "test"),
-    (lambda m: m.update(split={"train": ["seq_00000"], "test": ["seq_00009"]}), "do not exist")])
+    (lambda m: m.update(split={"train": ["seq_00000"], "test": ["seq_00009"]}), "do not exist"),
+    (lambda m: m.update(pwm_max=0), "pwm_max must be > 0"),
+    (lambda m: m["camera"]["K"][0].__setitem__(0, float("nan")), r"K\[0\]\[0\]: must be a finite"),
+    (lambda m: m["camera"].update(R_CB=[[1, 0, 0], [0, 1, 0], [0, 0, -1]]), "reflection"),
+    (lambda m: m["plane"].update(normal=[0, 0, 0]), "plane.normal"),
+    (lambda m: m["robot"].update(length=-1), "robot: length"),
+    (lambda m: m["camera"].update(width=0), "width/height")])
 def test_damaged_meta_json_is_refused(copy, change, match):
     meta = json.loads((copy / "meta.json").read_text())
     change(meta)
