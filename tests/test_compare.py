@@ -164,6 +164,8 @@ def test_unknown_method_fails_listing_the_known_ones(capsys):
 def test_recorded_layout_runs_and_skips_the_oracle(tiny, tmp_path):
     import testbed
     rec = testbed.write_recorded(testbed.load_dataset(tiny), tmp_path / "rec")
+    for c in rec.glob("sequences/*/centreline.npy"):     # a real recording has no true centreline
+        c.unlink()
     out = tmp_path / "out"
     assert main(["--methods", "cosserat-oracle,pcc", "--data", str(rec), "--quick", "--out", str(out),
                  "--no-progress"]) == 0
