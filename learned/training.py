@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import random
 import time
 from pathlib import Path
@@ -265,6 +266,7 @@ def train_model(name: str, dataset: Any, config: Any = "small", epochs: int | No
         raise ValueError(f"stop_after must be a non-negative integer or None, got {stop_after!r}")
     cfg = get_config(config, epochs=epochs, pretrain_epochs=pretrain_epochs, **overrides)
     out = Path(out_dir) if out_dir is not None else Path("runs") / "learned" / name
+    _check_out_dir(out)
     final = out / f"{name}.pt"
     if final.exists():                      # finished already: no data loading at all
         done = load_checkpoint(final, expected_name=name)
@@ -294,6 +296,19 @@ def train_model(name: str, dataset: Any, config: Any = "small", epochs: int | No
     model.set_normalisation(stats)
     result = _fit(model, store, val_store, cfg, final, ctx, seed, stop_after, progress, extra)
     return Path(result["path"])
+
+
+def _check_out_dir(out: Path) -> None:
+    """out_dir must be a folder (created here) that can be written: checked before any data is loaded."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out_dir {str(out)!r} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"out_dir {str(out)!r} cannot be written ({exc.strerror or exc})") from None
 
 
 def _pretrained_pwm(cfg: NetConfig, seed: int, store: FrameStore, val_store: FrameStore | None,

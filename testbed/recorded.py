@@ -31,7 +31,7 @@ import numpy as np
 
 from .dataset import Dataset, Sequence, meta_to_numpy
 from .storage import DatasetError
-from .validate import RecordedSequenceInfo, check_depth_units, read_depth_npy, validate_recorded
+# testbed.validate is imported where it is used: `python -m testbed.validate` must be able to run it as a script
 
 __all__ = ["load_recorded", "write_recorded", "CONTACT_THRESHOLD"]
 
@@ -49,13 +49,14 @@ def _imread(path: Path, flags: int) -> np.ndarray:
 
 
 class RecordedSequence(Sequence):
-    """One validated sequences/<name>/ folder: CSV arrays from validation, images read on first access.
+    """One validated sequences/<name>/ folder (a testbed.validate.RecordedSequenceInfo): CSV arrays from
+    validation, images read on first access.
 
     Every image read is checked again (size, dtype, depth units), so a file changed after validation still
     fails with an error naming it instead of returning wrong numbers.
     """
 
-    def __init__(self, info: RecordedSequenceInfo, size: tuple[int, int], depth_backend: Callable | None,
+    def __init__(self, info, size: tuple[int, int], depth_backend: Callable | None,
                  mask_backend: Callable | None):
         self.folder = Path(info.folder)
         self._info = info
@@ -85,6 +86,7 @@ class RecordedSequence(Sequence):
         return cv2.cvtColor(self._shape_ok(path, img, "rgb image"), cv2.COLOR_BGR2RGB)
 
     def _depth(self, frame: str) -> np.ndarray:
+        from .validate import check_depth_units, read_depth_npy
         ext = self._info.depth_ext.get(frame)
         if ext == ".npy":
             path = self.folder / "depth" / f"{frame}.npy"
@@ -154,6 +156,7 @@ def load_recorded(root, depth_backend: Callable | None = None, mask_backend: Cal
     root = Path(root)
     if validate not in (True, False, "full"):
         raise ValueError(f"validate must be True, False or 'full', got {validate!r}")
+    from .validate import validate_recorded
     info = validate_recorded(root, images=validate)
     calib = info.calibration
     names = sorted(info.sequences)

@@ -178,3 +178,10 @@ def test_random_damage_is_refused_or_changes_nothing(trained, tmp_path_factory, 
     assert got["digest"] == trained["ckpt"]["digest"]              # only padding was hit: the same content
     for k, v in trained["ckpt"]["state"].items():
         assert torch.equal(got["state"][k], v)
+
+
+def test_out_dir_that_cannot_be_written_is_refused_before_training(trained, tmp_path):
+    (tmp_path / "file").write_text("x")
+    for bad in (tmp_path / "file", tmp_path / "file" / "sub"):
+        with pytest.raises(ValueError, match="out_dir"):
+            learned.train_model("scalexnet", trained["ds"], epochs=1, out_dir=bad, **TINY)

@@ -347,3 +347,10 @@ def test_any_bad_cell_is_refused_naming_line_and_column(base, tmp_path_factory, 
     msg = str(e.value)
     assert "sequences/a/frames.csv" in msg and (f"line {line + 1}" in msg or "frame must be" in msg)
     assert column in msg or "frame" in msg
+
+
+def test_validate_command_line(folder, capsys):
+    from testbed.validate import main
+    assert main([str(folder), "--full"]) == 0 and "valid, 3 sequences, 12 frames" in capsys.readouterr().out
+    set_cell(folder, 2, "fz", "nan")
+    assert main([str(folder)]) == 1 and "fz is not finite" in capsys.readouterr().out
