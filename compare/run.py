@@ -159,6 +159,8 @@ def _main(argv, locks: list) -> int:
         if a.epochs is not None and not 1 <= a.epochs <= 100_000:
             raise ValueError(f"--epochs must be between 1 and 100000, got {a.epochs}")
         out = Path(a.out) if a.out else Path("results") / ("compare-quick" if a.quick else "compare")
+        if a.data and (out.resolve() == Path(a.data).resolve() or Path(a.data).resolve() in out.resolve().parents):
+            raise ValueError(f"--out {out} lies inside --data {a.data}: results never go into the dataset folder")
         locks.append(_OutLock(out))       # before any compute: a folder, writable, not in use
     except UnknownMethodError as e:
         parser.error(str(e))

@@ -117,3 +117,11 @@ def test_other_command_lines_refuse_zero_threads_and_counts(tmp_path, capsys, mo
         mod.main(argv)
     assert e.value.code == 2 and fragment in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_out_inside_the_dataset_is_refused(tmp_path, capsys):
+    data = tmp_path / "data"
+    data.mkdir()
+    for out in (data, data / "results"):
+        _fails(capsys, ["--methods", "pcc", "--data", str(data), "--out", str(out)], "inside --data")
+    assert list(data.iterdir()) == []
