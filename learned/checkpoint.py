@@ -14,6 +14,7 @@ import hashlib
 import math
 import os
 import re
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +46,8 @@ def _plain(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, dict):
-        return type(obj)((k, _plain(v)) for k, v in obj.items())
+        kind = OrderedDict if isinstance(obj, OrderedDict) else dict     # a state_dict stays ordered
+        return kind((k, _plain(v)) for k, v in obj.items())
     if isinstance(obj, (list, tuple)):
         return type(obj)(_plain(v) for v in obj)
     if isinstance(obj, Path):

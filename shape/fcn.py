@@ -22,6 +22,10 @@ class FCN(nn.Module):
 
     def __init__(self, width: int = 16, depth: int = 3):
         super().__init__()
+        for name, v, hi in (("width", width, 512), ("depth", depth, 6)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= hi:
+                raise ValueError(f"FCN {name} must be an integer from 1 to {hi}, got {v!r} (channels grow as "
+                                 "width * 2**depth)")
         self.config = {"width": int(width), "depth": int(depth)}
         chans = [width * 2 ** i for i in range(depth)]
         self.down = nn.ModuleList()
@@ -117,20 +121,53 @@ def train_fcn(images, masks, epochs: int = 10, batch_size: int = 8, lr: float = 
     return model
 
 
+def _weights_digest(state: dict) -> str:
+    import hashlib
+    h = hashlib.sha256()
+    for k in sorted(state):
+        t = state[k].detach().cpu().contiguous()
+        h.update(f"{k}:{t.dtype}{tuple(t.shape)}:".encode())
+        if t.numel():
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
 def save_fcn(model: FCN, path) -> None:
-    """Save an FCN's weights and configuration to `path` (a .pt file)."""
-    torch.save({"config": model.config, "state_dict": model.state_dict()}, str(path))
+    """Save an FCN's weights, configuration and the weights' SHA-256 to `path` (a .pt file)."""
+    state = model.state_dict()
+    torch.save({"config": model.config, "state_dict": state, "digest": _weights_digest(state)}, str(path))
 
 
 def load_fcn(path) -> FCN:
-    """Load an FCN saved with save_fcn from `path`; raises ValueError if it is missing or not FCN weights."""
+    """Load an FCN saved with save_fcn from `path`; ValueError if it is missing, unsafe, damaged or not FCN weights.
+
+    Read as plain data (``weights_only``: nothing in the file runs); the weights' SHA-256 is checked when the
+    file carries one, and non-finite weights are refused.
+    """
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"weights file not found: {p}")
-    blob = torch.load(str(p), map_location="cpu", weights_only=True)
-    if not isinstance(blob, dict) or "state_dict" not in blob or "config" not in blob:
+    try:
+        blob = torch.load(str(p), map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - unpickling or zip errors: not a safe, readable weights file
+        first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__)
+        raise ValueError(f"{p} is not a readable, plain-data weights file (corrupt, or holds Python objects): "
+                         f"{first[:200]}") from None
+    if not isinstance(blob, dict) or "state_dict" not in blob or not isinstance(blob.get("config"), dict) \
+            or not isinstance(blob["state_dict"], dict) \
+            or not all(isinstance(v, torch.Tensor) for v in blob["state_dict"].values()):
         raise ValueError(f"{p} does not hold FCN weights saved by shape.fcn.save_fcn")
-    model = FCN(**blob["config"])
-    model.load_state_dict(blob["state_dict"])
+    state = blob["state_dict"]
+    if "digest" in blob and blob["digest"] != _weights_digest(state):
+        raise ValueError(f"{p} is corrupt: its weights do not match the SHA-256 stored with them")
+    bad = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise ValueError(f"{p} holds non-finite weights in {bad[:3]}")
+    try:
+        model = FCN(**blob["config"])
+        model.load_state_dict(state)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise ValueError(f"{p}: the weights do not fit an FCN of their config ({str(exc).splitlines()[0][:200]})"
+                         ) from None
     model.eval()
     return model

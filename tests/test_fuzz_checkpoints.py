@@ -185,3 +185,30 @@ def test_out_dir_that_cannot_be_written_is_refused_before_training(trained, tmp_
     for bad in (tmp_path / "file", tmp_path / "file" / "sub"):
         with pytest.raises(ValueError, match="out_dir"):
             learned.train_model("scalexnet", trained["ds"], epochs=1, out_dir=bad, **TINY)
+
+
+def test_segmentation_weights_are_verified(tmp_path):
+    from shape.fcn import FCN, load_fcn, save_fcn
+    torch.manual_seed(0)
+    model = FCN(width=4, depth=2)
+    save_fcn(model, tmp_path / "w.pt")
+    assert all(torch.equal(a, b) for a, b in zip(load_fcn(tmp_path / "w.pt").state_dict().values(),
+                                                  model.state_dict().values()))
+    blob = torch.load(tmp_path / "w.pt", weights_only=True)
+    key = next(iter(blob["state_dict"]))
+    blob["state_dict"][key] = blob["state_dict"][key] + 1e-3                 # damaged weights, old digest
+    torch.save(blob, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="corrupt"):
+        load_fcn(tmp_path / "bad.pt")
+    blob["state_dict"][key] = blob["state_dict"][key] * np.nan
+    blob.pop("digest")
+    torch.save(blob, tmp_path / "nan.pt")
+    with pytest.raises(ValueError, match="non-finite"):
+        load_fcn(tmp_path / "nan.pt")
+    torch.save({"config": {"width": 10**6, "depth": 40}, "state_dict": {}}, tmp_path / "huge.pt")
+    with pytest.raises(ValueError, match="width"):
+        load_fcn(tmp_path / "huge.pt")
+    torch.save({"config": {"width": 4}, "state_dict": {}, "x": _Payload(tmp_path / "PWNED")}, tmp_path / "evil.pt")
+    with pytest.raises(ValueError, match="plain-data"):
+        load_fcn(tmp_path / "evil.pt")
+    assert not (tmp_path / "PWNED").exists()
