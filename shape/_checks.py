@@ -109,12 +109,14 @@ def as_positive(x, name: str, allow_zero: bool = False) -> float:
     return val
 
 
-def as_count(n, name: str, minimum: int = 1) -> int:
-    """Return `n` as an int >= `minimum` or raise ValueError."""
+def as_count(n, name: str, minimum: int = 1, maximum: int | None = None) -> int:
+    """Return `n` as an int in [`minimum`, `maximum`] or raise ValueError."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
         raise ValueError(f"{name} must be an integer, got {n!r}")
     if n < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {n}")
+    if maximum is not None and n > maximum:
+        raise ValueError(f"{name} must be <= {maximum}, got {n}")
     return int(n)
 
 

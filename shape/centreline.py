@@ -16,6 +16,7 @@ _BAND = np.linspace(-0.6, 0.6, 7)   # lateral depth samples, in units of the sil
 _CUT_IN = 0.5     # a cut edge's inside pixel lies within this many radii of the plane
 _CUT_COUNT = 2    # cut stations near the tip needed to call the tip touching the plane
 _MIN_SIN = 0.3                      # cap of the 1/sin(view angle) radius correction
+MAX_POINTS = 100_000                # centreline samples: far more than pixels along any rod
 MAX_DEPTH_M = 50.0                  # m: a rod seen farther away than this is a units error (millimetres)
 DEPTH_SCALE_FACTOR = 30.0           # silhouette-implied radius vs rod_radius beyond this factor: wrong depth units
 
@@ -67,7 +68,7 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
     depth = check_depth(depth, mask.shape)
     K = as_intrinsics(K)
     r = as_positive(rod_radius, "rod_radius", allow_zero=True)
-    n = as_count(n_points, "n_points", minimum=2)
+    n = as_count(n_points, "n_points", minimum=2, maximum=MAX_POINTS)
     if rod_length is not None:
         rod_length = as_positive(rod_length, "rod_length")
     if tip_cap not in ("flat", "round"):
@@ -78,7 +79,12 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
         occ = as_mask(occluder, "occluder")
         if occ.shape != mask.shape:
             raise ValueError(f"occluder shape {occ.shape} does not match mask shape {mask.shape}")
-    path = trace_skeleton(mask, base_uv)
+    base = as_vector(base_uv, 2, "base_uv")
+    h, w = mask.shape
+    if not (-w <= base[0] <= 2 * w and -h <= base[1] <= 2 * h):
+        raise ValueError(f"base_uv {tuple(base.tolist())} px is far outside the {w}x{h} image (more than one image "
+                         "size beyond its border): it cannot tell which end of the rod is the base")
+    path = trace_skeleton(mask, base)
     _check_depth_on_rod(depth, path, K, r)
     curve = _ImageCurve.from_path(path).refined(path, depth, K, r, plane, occ)
     base_occ, tip_occ = _end_occlusion(curve, path, occ)

@@ -211,7 +211,8 @@ def test_metric_depth_still_reconstructs(rod):
 
 @FAST
 @given(bad=st.sampled_from(["nan K", "negative f", "K shape", "base nan", "n_points 0", "radius nan", "mask 1-D",
-                            "depth shape", "depth strings", "tip_cap"]))
+                            "depth shape", "depth strings", "tip_cap", "n_points huge", "base far", "empty mask",
+                            "depth complex"]))
 def test_reconstruct_bad_inputs_are_value_errors(rod, bad):
     args = dict(mask=rod["mask"], depth=rod["depth"], K=rod["K"].copy(), base_uv=rod["base_uv"], rod_radius=0.01)
     kw = {}
@@ -235,6 +236,14 @@ def test_reconstruct_bad_inputs_are_value_errors(rod, bad):
         args["depth"] = np.full(rod["depth"].shape, "x")
     elif bad == "tip_cap":
         kw["tip_cap"] = "pointy"
+    elif bad == "n_points huge":
+        kw["n_points"] = 10**9                                      # was: a memory blow-up
+    elif bad == "base far":
+        args["base_uv"] = (1e9, -1e9)                               # was: a silently reversed centreline
+    elif bad == "empty mask":
+        args["mask"] = np.zeros_like(rod["mask"])
+    elif bad == "depth complex":
+        args["depth"] = rod["depth"].astype(complex)
     with pytest.raises(ValueError):
         shape.reconstruct(args["mask"], args["depth"], args["K"], args["base_uv"], rod_radius=args["rod_radius"],
                           **kw)
