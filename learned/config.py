@@ -74,8 +74,9 @@ class NetConfig:
                              f"weight_decay={self.weight_decay!r}, grad_clip={self.grad_clip!r}")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction!r}")
-        if self.image_size < 32:
-            raise ValueError(f"image_size must be >= 32 pixels, got {self.image_size}")
+        if not 32 <= self.image_size <= 2048:
+            raise ValueError(f"image_size must be from 32 to 2048 pixels, got {self.image_size} (one RGB view "
+                             f"of one frame would be {3 * self.image_size ** 2 * 4 / 1e9:.2g} GB as float32)")
 
     def to_dict(self) -> dict:
         """Plain dict of all fields (for checkpoints)."""

@@ -158,8 +158,12 @@ class ForceNet(nn.Module):
         return (x - mean.view(1, -1, 1, 1)) / std.view(1, -1, 1, 1)
 
     def _check_inputs(self, rgb, depth, mask, pwm) -> tuple[int, int]:
-        if rgb.dim() != 5 or rgb.shape[2] != 3:
-            raise ValueError(f"rgb must be (B, T, 3, H, W), got {tuple(rgb.shape)}")
+        for label, x in (("rgb", rgb), ("depth", depth), ("mask", mask), ("pwm", pwm)):
+            if x is not None and not isinstance(x, torch.Tensor):
+                raise ValueError(f"{label} must be a torch.Tensor, got {type(x).__name__} (torch.from_numpy "
+                                 "converts a NumPy array)")
+        if rgb is None or rgb.dim() != 5 or rgb.shape[2] != 3:
+            raise ValueError(f"rgb must be (B, T, 3, H, W), got {None if rgb is None else tuple(rgb.shape)}")
         b, t = rgb.shape[:2]
         for label, x in (("depth", depth), ("mask", mask)):
             if label in self._all_views() and (x is None or x.dim() != 5 or x.shape[2] != 1
@@ -169,6 +173,8 @@ class ForceNet(nn.Module):
         if pwm is None or pwm.dim() != 3 or tuple(pwm.shape) != (b, t, N_PWM):
             got = None if pwm is None else tuple(pwm.shape)
             raise ValueError(f"pwm must be (B, T, {N_PWM}) with B={b}, T={t}, got {got}")
+        if pwm.is_floating_point() and not bool(torch.isfinite(pwm).all()):
+            raise ValueError("pwm must be finite (NaN or inf in the PWM input)")
         return b, t
 
     def _all_views(self) -> tuple[str, ...]:

@@ -212,3 +212,19 @@ def test_segmentation_weights_are_verified(tmp_path):
     with pytest.raises(ValueError, match="plain-data"):
         load_fcn(tmp_path / "evil.pt")
     assert not (tmp_path / "PWNED").exists()
+
+
+def test_network_inputs_in_user_terms():
+    model = learned.build_model("mcalexpwmnet", config="small")
+    B, T, S = 1, 2, 32
+    ok = dict(rgb=torch.rand(B, T, 3, S, S), depth=torch.rand(B, T, 1, S, S), mask=torch.rand(B, T, 1, S, S),
+              pwm=torch.rand(B, T, 4))
+    for change, match in ((dict(rgb=ok["rgb"].numpy()), "torch.Tensor"), (dict(rgb=None), "rgb must be"),
+                          (dict(pwm=torch.full((B, T, 4), float("nan"))), "pwm must be finite"),
+                          (dict(depth=torch.rand(B, T + 1, 1, S, S)), "depth must be")):
+        with pytest.raises(ValueError, match=match):
+            model(**{**ok, **change})
+    for cfg, match in (({"image_size": 10**6}, "image_size must be from 32 to 2048"), ({"lr": float("nan")}, "lr"),
+                       ({"lr": 1e9}, "lr"), ({"dropout": 1.5}, "dropout")):
+        with pytest.raises(ValueError, match=match):
+            learned.build_model("scalexnet", config={**learned.CONFIGS["small"].to_dict(), **cfg})
