@@ -197,6 +197,10 @@ def _main(argv, locks: list) -> int:
         print("compare: no method could run on this dataset: " + "; ".join(f"{k}: {v}" for k, v in
                                                                            result.skipped.items()), file=sys.stderr)
         return 1
+    for r in result.runtime:             # never silent: a method without one trusted frame has NaN metrics
+        if r["n_valid"] == 0:
+            print(f"compare: warning: {r['method']} gave no trusted estimate on any of its {r['n_frames_total']} "
+                  "test frames; its metrics are NaN", file=sys.stderr)
     metrics = result.predictions.metrics()
     result.predictions.write_csv(out / "predictions.csv")
     write_metrics_csv(metrics, out / "metrics.csv")
