@@ -656,11 +656,12 @@ def validate_testbed_meta(meta: dict, path: Path) -> None:
     problems = Problems(Path(path).parent)
     cam = meta.get("camera") if isinstance(meta.get("camera"), dict) else {}
     calib = {k: cam[k] for k in ("K", "R_CB", "t_CB") if k in cam}
-    for k in ("robot", "plane", "pwm_max", "tip_cap"):
+    for k in ("robot", "true_robot", "plane", "pwm_max", "tip_cap"):
         if k in meta:
             calib[k] = meta[k]
-    if isinstance(calib.get("robot"), dict):
-        calib["robot"] = {k: v for k, v in calib["robot"].items()}
+    for k in ("robot", "true_robot"):
+        if isinstance(calib.get(k), dict):
+            calib[k] = dict(calib[k])
     if isinstance(calib.get("plane"), dict):
         calib["plane"] = dict(calib["plane"])
     if "pwm_max" not in calib:
