@@ -24,6 +24,7 @@ needs (calibration, per-sequence tables, image size); every problem found is col
 from __future__ import annotations
 
 import csv
+import difflib
 import json
 import math
 import os
@@ -71,7 +72,6 @@ CALIBRATION_SCHEMA = {
         "tip_cap": {"enum": _TIP_CAPS},
         "notes": {},
     },
-    "additionalProperties": False,
 }
 _SPLIT_SCHEMA = {
     "type": "object", "required": ["train", "test"],
@@ -260,10 +260,22 @@ def check_calibration(calib: dict, path: Path, problems: Problems) -> bool:
     Returns True when its structure is usable for checking the rest of the folder (geometry problems are
     recorded in ``problems`` either way)."""
     errors = _schema_errors(calib, CALIBRATION_SCHEMA)
+    known = sorted(CALIBRATION_SCHEMA["properties"])
+    extra = [k for k in calib if k not in CALIBRATION_SCHEMA["properties"]]
+    for k in extra:             # a misspelt key must not silently switch a feature off
+        close = [c for c in known if c.lower() == str(k).lower()] or \
+            difflib.get_close_matches(str(k), known, n=1, cutoff=0.7)
+        if close:
+            errors.append(f"top level: unknown key {k!r}: did you mean {close[0]!r}? "
+                          f"(known keys: {', '.join(known)})")
     for e in errors:
         problems.add(path, e)
     if errors:
         return False
+    others = list(extra)                  # none of them close to a known key (else refused above)
+    if others:
+        warnings.warn(f"{path}: keys {others} are not part of the recorded-dataset layout and are ignored",
+                      stacklevel=4)
     bad = [p for p, v in _walk_numbers({k: v for k, v in calib.items() if k != "notes"}) if not math.isfinite(v)]
     for p in bad:
         problems.add(path, f"{p}: must be a finite number, got {calib_value(calib, p)}")

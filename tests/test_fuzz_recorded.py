@@ -128,7 +128,9 @@ CASES = {
     "pwm_max negative": (lambda d: calib(d, pwm_max=-255), ["pwm_max", "> 0"]),
     "pwm_max string": (lambda d: calib(d, pwm_max="255"), ["pwm_max", "not of type"]),
     "tip_cap unknown": (lambda d: calib(d, tip_cap="pointy"), ["tip_cap", "pointy"]),
-    "unknown key": (lambda d: calib(d, pwm_maximum=255), ["pwm_maximum", "allowed"]),
+    "misspelt key": (lambda d: calib(d, pwm_maximum=255), ["unknown key 'pwm_maximum'", "did you mean 'pwm_max'"]),
+    "misspelt plane": (lambda d: calib(d, plane=None, plan=PLANE), ["unknown key 'plan'", "did you mean 'plane'"]),
+    "misspelt R_CB": (lambda d: calib(d, r_cb=np.eye(3).tolist()), ["unknown key 'r_cb'", "did you mean 'R_CB'"]),
     "robot missing": (lambda d: calib(d, robot=None), [r"missing keys \['robot'\]"]),
     "robot typo": (lambda d: calib(d, robot={**ROBOT, "lenght": 0.15}), ["robot", "lenght"]),
     "robot millimetres": (lambda d: calib(d, robot={**ROBOT, "length": 150.0, "radius": 10.0}),
@@ -328,6 +330,12 @@ def test_full_validation_decodes_every_image(folder):
         load_dataset(folder, validate="full")         # ... the full pass does not
     with pytest.raises(DatasetError, match=r"rgb/000002.png"):
         load_dataset(folder)["a"]["rgb"]              # and reading it fails loudly
+
+
+def test_other_extra_keys_are_ignored_with_a_warning(folder):
+    calib(folder, provenance={"rig": "lab 2", "date": "2024-05-01"})
+    with pytest.warns(UserWarning, match=r"\['provenance'\].*ignored"):
+        load_dataset(folder)
 
 
 def test_schema_is_valid_json_schema():
