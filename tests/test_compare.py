@@ -175,7 +175,8 @@ def test_unknown_method_fails_listing_the_known_ones(capsys):
 
 def test_recorded_layout_runs_and_skips_the_oracle(tiny, tmp_path):
     import testbed
-    rec = testbed.write_recorded(testbed.load_dataset(tiny), tmp_path / "rec", with_tension=False)
+    rec = testbed.write_recorded(testbed.load_dataset(tiny), tmp_path / "rec", with_tension=False,
+                                 with_centreline=False)       # a real recording has no ground truth
     out = tmp_path / "out"
     assert main(["--methods", "cosserat-oracle,pcc", "--data", str(rec), "--quick", "--out", str(out),
                  "--no-progress"]) == 0
