@@ -1,6 +1,6 @@
 """Points that do not determine the tip force (too few, collinear along the base tangent, identical) must
-give ``converged=False`` with the reason, for every estimator (issue #15). The estimators are being
-rewritten by the lead: these cases are expected to fail until then, and will be enabled with the rewrite.
+give ``converged=False`` with the reason, for every estimator (issue #15); points that determine part of it
+give that part, and the rest back at the prior with the prior's spread (never a confident guess).
 """
 import numpy as np
 import pytest
@@ -13,7 +13,6 @@ from cosserat import TendonRobot, pcc, prbm
 ROBOT = TendonRobot()
 ESTIMATORS = {"cosserat": cosserat.estimate_tip_force, "pcc": pcc.estimate_tip_force,
               "prbm": prbm.estimate_tip_force}
-pending = pytest.mark.xfail(strict=False, reason="estimator rewrite pending")
 
 
 def _not_determined(est):
@@ -21,28 +20,31 @@ def _not_determined(est):
     assert est.message and est.message != "converged"
 
 
-@pending
 @pytest.mark.parametrize("name", list(ESTIMATORS))
 def test_three_points_along_the_axis(name):
     pts = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.05], [0.0, 0.0, 0.10]])
     _not_determined(ESTIMATORS[name](ROBOT, np.zeros(4), pts))        # was: converged, Fz = 28.5 N
 
 
-@pending
 @pytest.mark.parametrize("name", list(ESTIMATORS))
 def test_identical_points(name):
     pts = np.tile([[0.0, 0.0, 0.001]], (40, 1))
     _not_determined(ESTIMATORS[name](ROBOT, [1.0, 0, 0, 0], pts))     # was (PRB): converged to F = 0
 
 
-@pending
 @pytest.mark.parametrize("name", list(ESTIMATORS))
 def test_points_collinear_with_the_base_tangent_over_part_of_the_rod(name):
+    # a straight, slack rod seen over its first 8 cm: no lateral force (it would bend what is seen), and
+    # nothing about the axial one (the tip is not seen): that part must come back at the prior, with its spread
     pts = np.stack([np.zeros(20), np.zeros(20), np.linspace(0.0, 0.08, 20)], axis=1)
-    _not_determined(ESTIMATORS[name](ROBOT, np.zeros(4), pts))
+    prior = cosserat.ForcePrior.isotropic(0.5)
+    noise = cosserat.PointNoise.isotropic(2e-4)
+    est = ESTIMATORS[name](ROBOT, np.zeros(4), pts, noise=noise, prior=prior)
+    assert est.converged, est.message
+    assert np.all(np.abs(est.force[:2]) <= 2 * est.std[:2]) and np.all(est.std[:2] < 0.05)
+    assert abs(est.force[2]) < 0.05 and est.std[2] > 0.8 * 0.5     # undetermined: the prior, not a guess
 
 
-@pending
 @settings(max_examples=10, deadline=None)
 @given(name=st.sampled_from(list(ESTIMATORS)), m=st.integers(3, 6), spread=st.floats(0.0, 1e-6))
 def test_a_few_nearly_coincident_points(name, m, spread):
