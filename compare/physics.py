@@ -19,7 +19,7 @@ the training split (:func:`calibrate`), never tuned to a simulator:
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -152,7 +152,7 @@ def initial_tension_map(meta: dict, n: int, scan=None) -> tuple[cosserat.PWMTens
         raise ValueError("meta['pwm_max'] must be a positive number (the PWM at full command)")
     act = meta.get("actuation") or {}
     if "tension_max" in act:
-        return (cosserat.PWMTensionMap.linear(n, float(act["tension_max"]) / pwm_max),
+        return (replace(cosserat.PWMTensionMap.linear(n, float(act["tension_max"]) / pwm_max), pwm_scale=pwm_max),
                 "datasheet: actuation.tension_max / pwm_max")
     if scan is None:
         raise ValueError("the dataset gives no actuation datasheet (meta['actuation']['tension_max']) and no frames "
@@ -160,7 +160,8 @@ def initial_tension_map(meta: dict, n: int, scan=None) -> tuple[cosserat.PWMTens
     gains = np.geomspace(0.5, 50.0, 13) / pwm_max
     misfit = [scan(g) for g in gains]
     g = float(gains[int(np.nanargmin(misfit))])
-    return cosserat.PWMTensionMap.linear(n, g), f"scanned: {g * pwm_max:.2f} N at full PWM fits best"
+    return (replace(cosserat.PWMTensionMap.linear(n, g), pwm_scale=pwm_max),
+            f"scanned: {g * pwm_max:.2f} N at full PWM fits best")
 
 
 @dataclass
@@ -243,6 +244,7 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
     try:
         cal = calibrate_rig(robot, pwm, frames, initial, time=times, sequence=labels, camera_B=rig.camera_B,
                             fit_hysteresis=True, fit_time_constant=True, fit_modulus=has_forces,
+                            fit_exponent=True,
                             fit_tendon_offset=False, measure_noise=True,
                             max_iterations=CALIBRATION_ITERATIONS[bool(config.quick)])
         robot_c, tmap = cal.robot, cal.tension_map

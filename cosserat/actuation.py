@@ -31,7 +31,11 @@ from .validation import as_count, as_points, as_tolerance
 
 @dataclass(frozen=True)
 class PWMTensionMap:
-    """Deadband (n,) PWM, gain (n,) N/PWM, saturation (n,) N, capstan friction h (-), lag time constant (s).
+    """Deadband (n,) PWM, gain (n,) N/PWM, saturation (n,) N, capstan friction h (-), lag time constant (s),
+    the cables' pretension (N, all motors) and the drive's power-law exponent about a PWM scale.
+
+    Static part: τ = min(pretension + g s (max(pwm − d, 0) / s)^p, saturation) with s = ``pwm_scale`` and
+    p = ``exponent`` (p = 1: linear above the deadband; s only matters when p != 1).
 
     Example
     -------
@@ -45,6 +49,9 @@ class PWMTensionMap:
     saturation: np.ndarray
     hysteresis: float = 0.0
     time_constant: float = 0.0
+    pretension: float = 0.0
+    exponent: float = 1.0
+    pwm_scale: float = 1.0
 
     def __post_init__(self):
         for name in ("deadband", "gain", "saturation"):
@@ -63,7 +70,16 @@ class PWMTensionMap:
         if not (len(self.deadband) == len(self.gain) == len(self.saturation)):
             raise ValueError(f"deadband, gain and saturation must have one entry per motor, got "
                              f"{len(self.deadband)}, {len(self.gain)} and {len(self.saturation)}")
-        for name in ("hysteresis", "time_constant"):
+        for name, lo, hi in (("exponent", 0.2, 5.0), ("pwm_scale", 1e-9, np.inf)):
+            value = getattr(self, name)
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {value!r}") from None
+            if isinstance(value, bool) or not (np.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{name} must be a finite number in [{lo}, {hi}], got {value!r}")
+            object.__setattr__(self, name, v)
+        for name in ("hysteresis", "time_constant", "pretension"):
             value = getattr(self, name)
             try:
                 v = float(value)
@@ -85,9 +101,12 @@ class PWMTensionMap:
                    np.full(n_motors, float(saturation)))
 
     def static(self, pwm) -> np.ndarray:
-        """Motor-side tensions (T, n) N held long at PWM (T, n): deadband, gain and saturation only."""
+        """Motor-side tensions (T, n) N held long at PWM (T, n): pretension, deadband, gain, exponent, saturation."""
         pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
-        return np.minimum(self.gain * np.maximum(pwm - self.deadband, 0.0), self.saturation)
+        x = np.maximum(pwm - self.deadband, 0.0)
+        if self.exponent != 1.0:
+            x = self.pwm_scale * (x / self.pwm_scale) ** self.exponent
+        return np.minimum(self.pretension + self.gain * x, self.saturation)
 
     def tensions(self, pwm, time=None) -> np.ndarray:
         """Body tensions (T, n) N of one PWM sequence (T, n) sampled at ``time`` (T,) s (needed for the lag)."""

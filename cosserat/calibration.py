@@ -35,7 +35,7 @@ __all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_error
 # finite-difference steps per parameter kind: gain N/PWM, deadband PWM, hysteresis (-), time constant s,
 # log modulus (-), tendon offset m
 _FD_STEP = {"gain": 1e-7, "deadband": 1e-4, "hysteresis": 1e-6, "time_constant": 1e-6, "log_modulus": 1e-4,
-            "tendon_offset": 1e-6}
+            "tendon_offset": 1e-6, "pretension": 1e-6, "exponent": 1e-6}
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,8 @@ class RigCalibration:
                 "message": self.message, "frames_used": self.n_frames,
                 "youngs_modulus_Pa": self.robot.youngs_modulus, "tendon_offset_m": self.robot.tendon_offset,
                 "gain": m.gain.tolist(), "deadband": m.deadband.tolist(), "hysteresis": float(m.hysteresis),
-                "time_constant_s": float(m.time_constant),
+                "time_constant_s": float(m.time_constant), "pretension_N": float(m.pretension),
+                "exponent": float(m.exponent), "pwm_scale": float(m.pwm_scale),
                 "parameters": {k: [float(v[0]), float(v[1])] for k, v in self.parameters.items()},
                 "noise": None if self.noise is None else self.noise.as_dict(),
                 "tension_prior": None if self.tension_prior is None else
@@ -99,6 +100,7 @@ def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobo
 MIN_FREE_FRAMES = 20   # contact-free frames enough to calibrate the map on them alone ...
 PWM_COVERAGE = 0.8     # ... if they reach 80 % of every motor's largest PWM
 OUTLIER_FACTOR = 4.0   # noise measurement: frames beyond 4x the median RMS misfit are outliers, not noise
+ALONG_WEIGHT = 0.05    # the end points' along-rod residuals weigh this much (20x their measured std)
 ROBUST_FRAME = 3.0     # frames whose RMS misfit exceeds 3x the median are down-weighted (failed reconstructions)
 
 
@@ -120,21 +122,27 @@ class _Weights:
 
     def _apply(self, e, J, match):
         # the first and last points always carry an along-rod row (zero where matched inside the curve: the
-        # residuals of matched_residuals have no tangential part there), so the row count never changes
+        # residuals of matched_residuals have no tangential part there), so the row count never changes.
+        # Those rows are down-weighted ALONG_WEIGHT: the rod's length (its axial strain) depends on the sum of
+        # the tensions, which is what the map gets least right, and would bias the modulus; bending is fitted
         ends = np.zeros(len(e), bool)
         ends[[0, -1]] = True
         if self.noise is not None:
             W = whitening(self.noise, match.s, match.points, match.tangents, ends)
-            return W.rows(e, J)
+            r, A = W.rows(e, J)
+            r[-2:] *= ALONG_WEIGHT
+            A[-2:] *= ALONG_WEIGHT
+            return r, A
         if self.camera_B is None or self.sd is None:
             return e.ravel(), J.reshape(-1, J.shape[2])
         d, l = directions(match.points, match.tangents, self.camera_B)
         end = np.flatnonzero(ends)
         t = match.tangents[end]
+        along = ALONG_WEIGHT / self.sd[2]
         rows = [np.einsum("ij,ij->i", e, d) / self.sd[0], np.einsum("ij,ij->i", e, l) / self.sd[1],
-                np.einsum("ij,ij->i", e[end], t) / self.sd[2]]
+                np.einsum("ij,ij->i", e[end], t) * along]
         jacs = [np.einsum("ijp,ij->ip", J, d) / self.sd[0], np.einsum("ijp,ij->ip", J, l) / self.sd[1],
-                np.einsum("ijp,ij->ip", J[end], t) / self.sd[2]]
+                np.einsum("ijp,ij->ip", J[end], t) * along]
         return np.concatenate(rows), np.vstack(jacs)
 
     def update(self, res: list) -> None:
@@ -171,7 +179,7 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
                   camera_B=None, fit_hysteresis: bool = False, fit_time_constant: bool = False,
                   fit_modulus: bool = False, fit_tendon_offset: bool = False, modulus_tolerance: float = 0.06,
                   offset_tolerance: float = 3e-4, measure_noise: bool = True, max_iterations: int = 15,
-                  tol: float = 1e-6) -> RigCalibration:
+                  tol: float = 1e-6, fit_pretension: bool = False, fit_exponent: bool = False) -> RigCalibration:
     """Fit the PWM → tension map (and optionally E and d) to frames with known tip forces; measure the noise.
 
     Takes the declared robot, PWM (T, n) of one or more whole sequences in time order (``time`` (T,) s and
@@ -201,9 +209,19 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     # contact-free frames where there are enough of them (only the tendons load the rod: the cleanest view of
     # the map), else on every frame with its known force
     free = [f for f in frames if not np.any(np.asarray(f.force, float) != 0)]
-    base = free if _covers(free, frames, np.atleast_2d(np.asarray(pwm, float))) else frames
+    import os
+    _mode = os.environ.get("SOFTFORCE_STAGE1", "auto")
+    free_only = (_covers(free, frames, np.atleast_2d(np.asarray(pwm, float))) if _mode == "auto"
+                 else (_mode == "free" and len(free) >= MIN_FREE_FRAMES))
+    base = free if free_only else frames
+    # the modulus is never fitted with the map's dozen parameters (they trade against it): stage 3 fits it
+    # alone, as the one scale of modulus and tensions that the known forces fix
+    joint = False
+    shape_kw = {"fit_pretension": fit_pretension, "fit_exponent": fit_exponent}
     st = _fit_map(robot, pwm, base, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
-                  fit_tendon_offset, offset_tolerance, max_iterations, tol)
+                  fit_tendon_offset, offset_tolerance, max_iterations, tol, fit_modulus=joint,
+                  modulus_tolerance=modulus_tolerance, **shape_kw)
+    stage1_weights = st["weights"]
     noise = None
     if measure_noise and len(frames) >= 4:
         # stage 2: again, whitened by the noise those residuals show (errors correlated along the rod then
@@ -212,15 +230,17 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
         if noise is not None:
             st = _fit_map(robot, pwm, base, st["map"], time, sequence, camera_B, fit_hysteresis,
                           fit_time_constant, fit_tendon_offset, offset_tolerance, max_iterations, tol,
-                          start=st["robot"], noise=noise)
+                          start=st["robot"], noise=noise, fit_modulus=joint, modulus_tolerance=modulus_tolerance,
+                          **shape_kw)
     m, rb = st["map"], st["robot"]
     params = dict(st["params"])
     # stage 3: the common scale of modulus and tensions, which shapes alone cannot see (they depend on τ/E),
-    # fixed by the frames whose tip force the sensor measured
+    # fixed by the frames whose tip force the sensor measured. Independent per-direction weights here: a
+    # noise model measured before this scale is known has absorbed the scale's own misfit as "noise"
     if fit_modulus and len(loaded) >= 2:
-        k, sd = _fit_force_scale(rb, m, pwm, loaded, time, sequence, camera_B, st["weights"], modulus_tolerance)
+        k, sd = _fit_force_scale(rb, m, pwm, loaded, time, sequence, camera_B, stage1_weights, modulus_tolerance)
         rb = replace(rb, youngs_modulus=rb.youngs_modulus * k)
-        m = replace(m, gain=m.gain * k)
+        m = replace(m, gain=m.gain * k, pretension=m.pretension * k, saturation=m.saturation * k)
         params["log_modulus"] = (float(np.log(rb.youngs_modulus / robot.youngs_modulus)), sd)
     tprior = None
     if measure_noise and len(frames) >= 4:
@@ -302,10 +322,10 @@ def _fit_force_scale(robot, m, pwm, frames, time, sequence, camera_B, weights, t
 
 
 def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
-             fit_tendon_offset, offset_tolerance, max_iterations, tol, start=None, noise=None) -> dict:
-    """Levenberg–Marquardt on the map (and d, prior at the declared ``robot``'s) over frames with known forces,
-    from the map ``initial`` and the robot ``start``; whitened by ``noise`` when given."""
-    fit_modulus, modulus_tolerance = False, 1.0
+             fit_tendon_offset, offset_tolerance, max_iterations, tol, start=None, noise=None,
+             fit_modulus=False, modulus_tolerance=0.06, fit_pretension=False, fit_exponent=False) -> dict:
+    """Levenberg–Marquardt on the map (and E, d, priors at the declared ``robot``'s) over frames with known
+    forces, from the map ``initial`` and the robot ``start``; whitened by ``noise`` when given."""
     start = robot if start is None else start
     pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
     n = robot.n_tendons
@@ -339,14 +359,15 @@ def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteres
                          "not observable")
 
     kinds = (["gain"] * n + ["deadband"] * n + ["hysteresis"] * bool(fit_hysteresis)
-             + ["time_constant"] * bool(fit_time_constant) + ["log_modulus"] * bool(fit_modulus)
+             + ["time_constant"] * bool(fit_time_constant) + ["pretension"] * bool(fit_pretension)
+             + ["exponent"] * bool(fit_exponent) + ["log_modulus"] * bool(fit_modulus)
              + ["tendon_offset"] * bool(fit_tendon_offset))
     steps = np.array([_FD_STEP[k] for k in kinds])
     if fit_time_constant and initial.time_constant == 0:
         # the lag's sensitivity vanishes to all orders at tc = 0: start at a quarter of the sampling interval
         dt = np.concatenate([np.diff(time[r]) for r in runs])
         initial = replace(initial, time_constant=0.25 * float(np.median(dt[dt > 0])) if np.any(dt > 0) else 0.05)
-    map_kinds = [k for k in kinds if k in ("hysteresis", "time_constant")]
+    map_kinds = [k for k in kinds if k in ("hysteresis", "time_constant", "pretension", "exponent")]
     prior_sd = {"log_modulus": float(modulus_tolerance), "tendon_offset": float(offset_tolerance)}
     prior_mean = {"log_modulus": 0.0, "tendon_offset": robot.tendon_offset}
 
@@ -356,7 +377,8 @@ def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteres
             if k in kinds:
                 th[k] = float(theta[kinds.index(k)])
         m = replace(initial, gain=np.maximum(theta[:n], 0.0), deadband=np.maximum(theta[n:2 * n], 0.0),
-                    **{k: max(float(theta[kinds.index(k)]), 0.0) for k in map_kinds})
+                    **{k: (float(np.clip(theta[kinds.index(k)], 0.3, 3.0)) if k == "exponent" else
+                           max(float(theta[kinds.index(k)]), 0.0)) for k in map_kinds})
         rb = _varied(robot, th.get("log_modulus", 0.0), th.get("tendon_offset", robot.tendon_offset))
         return m, rb
 
@@ -443,7 +465,8 @@ def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteres
         return r, np.vstack([J, P]), ok, res
 
     theta = np.concatenate([initial.gain, initial.deadband] + [[getattr(initial, k)] for k in map_kinds]
-                           + [[0.0]] * bool(fit_modulus) + [[start.tendon_offset]] * bool(fit_tendon_offset))
+                           + [[float(np.log(start.youngs_modulus / robot.youngs_modulus))]] * bool(fit_modulus)
+                           + [[start.tendon_offset]] * bool(fit_tendon_offset))
     lam, converged, message = 1e-3, False, ""
     r, J, ok, res = evaluate(theta, True)
     weights.update(res)

@@ -14,6 +14,7 @@ contact (no anchor) settles where the tip would rest on a frictionless plate, an
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -79,11 +80,17 @@ class Plate:
 
     def cone_rows(self, facets: int = 16) -> np.ndarray:
         """(facets + 1, 3) G with G F <= 0 iff F lies in the friction pyramid inscribed in the cone (F·n >= 0)."""
-        n = np.asarray(self.normal)
-        e1, e2 = _plane_basis(n)
-        ang = 2.0 * np.pi * np.arange(facets) / facets
-        dirs = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
-        return np.vstack([-n, dirs - self.friction * np.cos(np.pi / facets) * n])
+        return _cone_rows(self.normal, self.friction, facets).copy()
+
+
+@lru_cache(maxsize=64)
+def _cone_rows(normal: tuple, friction: float, facets: int) -> np.ndarray:
+    """The friction pyramid's rows of Plate.cone_rows, cached per plate."""
+    n = np.asarray(normal)
+    e1, e2 = _plane_basis(n)
+    ang = 2.0 * np.pi * np.arange(facets) / facets
+    dirs = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
+    return np.vstack([-n, dirs - friction * np.cos(np.pi / facets) * n])
 
 
 @dataclass(frozen=True)

@@ -194,6 +194,8 @@ class HypothesisFit:
     rows: int
     shape: Shape | None = None
     noise_std: float = float("nan")     # the iid scale estimated from the residual (no noise model)
+    tip: np.ndarray | None = None        # (3,) m tip centre of the fit
+    tip_grad: np.ndarray | None = None   # (3, 3 + n) its derivative with respect to (F, τ)
 
     @property
     def name(self) -> str:
@@ -262,6 +264,7 @@ class _Eval:
     sigma_iid: float
     S: np.ndarray | None = None        # dx/dθ = −S along the equilibrium manifold
     W: object = None                   # the whitening used
+    tip_grad: np.ndarray | None = None  # (3, 3 + n) d tip / d(F, τ) along the equilibrium manifold
 
     @property
     def phi(self) -> float:
@@ -333,10 +336,13 @@ def _evaluate(frame: _Frame, hyp: Hypothesis, layout: _Layout, theta, x, want_ja
     """
     model = frame.model
     F, tau = layout.loads(frame, theta)
-    S = None
+    S = tip_grad = None
     if want_jac:
         lin = model.linearise(x, F, tau)
         P, dP, T, dT, S = _reduced(lin, layout, model.n_internal)
+        c_, dc_, _, dP_, _, _ = lin
+        ni = model.n_internal
+        tip_grad = dP_[-1][:, ni:] - dP_[-1][:, :ni] @ np.linalg.solve(dc_[:, :ni], dc_[:, ni:])  # d tip/d(F, τ)
     else:
         _, P, T = model.evaluate(x, F, tau)
         dP = dT = None
@@ -388,7 +394,8 @@ def _evaluate(frame: _Frame, hyp: Hypothesis, layout: _Layout, theta, x, want_ja
     rho = np.concatenate(rows)
     A = np.vstack(jacs) if want_jac else None
     return _Eval(theta=np.array(theta, float), x=np.array(x, float), F=F, tau=tau, rho=rho, A=A,
-                 n_data=len(rho_d), rms=rms, log_det_noise=W.log_det, P=P, dP=dP, sigma_iid=sig, S=S, W=W)
+                 n_data=len(rho_d), rms=rms, log_det_noise=W.log_det, P=P, dP=dP, sigma_iid=sig, S=S, W=W,
+                 tip_grad=tip_grad)
 
 
 def matched_residuals(model: ModelSide, x, force, tensions, points):
@@ -586,7 +593,7 @@ def _finish(frame, hyp, layout, ev: _Eval, converged, message, iterations) -> Hy
     chi2 = float(ev.rho[: ev.n_data] @ ev.rho[: ev.n_data])
     return HypothesisFit(hyp, ev.F.copy(), cov_F, ev.tau.copy(), ev.theta.copy(), ev.x.copy(), float(log_ev),
                          bool(converged), message, int(iterations), ev.rms, chi2, ev.n_data,
-                         noise_std=ev.sigma_iid)
+                         noise_std=ev.sigma_iid, tip=ev.P[-1].copy(), tip_grad=ev.tip_grad)
 
 
 # --- prior normalisers of the plate terms -------------------------------------------------------------
@@ -600,36 +607,24 @@ def _log_cone_mass(prior: ForcePrior, plate: Plate, samples: int = 20000) -> flo
     return float(np.log(max(inside, 1.0 / samples)))
 
 
-def _prior_gap(frame: _Frame):
-    """Gap (m) of the tip at the prior mean force and the mapped tensions, and its std (m) under the priors."""
-    model = frame.model
-    F0 = np.asarray(frame.prior.mean)
-    x, ok = model.equilibrium(model.rest(F0, frame.tau_hat), F0, frame.tau_hat)
-    if not ok:
-        return None
-    c, dc, P, dP, T, dT = model.linearise(x, F0, frame.tau_hat)
-    ni, n = model.n_internal, len(frame.tau_hat)
-    cols = np.eye(3 + n)
-    S = np.linalg.solve(dc[:, :ni], dc[:, ni:] @ cols)
-    dtip = dP[-1][:, ni:] @ cols - dP[-1][:, :ni] @ S             # (3, 3 + n): d tip / d(F, τ)
-    normal = np.asarray(frame.plate.normal)
-    grad = normal @ dtip
-    var_F = float(grad[:3] @ np.asarray(frame.prior.covariance) @ grad[:3])
-    var_t = float(np.sum((grad[3:] * frame.tau_std) ** 2)) if frame.tau_std is not None else 0.0
-    return frame.plate.gap(P[-1]), var_F, var_t
+def _plate_normalisers(frame: _Frame, free: HypothesisFit) -> dict:
+    """log of each hypothesis' prior mass where its plate term holds (so that evidences compare fairly).
 
-
-def _plate_normalisers(frame: _Frame) -> dict:
-    """log of each hypothesis' prior mass where its plate term holds (so that evidences compare fairly)."""
-    out = {"contact": 0.0, "free": 0.0}
-    pg = _prior_gap(frame)
+    From the free fit (F = 0): its tip gap g and gap gradient. Under the free hypothesis the gap's prior spread
+    comes from the tensions' prior, under contact also from the force prior (first order about F = 0, mean
+    force μ_F); the contact hypothesis' force prior is truncated to the friction cone.
+    """
+    out = {"contact": _log_cone_mass(frame.prior, frame.plate), "free": 0.0}
+    if free is None or free.tip is None or free.tip_grad is None:
+        return out
     sd = frame.plate.position_std
-    if pg is not None:
-        g0, var_F, var_t = pg
-        var_c = sd**2 + var_F + var_t
-        out["contact"] = -0.5 * g0**2 / var_c - 0.5 * math.log(2 * math.pi * var_c)
-        out["free"] = float(log_ndtr(g0 / math.sqrt(sd**2 + var_t)))
-    out["contact"] += _log_cone_mass(frame.prior, frame.plate)
+    grad = np.asarray(frame.plate.normal) @ free.tip_grad                  # (3 + n,)
+    g0 = frame.plate.gap(free.tip)
+    var_t = float(np.sum((grad[3:] * frame.tau_std) ** 2)) if frame.tau_std is not None else 0.0
+    mean_c = g0 + float(grad[:3] @ (np.asarray(frame.prior.mean) - free.force))
+    var_c = sd**2 + float(grad[:3] @ np.asarray(frame.prior.covariance) @ grad[:3]) + var_t
+    out["contact"] += -0.5 * mean_c**2 / var_c - 0.5 * math.log(2 * math.pi * var_c)
+    out["free"] = float(log_ndtr(g0 / math.sqrt(sd**2 + var_t)))
     return out
 
 
@@ -786,7 +781,7 @@ def _combine(frame: _Frame, fits: list, pc: float) -> ForceEstimate:
     model = frame.model
     log_w = np.array([f.log_evidence for f in fits], float)
     if frame.plate is not None:
-        norm = _plate_normalisers(frame)
+        norm = _plate_normalisers(frame, next((f for f in fits if f.name == "free" and f.converged), None))
         for k, f in enumerate(fits):
             log_w[k] += (math.log(pc) if f.name == "contact" else math.log(1 - pc)) - norm[f.name]
     ok = [f.converged for f in fits]
