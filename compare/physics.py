@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 
 import cosserat
 import shape
-from cosserat.calibration import CalibrationFrame, calibrate_rig, measure_errors
+from cosserat.calibration import CalibrationFrame, calibrate_rig, contact_gap_std, measure_errors
 
 N_POINTS = 30                     # reconstructed centreline points handed to the inverse
 #: training frames of each kind used by the calibration (default run, --quick)
@@ -179,12 +179,14 @@ class SharedCalibration:
 
 @dataclass
 class ModelCalibration:
-    """A rod model's error model on this rig: noise, tension error, the coverage check's scale factor."""
+    """A rod model's error model on this rig: noise, tension error, the coverage check's scale factor, and
+    the plate as this model should see it (its contact term's std includes the model's own tip error)."""
 
     noise: cosserat.PointNoise | None
     tension_prior: cosserat.TensionPrior | None
     inflation: float
     record: dict = field(default_factory=dict)
+    plate: cosserat.Plate | None = None
 
 
 def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
@@ -291,7 +293,14 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
     if len(cal) >= 4:
         noise = measure_errors(side, np.array([c[0] for c in cal]), np.array([c[1] for c in cal]),
                                [c[2] for c in cal], shared.rig.camera_B)
-    record["measured"] = {"noise": None if noise is None else noise.as_dict()}
+    plate = shared.rig.plate
+    gap = float("nan")
+    if plate is not None and len(cal) >= 4:
+        gap = contact_gap_std(side, np.array([c[0] for c in cal]), np.array([c[1] for c in cal]), plate)
+        if np.isfinite(gap):
+            plate = replace(plate, position_std=float(np.hypot(plate.position_std, gap)))
+    record["measured"] = {"noise": None if noise is None else noise.as_dict(), "contact_gap_rms_m": gap,
+                          "plate_position_std_m": None if plate is None else plate.position_std}
     check = shared.frames["check"]
     inflation, coverage = 1.0, float("nan")
     tried = []
@@ -299,11 +308,12 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
         for factor in INFLATION_STEPS:
             nz = noise.scaled(factor)
             tp = None if tprior is None else cosserat.TensionPrior(tprior.absolute * factor, tprior.relative * factor)
+            pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
             z = []
             for tau, F, pts, tip_obs, _ in check:
                 try:
                     est = estimator(shared.robot, tau, pts, noise=nz, tension_prior=tp, prior=shared.prior,
-                                    plate=shared.rig.plate, contact_probability=shared.contact_probability,
+                                    plate=pl, contact_probability=shared.contact_probability,
                                     tip_observed=tip_obs)
                 except ValueError:
                     continue
@@ -317,9 +327,11 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
         noise = noise.scaled(inflation)
         if tprior is not None:
             tprior = cosserat.TensionPrior(tprior.absolute * inflation, tprior.relative * inflation)
+        if plate is not None:
+            plate = replace(plate, position_std=plate.position_std * inflation)
     record.update(inflation=inflation, check_coverage_2sigma=coverage, check_frames=len(check), tried=tried,
                   seconds=time.perf_counter() - t0)
-    out = ModelCalibration(noise, tprior, inflation, record)
+    out = ModelCalibration(noise, tprior, inflation, record, plate)
     cache[key] = out
     return out
 
@@ -346,7 +358,8 @@ def estimate_along(estimator, shared: SharedCalibration, model: ModelCalibration
         t0 = time.perf_counter()
         try:
             est = estimator(shared.robot, tensions[k], points[k], prev, noise=model.noise,
-                            tension_prior=model.tension_prior, prior=shared.prior, plate=shared.rig.plate,
+                            tension_prior=model.tension_prior, prior=shared.prior,
+                            plate=model.plate if model.plate is not None else shared.rig.plate,
                             contact_probability=shared.contact_probability, tip_observed=bool(tip_observed[k]))
         except ValueError as e:                 # points the estimator refuses (it says why): an invalid frame
             seconds[k] = time.perf_counter() - t0

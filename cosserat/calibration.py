@@ -30,7 +30,8 @@ from .inverse import CosseratSide
 from .noise import PointNoise, ResidualSample, directions, fit_point_noise, whitening
 from .robot import TendonRobot
 
-__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "fit_tension_prior"]
+__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "fit_tension_prior",
+           "contact_gap_std"]
 
 # finite-difference steps per parameter kind: gain N/PWM, deadband PWM, hysteresis (-), time constant s,
 # log modulus (-), tendon offset m
@@ -97,8 +98,7 @@ def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobo
                    tendon_offset=float(offset))
 
 
-MIN_FREE_FRAMES = 20   # contact-free frames enough to calibrate the map on them alone ...
-PWM_COVERAGE = 0.8     # ... if they reach 80 % of every motor's largest PWM
+MIN_FREE_FRAMES = 20   # contact-free frames enough to calibrate the map on them alone
 OUTLIER_FACTOR = 4.0   # noise measurement: frames beyond 4x the median RMS misfit are outliers, not noise
 ALONG_WEIGHT = 0.05    # the end points' along-rod residuals weigh this much (20x their measured std)
 ROBUST_FRAME = 3.0     # frames whose RMS misfit exceeds 3x the median are down-weighted (failed reconstructions)
@@ -207,12 +207,9 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     runs = _sequences(sequence, len(np.atleast_2d(pwm)))
     # stage 1: the map (and d), modulus at the declared value, independent weights per direction, on the
     # contact-free frames where there are enough of them (only the tendons load the rod: the cleanest view of
-    # the map), else on every frame with its known force
+    # the map, and one in which the modulus cannot leak into the map), else on every frame with its force
     free = [f for f in frames if not np.any(np.asarray(f.force, float) != 0)]
-    import os
-    _mode = os.environ.get("SOFTFORCE_STAGE1", "auto")
-    free_only = (_covers(free, frames, np.atleast_2d(np.asarray(pwm, float))) if _mode == "auto"
-                 else (_mode == "free" and len(free) >= MIN_FREE_FRAMES))
+    free_only = len(free) >= MIN_FREE_FRAMES
     base = free if free_only else frames
     # the modulus is never fitted with the map's dozen parameters (they trade against it): stage 3 fits it
     # alone, as the one scale of modulus and tensions that the known forces fix
@@ -247,16 +244,6 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
         noise = _noise_at(rb, m, pwm, frames, time, runs, camera)
     return RigCalibration(rb, m, noise, tprior, st["rms"], st["iterations"], st["converged"], st["message"],
                           st["n_frames"], params)
-
-
-def _covers(free: list, frames: list, pwm: np.ndarray) -> bool:
-    """Whether the contact-free frames can calibrate the map alone: at least MIN_FREE_FRAMES of them, reaching
-    PWM_COVERAGE of every motor's largest PWM among all the frames (a map fitted at low PWM does not extrapolate)."""
-    if len(free) < MIN_FREE_FRAMES:
-        return False
-    top_all = np.max(pwm[[int(f.index) for f in frames]], axis=0)
-    top_free = np.max(pwm[[int(f.index) for f in free]], axis=0)
-    return bool(np.all(top_free >= PWM_COVERAGE * top_all))
 
 
 def _noise_at(robot, m, pwm, frames, time, runs, camera):
@@ -545,6 +532,25 @@ def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list,
     limit = OUTLIER_FACTOR * float(np.median(rms))
     kept = [smp for smp, v in zip(samples, rms) if v <= limit]
     return fit_point_noise(kept, camera_B=None if camera_B is None else tuple(np.asarray(camera_B, float)))
+
+
+def contact_gap_std(side, tensions: np.ndarray, forces: np.ndarray, plate) -> float:
+    """RMS gap (m) between the model's tip and the plate on contact frames with known forces (NaN if none).
+
+    In contact the tip centre lies on the plate; how far the model's tip, under the mapped tensions and the
+    sensor's force, lands from it measures the model's own error along the plate normal (mostly axial:
+    the rod's compression depends on the sum of the tensions). The estimator's contact term must allow it.
+    """
+    gaps = []
+    for tau, F in zip(np.asarray(tensions, float), np.asarray(forces, float)):
+        if not np.any(F != 0):
+            continue
+        x, ok = side.equilibrium(side.rest(F, tau), F, tau)
+        if not ok:
+            continue
+        _, P, _ = side.evaluate(x, F, tau)
+        gaps.append(plate.gap(P[-1]))
+    return float(np.sqrt(np.mean(np.square(gaps)))) if gaps else float("nan")
 
 
 def fit_tension_prior(delta: np.ndarray, tau: np.ndarray) -> TensionPrior:
