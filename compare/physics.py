@@ -158,8 +158,10 @@ def initial_tension_map(meta: dict, n: int, scan=None) -> tuple[cosserat.PWMTens
         raise ValueError("the dataset gives no actuation datasheet (meta['actuation']['tension_max']) and no frames "
                          "to scan the gain on")
     gains = np.geomspace(0.5, 50.0, 13) / pwm_max
-    misfit = [scan(g) for g in gains]
-    g = float(gains[int(np.nanargmin(misfit))])
+    misfit = np.array([scan(g) for g in gains])
+    if not np.any(np.isfinite(misfit)):
+        raise ValueError("no training frame could be explained by any linear PWM map (0.5-50 N at full PWM)")
+    g = float(gains[int(np.argmin(misfit))])
     return (replace(cosserat.PWMTensionMap.linear(n, g), pwm_scale=pwm_max),
             f"scanned: {g * pwm_max:.2f} N at full PWM fits best")
 
@@ -227,13 +229,17 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
                                observed[(i, k)][2] if observed[(i, k)][3] else np.zeros(3)) for i, k in cal_pairs]
     n = robot.n_tendons
 
+    scan_frames = ([f for f in frames if not np.any(f.force)] + [f for f in frames if np.any(f.force)])[:8]
+
     def scan(gain):
+        """Mean point misfit (m) of a few frames with known forces under a linear map of this gain."""
         m = cosserat.PWMTensionMap.linear(n, gain)
         errs = []
-        for f in [f for f in frames if not np.any(f.force)][:8]:
-            sh = cosserat.solve_forward(robot, m.static(pwm[f.index])[0])
-            errs.append(np.mean(np.min(np.linalg.norm(f.points[:, None] - sh.positions[None], axis=2), axis=1)))
-        return float(np.mean(errs)) if errs else np.nan
+        for f in scan_frames:
+            sh = cosserat.solve_forward(robot, m.static(pwm[f.index])[0], tip_force=f.force)
+            if sh.converged:
+                errs.append(np.mean(np.min(np.linalg.norm(f.points[:, None] - sh.positions[None], axis=2), axis=1)))
+        return float(np.mean(errs)) if errs else np.inf
 
     initial, how = initial_tension_map(meta, n, scan)
     record = {"frames_requested": {k: len(v) for k, v in (("free", pick_free), ("contact", pick_touch),

@@ -103,7 +103,7 @@ def _proximity(mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return np.exp(-0.5 * (d / sigma) ** 2) + 1e-6
 
 
-def _plane_samples(rel, mask, K, plane, plane_mask, seed, centre=None, reach=0.3, max_samples=2500):
+def _plane_samples(rel, mask, K, plane, plane_mask, seed, centre=None, reach=0.3, max_samples=2000):
     """Return (rel, plane inverse depth, uv) at up to max_samples non-rod pixels whose rays meet the plane
     (within `reach` m of the base `centre` when given: the plate is where the tip can reach)."""
     p = as_vector(plane[0], 3, "plane point")
@@ -183,7 +183,7 @@ def _interior(d, c, axis, r, frac):
     return dist <= frac * r
 
 
-def _ransac_affine(x, y, rng, iters=400, tol=0.01, min_spread=0.03, x_all=None, uv=None):
+def _ransac_affine(x, y, rng, iters=200, tol=0.01, min_spread=0.03, x_all=None, uv=None):
     """Return the inlier mask of the best 2-point affine fit y ~ a x + b (relative tolerance tol on y).
 
     Degenerate consensus is rejected: sets whose y values hardly vary (under min_spread relative, e.g.

@@ -301,3 +301,30 @@ def test_estimate_along_never_uses_failures_and_warm_starts_from_the_last_good_f
     assert np.all(np.isnan(forces[2])) and info["messages"]["2"] == "no reconstruction"
     assert valid[[0, 3]].all() and sorted(shapes) == [0, 3]
     assert starts[0] is None and starts[1] is not None and starts[2] is None   # never warm from a failure
+
+
+@pytest.fixture(scope="module")
+def flat_rig(tmp_path_factory):
+    """A second-source rig (independent renderer, flat tip, 320x240, rod off its datasheet), recorded layout."""
+    from testbed.second_source import write_rig
+    path = tmp_path_factory.mktemp("flat") / "rig"
+    write_rig(path, "flat320", n_sequences=5, n_frames=10, seed=5)
+    return path
+
+
+def test_a_flat_tipped_rig_in_contact_is_not_read_as_free(flat_rig, tmp_path):
+    out = tmp_path / "flat"
+    assert main(["--methods", "cosserat", "--data", str(flat_rig), "--quick", "--out", str(out), "--no-progress",
+                 "--threads", "1"]) == 0
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["records"]["cosserat"]["views"]["label"] == "stored+oracle"      # what the folder holds
+    rows = [r for r in _read(out / "predictions.csv") if r["method"] == "cosserat"]
+    true = np.array([[float(r[c]) for c in ("fx", "fy", "fz")] for r in rows])
+    pred = np.array([[float(r[c]) for c in ("fx_pred", "fy_pred", "fz_pred")] for r in rows])
+    touching = np.linalg.norm(true, axis=1) > 0.05
+    ok = touching & np.all(np.isfinite(pred), axis=1)
+    assert touching.sum() >= 6 and ok.sum() >= 0.8 * touching.sum()
+    # read as touching: the predicted force is there, and points the way the plate pushes
+    normal = np.asarray(json.loads((flat_rig / "calibration.json").read_text())["plane"]["normal"])
+    assert np.mean(np.linalg.norm(pred[ok], axis=1) > 0.3 * np.linalg.norm(true[ok], axis=1)) > 0.9
+    assert np.all(pred[ok] @ normal > 0)
