@@ -302,9 +302,10 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
     plate = shared.rig.plate
     gap = float("nan")
     if plate is not None and len(cal) >= 4:
+        # a diagnostic: how far the model's tip lands from the plate under the known forces. Widening the
+        # contact term by it was measured to lose more (the lateral force the plate pins) than it gains:
+        # testbed |Fc| MRE 2.4 -> 3.7 %, second-source coverage unchanged; the coverage check below decides
         gap = contact_gap_std(side, np.array([c[0] for c in cal]), np.array([c[1] for c in cal]), plate)
-        if np.isfinite(gap):
-            plate = replace(plate, position_std=float(np.hypot(plate.position_std, gap)))
     record["measured"] = {"noise": None if noise is None else noise.as_dict(), "contact_gap_rms_m": gap,
                           "plate_position_std_m": None if plate is None else plate.position_std}
     check = shared.frames["check"]

@@ -8,6 +8,7 @@ rod-length prior. The fit is a robust (Huber) weighted least-squares.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -117,19 +118,31 @@ def _plane_samples(rel, mask, K, plane, plane_mask, seed, centre=None, reach=0.3
             raise ValueError(f"plane_mask shape {pm.shape} does not match mask shape {mask.shape}")
         away &= pm
     away &= np.isfinite(rel)
-    idx = np.flatnonzero(away.ravel())
+    inv_all = _plane_inverse_depth(K.tobytes(), p.tobytes(), n.tobytes(), H, W,
+                                   None if centre is None else np.asarray(centre, float).tobytes(), float(reach))
+    idx = np.flatnonzero(away.ravel() & np.isfinite(inv_all))
+    if idx.size > max_samples:                 # subsample the candidates (the plate's reach only)
+        idx = np.sort(np.random.default_rng(seed).choice(idx, max_samples, replace=False))
     uv = np.stack([idx % W, idx // W], axis=1).astype(float)
-    rays = pixel_rays(uv, K)
+    return rel.ravel()[idx], inv_all[idx], uv
+
+
+@lru_cache(maxsize=8)
+def _plane_inverse_depth(K_b: bytes, p_b: bytes, n_b: bytes, H: int, W: int, centre_b, reach: float) -> np.ndarray:
+    """Per-pixel (H*W,) inverse z-depth (1/m) of a plane, NaN where the ray misses it or lands farther than
+    ``reach`` from ``centre``: the camera and the plate are fixed, so this is computed once per rig."""
+    K = np.frombuffer(K_b).reshape(3, 3)
+    p, n = np.frombuffer(p_b), np.frombuffer(n_b)
+    vv, uu = np.mgrid[0:H, 0:W]
+    rays = pixel_rays(np.stack([uu.ravel(), vv.ravel()], axis=1).astype(float), K)
     inv = (rays @ n) / (p @ n)                 # 1 / z of the plane along each ray
     ok = inv > 0
-    if centre is not None:
+    if centre_b is not None:
+        centre = np.frombuffer(centre_b)
         with np.errstate(divide="ignore", invalid="ignore"):
             X = rays / inv[:, None]
         ok &= np.linalg.norm(X - centre, axis=1) <= reach
-    keep = np.flatnonzero(ok)
-    if keep.size > max_samples:                # subsample the candidates (the plate's reach only)
-        keep = np.sort(np.random.default_rng(seed).choice(keep, max_samples, replace=False))
-    return rel.ravel()[idx[keep]], inv[keep], uv[keep]
+    return np.where(ok, inv, np.nan)
 
 
 def _base_samples(rel, mask, K, R, t, r):
