@@ -28,20 +28,24 @@ class Match:
 
 
 def closest_points(s_nodes: np.ndarray, positions: np.ndarray, tangents: np.ndarray,
-                   points: np.ndarray) -> Match:
+                   points: np.ndarray, s0: np.ndarray | None = None) -> Match:
     """Match points (M, 3) m to the Hermite curve of nodes (K,), (K, 3), (K, 3): the nearest curve point of each.
 
     A dense sampling finds the nearest span, two Newton steps on (c(s) - p)·c'(s) = 0 refine it; arc
-    lengths are clamped to [s_0, s_K-1]. Works on the per-segment cubic coefficients, so each stage is a
-    few whole-array operations (this runs several times per fit iteration).
+    lengths are clamped to [s_0, s_K-1]. With ``s0`` (M,) m, the previous match of a curve that has barely
+    moved, the dense search is skipped and three Newton steps start there. Works on the per-segment cubic
+    coefficients, so each stage is a few whole-array operations (this runs several times per fit iteration).
     """
     coef, h = _segment_cubics(s_nodes, positions, tangents)
-    dense = np.vstack([np.matmul(_DENSE_POWERS, coef).reshape(-1, 3), positions[-1:]])
-    dense_s = np.append((s_nodes[:-1, None] + _DENSE_FRAC[None, :] * h[:, None]).ravel(), s_nodes[-1])
-    d2 = np.einsum("ij,ij->i", dense, dense)[None, :] - 2.0 * (points @ dense.T)   # |p - c|² - |p|²
-    s = dense_s[np.argmin(d2, axis=1)]
     lo, hi = s_nodes[0], s_nodes[-1]
-    for _ in range(2):
+    if s0 is not None:
+        s, steps = np.clip(np.asarray(s0, float), lo, hi), 3
+    else:
+        dense = np.vstack([np.matmul(_DENSE_POWERS, coef).reshape(-1, 3), positions[-1:]])
+        dense_s = np.append((s_nodes[:-1, None] + _DENSE_FRAC[None, :] * h[:, None]).ravel(), s_nodes[-1])
+        d2 = np.einsum("ij,ij->i", dense, dense)[None, :] - 2.0 * (points @ dense.T)   # |p - c|² - |p|²
+        s, steps = dense_s[np.argmin(d2, axis=1)], 2
+    for _ in range(steps):
         k, hk, t = _segment_coordinates(s_nodes, h, s)
         E = _cubic_derivatives(coef, k, hk, t, 2)
         diff = E[:, 0] - points
