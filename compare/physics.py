@@ -283,17 +283,22 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
     return shared
 
 
-def calibrate_model(shared: SharedCalibration, name: str, side, estimator, config, label: str) -> ModelCalibration:
+def calibrate_model(shared: SharedCalibration, name: str, side, estimator, config, label: str,
+                    frames: dict | None = None, robot=None) -> ModelCalibration:
     """Measure a rod model's error model (noise, tension error) and check its coverage on held-out frames.
 
-    ``side`` is the model's estimator side at the calibrated robot, ``estimator`` its estimate_tip_force.
+    ``side`` is the model's estimator side at ``robot`` (default the calibrated one), ``estimator`` its
+    estimate_tip_force; ``frames`` {"calibration": [...], "check": [...]} of (tensions, force, points,
+    tip_observed, contact) tuples (default: the shared calibration's).
     """
     cache = config.cache.setdefault("model_calibration", {})
     key = (label, name)
     if key in cache:
         return cache[key]
     t0 = time.perf_counter()
-    cal = shared.frames["calibration"]
+    frames = shared.frames if frames is None else frames
+    robot = shared.robot if robot is None else robot
+    cal = frames["calibration"]
     record = {}
     tprior, noise = None, None          # the map's tension error is part of the measured point noise
     if len(cal) >= 4:
@@ -308,7 +313,7 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
         gap = contact_gap_std(side, np.array([c[0] for c in cal]), np.array([c[1] for c in cal]), plate)
     record["measured"] = {"noise": None if noise is None else noise.as_dict(), "contact_gap_rms_m": gap,
                           "plate_position_std_m": None if plate is None else plate.position_std}
-    check = shared.frames["check"]
+    check = frames["check"]
     inflation, coverage = 1.0, float("nan")
     tried = []
     if noise is not None and len(check) >= 10:
@@ -319,7 +324,7 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
             z = []
             for tau, F, pts, tip_obs, _ in check:
                 try:
-                    est = estimator(shared.robot, tau, pts, noise=nz, tension_prior=tp, prior=shared.prior,
+                    est = estimator(robot, tau, pts, noise=nz, tension_prior=tp, prior=shared.prior,
                                     plate=pl, contact_probability=shared.contact_probability,
                                     tip_observed=tip_obs)
                 except ValueError:

@@ -72,8 +72,12 @@ class PhysicsMethod(Method):
         self.robot = self.shared.robot if self.robot_source == "calibrated" else self.shared.rig.robot
         self.errors = physics.calibrate_model(self.shared, self.model, side(self.shared.robot), estimator,
                                               self.config, self.label_views)
-        if self.shape_source == "truth":      # an exact centreline: the residual sets the (iid) noise scale
-            self.errors = physics.ModelCalibration(None, None, 1.0, {"noise": "iid, from the fit's residual"})
+        if self.shape_source == "truth":
+            # the true centreline: its error model (the datasheet rod's misfit) measured on true training
+            # centrelines with their true tensions, checked on others, like every physics row's
+            self.errors = physics.calibrate_model(self.shared, f"{self.model}-truth", side(self.robot),
+                                                  estimator, self.config, self.label_views,
+                                                  frames=_true_frames(train, self.config), robot=self.robot)
         if self.tension_source == "truth":
             self.errors = physics.ModelCalibration(self.errors.noise, None, self.errors.inflation,
                                                    self.errors.record)
@@ -103,6 +107,23 @@ class PhysicsMethod(Method):
         info["reconstruction_failed"] = len(failed)
         info["stage_seconds"] = {"reconstruction": rec_s, "inverse": seconds}
         return Prediction(forces, valid, seconds + rec_s, info, std=std)
+
+
+def _true_frames(train, config) -> dict:
+    """{"calibration", "check"} tuples (tensions, force, points, tip_observed, contact) from the training
+    split's true centrelines and tensions (a few frames of every sequence, seeded)."""
+    rng = np.random.default_rng(config.seed)
+    picks = []
+    for seq in train:
+        contact = physics.contact_of(seq)
+        tau, F, C = (np.asarray(seq[k], float) for k in ("tension", "force", "centreline"))
+        for k in rng.choice(len(seq), min(len(seq), 3), replace=False):
+            picks.append((tau[k], F[k] if contact[k] else np.zeros(3), C[k], True, bool(contact[k])))
+    n = physics.CALIBRATION_FRAMES[bool(config.quick)]
+    order = rng.permutation(len(picks))
+    cal = [picks[i] for i in order[: n["free"] + n["contact"]]]
+    check = [picks[i] for i in order[n["free"] + n["contact"]: n["free"] + n["contact"] + n["check"]]]
+    return {"calibration": cal, "check": check}
 
 
 def _with_robot(shared, robot):
