@@ -8,7 +8,7 @@ One single-threaded process, pinned to one core (``--no-pin`` leaves it free). A
 
 cold (every frame from the straight rod) and warm (each frame from the previous frame's solution), by
 
-- ``compiled``: cosserat on the compiled backend (``SOFTFORCE_BACKEND=compiled``, cosserat/compiled.py);
+- ``compiled``: cosserat on the compiled backend (``SOFTFORCE_BACKEND=compiled``, cosserat/compiled.py, cosserat/codegen.py);
 - ``vm``: cosserat on CasADi's virtual machine (``SOFTFORCE_BACKEND=vm``);
 - ``scipy``: a plain implementation of the same rod model written here in NumPy: ``solve_ivp`` (RK45) for
   the ODE, ``least_squares`` (finite-difference Jacobians) for the forward BVP, and for the inverse an
@@ -36,7 +36,7 @@ from scipy.integrate import solve_ivp  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 import cosserat  # noqa: E402
-from cosserat import TendonRobot, compiled  # noqa: E402
+from cosserat import TendonRobot, codegen  # noqa: E402
 from cosserat.forward import straight_guess  # noqa: E402
 from cosserat.shooting import shooting_problem  # noqa: E402
 
@@ -258,10 +258,10 @@ def main(argv=None) -> int:
     robot = TendonRobot()
     tau, force = _sequence(args.frames)
 
-    path = compiled.library_path(robot.n_tendons)
+    path = codegen.library_path(robot.n_tendons)
     cached = path.exists()
     t0 = time.perf_counter()
-    compiled.build_library(robot.n_tendons)
+    codegen.build_library(robot.n_tendons)
     compile_s = time.perf_counter() - t0
     os.environ["SOFTFORCE_BACKEND"] = "vm"
     pts = _observations(robot, tau, force)
@@ -277,7 +277,7 @@ def main(argv=None) -> int:
           f"with {NOISE * 1e3:.1f} mm noise; median over frames of the best of {args.repeats} "
           f"passes, CPU ms per frame (one thread; SciPy 1 pass)")
     print(f"compiled library: {path.name} "
-          + ("(cached)" if cached else f"(compiled now in {compile_s:.1f} s, gcc {' '.join(compiled.CFLAGS)})"))
+          + ("(cached)" if cached else f"(compiled now in {compile_s:.1f} s, gcc {' '.join(codegen.CFLAGS)})"))
     names = [n for n in ("scipy", "vm", "compiled") if n in results]
     head = f"{'':14s}" + "".join(f"{n:>11s}" for n in names) + "".join(
         f"{n + '/comp':>13s}" for n in names if n != "compiled") + f"{'target':>9s}"

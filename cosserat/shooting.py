@@ -16,6 +16,7 @@ import casadi as ca
 import numpy as np
 
 from . import rod
+from .problem import BLOCKS, ShootingProblemBase
 from .robot import TendonRobot
 from .validation import as_count
 
@@ -28,19 +29,19 @@ def steps_cost(n: int) -> str:
     return f"about {0.05 * n:.0f} s and {3.5 * n / 1000:.1f} GB to build on CasADi's VM (default {DEFAULT_STEPS})"
 
 
-BLOCKS = ("x", "tensions", "force", "moment")
+class ShootingProblem(ShootingProblemBase):
+    """The shooting problem of one robot at one discretisation on CasADi's VM (immutable after construction).
 
+    One SX graph unrolls all RK4 steps of :mod:`cosserat.rod`'s expressions with the robot's constants as
+    numbers; ``evaluate``, ``residual_jacobian`` and ``jacobian(wrt)`` are casadi.Functions.
+    """
 
-class ShootingProblem:
-    """The compiled shooting problem of one robot at one discretisation (immutable after construction)."""
+    backend = "vm"
 
     def __init__(self, robot: TendonRobot, n_steps: int = DEFAULT_STEPS):
-        if int(n_steps) < 2:
-            raise ValueError(f"n_steps must be >= 2, got {n_steps!r}")
-        self.robot = robot
-        self.n_steps = int(n_steps)
-        self.s = np.linspace(0.0, robot.length, self.n_steps + 1)
+        super().__init__(robot, n_steps)
         n = robot.n_tendons
+        self.params = rod.RodParameters.of(robot)
         self._sym = {
             "x": ca.SX.sym("x", 6), "tensions": ca.SX.sym("tau", n),
             "force": ca.SX.sym("F", 3), "moment": ca.SX.sym("M", 3),
@@ -54,16 +55,15 @@ class ShootingProblem:
         self.residual_jacobian = ca.Function(
             "rod_residual_jac", args, [o["r"], _forward_jacobian(o["r"], self._sym["x"])],
             list(BLOCKS), ["r", "dr_dx"])
-        self._jacobians: dict = {}
 
     # --- graph construction ---------------------------------------------------------------------------
     def _build(self) -> dict:
-        robot, sym = self.robot, self._sym
-        L, h = robot.length, robot.length / self.n_steps
+        params, sym = self.params, self._sym
+        L, h = self.robot.length, self.robot.length / self.n_steps
         x, tau, F, M = sym["x"], sym["tensions"], sym["force"], sym["moment"]
-        v0, u0, gap = rod.strains_from_loads(robot, x[0:3], x[3:6] * L, tau)
+        v0, u0, gap = rod.strains_from_loads(params, x[0:3], x[3:6] * L, tau)
         y = rod.pack(ca.DM.zeros(3), ca.DM.eye(3), v0, u0)
-        f = lambda y_: rod.derivative(robot, y_, tau)  # noqa: E731
+        f = lambda y_: rod.derivative(params, y_, tau)  # noqa: E731
         states = [y]
         for _ in range(self.n_steps):
             k1 = f(y)
@@ -79,31 +79,19 @@ class ShootingProblem:
             T.append(R @ v)
             Rs.append(yk[3:12])
             W.append(ca.vertcat(v, u))
-        p, R, v, u = rod.unpack(y)
-        n_b, m_b, _ = rod.section_loads(robot, v, u, tau)
-        r = ca.vertcat(R @ n_b - F, (R @ m_b - M) / L)
+        r = rod.tip_residual(params, y, tau, F, M)
         return {"r": r, "gap": gap, "P": ca.horzcat(*P), "T": ca.horzcat(*T),
                 "R": ca.horzcat(*Rs), "W": ca.horzcat(*W)}
 
-    def jacobian(self, wrt: tuple) -> ca.Function:
-        """casadi.Function (x, τ, F, M) -> (r, dr/dz, P, dP/dz, T, dT/dz) with z the blocks ``wrt`` stacked.
-
-        P and T are flattened column-major (node-major: [p_0; p_1; …]), so their Jacobians have 3K rows.
-        """
-        wrt = tuple(wrt)
-        if wrt not in self._jacobians:
-            unknown = [b for b in wrt if b not in BLOCKS]
-            if unknown:
-                raise ValueError(f"unknown Jacobian block(s) {unknown}; choose from {BLOCKS}")
-            z = ca.vertcat(*[self._sym[b] for b in wrt])
-            o = self._outputs
-            P, T = ca.vec(o["P"]), ca.vec(o["T"])
-            J = _forward_jacobian(ca.vertcat(o["r"], P, T), z)  # one pass shares the common subgraph
-            nP = P.shape[0]
-            self._jacobians[wrt] = ca.Function(
-                "rod_jac_" + "_".join(wrt), [self._sym[b] for b in BLOCKS],
-                [o["r"], J[0:6, :], P, J[6:6 + nP, :], T, J[6 + nP:, :]])
-        return self._jacobians[wrt]
+    def _build_jacobian(self, wrt: tuple) -> ca.Function:
+        """casadi.Function (x, τ, F, M) -> (r, dr/dz, P, dP/dz, T, dT/dz) with z the blocks ``wrt`` stacked."""
+        z = ca.vertcat(*[self._sym[b] for b in wrt])
+        o = self._outputs
+        P, T = ca.vec(o["P"]), ca.vec(o["T"])
+        J = _forward_jacobian(ca.vertcat(o["r"], P, T), z)  # one pass shares the common subgraph
+        nP = P.shape[0]
+        return ca.Function("rod_jac_" + "_".join(wrt), [self._sym[b] for b in BLOCKS],
+                           [o["r"], J[0:6, :], P, J[6:6 + nP, :], T, J[6 + nP:, :]])
 
 
 def _forward_jacobian(expr, z):
@@ -116,7 +104,9 @@ def shooting_problem(robot: TendonRobot, n_steps: int = DEFAULT_STEPS) -> Shooti
     """The cached shooting problem of ``robot`` at ``n_steps`` RK4 steps, on the backend that
     ``SOFTFORCE_BACKEND`` selects (auto | compiled | vm, see :mod:`cosserat.compiled`): the same three
     callables with the same results, compiled C or the :class:`ShootingProblem` on CasADi's VM."""
-    from .compiled import compiled_problem  # late import: the VM path does not need the optional backend
+    # imported on first use: `python -m cosserat.compiled` (the Makefile's build step) runs that module as a
+    # script, which must not be imported already by `import cosserat`
+    from .compiled import compiled_problem
 
     n_steps = as_count("n_steps", n_steps, 2, MAX_STEPS, steps_cost)
     fast = compiled_problem(robot, n_steps)

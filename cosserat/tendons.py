@@ -1,18 +1,21 @@
 """Tendon coupling for straight-routed tendons (Rucker & Webster 2011), as CasADi expressions.
 
 Cut the robot at arc length s and take the distal part, rod *and* tendons, as one free body: the tendons
-are then internal and the composite section carries
+are then internal and the composite section carries, on top of the rod's own loads,
 
-    n_b = Kse (v - e3) + Σ τ_i t_i,          m_b = Kbt u + Σ τ_i r_i × t_i        (body frame)
+    Σ τ_i t_i  (force),      Σ τ_i r_i × t_i  (moment)        (body frame)
 
-with t_i = q_i / |q_i|, q_i = v + u × r_i the tendon tangent. These are the only places the tendons enter
-the model; their derivative with respect to the strains w = (v, u) is J = K + Σ D_i τ_i P_i D_iᵀ with
-D_i = [I; r̂_i] and P_i = (I - t_i t_iᵀ)/|q_i|, symmetric positive definite.
+with t_i = q_i / |q_i|, q_i = v + u × r_i the tendon tangent. This is the only place the tendons enter
+the model (:func:`cosserat.rod.section_loads` adds them to the material law). Their derivative with
+respect to the strains w = (v, u) is Σ D_i τ_i P_i D_iᵀ with D_i = [I; r̂_i] and P_i = (I - t_i t_iᵀ)/|q_i|,
+symmetric positive semi-definite, so the section stiffness stays symmetric positive definite; the model
+takes it by automatic differentiation (:func:`cosserat.rod.section_jacobian`), never by hand.
+
+Also here: the small unrolled linear algebra the rod's expressions share (cross-product matrix, LDLᵀ).
 """
 from __future__ import annotations
 
 import casadi as ca
-import numpy as np
 
 
 def skew(a):
@@ -24,28 +27,20 @@ def skew(a):
     )
 
 
-def tendon_section_terms(v, u, tensions, offsets):
-    """Tendon contributions to the section loads and to their strain Jacobian.
+def tendon_loads(offsets, v, u, tensions):
+    """Tendon share of the section loads: force Σ τ_i t_i (3,) N and moment Σ τ_i r_i × t_i (3,) N m.
 
-    Takes body strains v, u (3,), tensions (n,) in N and the numeric offsets (n, 3) in m; returns
-    (force (3,) N, moment (3,) N m, stiffness (6, 6)) as CasADi expressions.
+    Takes the tendon offsets r_i (a sequence of 3-vectors, m: numbers or CasADi symbols), the body strains
+    v, u (3,) and the tensions (n,) N; returns CasADi expressions in the body frame.
     """
     force = ca.SX.zeros(3)
     moment = ca.SX.zeros(3)
-    stiffness = ca.SX.zeros(6, 6)
-    for i in range(offsets.shape[0]):
-        r = ca.DM(offsets[i])
+    for i, r in enumerate(offsets):
         q = v + ca.cross(u, r)
-        qn = ca.norm_2(q)
-        t = q / qn
-        rxt = ca.cross(r, t)
+        t = q / ca.norm_2(q)
         force += tensions[i] * t
-        moment += tensions[i] * rxt
-        # D P Dᵀ = (D Dᵀ - g gᵀ)/|q| with g = D t = (t, r × t); D Dᵀ is a constant of the routing.
-        D = np.vstack([np.eye(3), _skew_np(offsets[i])])
-        g = ca.vertcat(t, rxt)
-        stiffness += (tensions[i] / qn) * (ca.DM(D @ D.T) - g @ g.T)
-    return force, moment, stiffness
+        moment += tensions[i] * ca.cross(r, t)
+    return force, moment
 
 
 def ldl_factor(A):
@@ -75,7 +70,3 @@ def ldl_solve(L, d, b):
 def spd_solve(A, b):
     """Solve A x = b for a small symmetric positive-definite CasADi matrix by an unrolled LDLᵀ factorisation."""
     return ldl_solve(*ldl_factor(A), b)
-
-
-def _skew_np(a):
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])

@@ -1,8 +1,9 @@
 """The compiled backend of the shooting problem: same model and same outputs as the VM backend.
 
-Nothing here compiles. The library's pieces are checked uncompiled (on CasADi's VM) against cosserat.rod
-and against finite differences, their chaining against the VM ShootingProblem at a few RK4 steps, and the
-compiled library itself only when it is already cached (``python -m cosserat.compiled`` builds it).
+Nothing here compiles. The library's pieces (cosserat.codegen) are checked uncompiled (on CasADi's VM)
+against cosserat.rod and against finite differences, their chaining (cosserat.compiled) against the VM
+ShootingProblem at a few RK4 steps, a change of the rod law against both backends and the cache key, and
+the compiled library itself only when it is already cached (``python -m cosserat.compiled`` builds it).
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 import cosserat
-from cosserat import compiled
+from cosserat import codegen, compiled, rod
 from cosserat.shooting import ShootingProblem
 
 ROBOT = cosserat.TendonRobot(gravity=(0.0, 0.0, 9.81))
@@ -38,7 +39,7 @@ def _state(rng):
 
 # --- pieces ---------------------------------------------------------------------------------------------
 def test_parameter_vector_holds_the_robot_constants():
-    c = compiled.parameter_vector(ROBOT, 20)
+    c = codegen.parameter_vector(ROBOT, 20)
     assert c.shape == (11 + 2 * ROBOT.n_tendons,)
     np.testing.assert_allclose(c[0:3], np.diag(ROBOT.Kse))
     np.testing.assert_allclose(c[3:6], np.diag(ROBOT.Kbt))
@@ -56,7 +57,7 @@ def test_pieces_reproduce_cosserat_rod(robot):
 
 def test_sensitivity_pieces_match_finite_differences():
     e, rng, eps = _pieces(), np.random.default_rng(1), 1e-6
-    c = compiled.parameter_vector(ROBOT, 20)
+    c = codegen.parameter_vector(ROBOT, 20)
     y, tau = _state(rng), rng.uniform(0.5, 3.0, 4)
     S = rng.normal(size=(18, 6))
     f, Sd = (np.asarray(a) for a in e["dx"](y, S, tau, c))
@@ -75,7 +76,7 @@ def test_sensitivity_pieces_match_finite_differences():
 
 def test_rk4_step_is_the_classical_scheme_and_its_derivative():
     e, rng = _pieces(), np.random.default_rng(2)
-    c = compiled.parameter_vector(ROBOT, 10)
+    c = codegen.parameter_vector(ROBOT, 10)
     y, tau, h = _state(rng), rng.uniform(0.5, 3.0, 4), c[10]
     f = lambda y_: np.asarray(e["d0"](y_, tau, c)).ravel()  # noqa: E731
     k1 = f(y)
@@ -194,43 +195,77 @@ def test_vm_backend_and_auto_without_cache_use_the_vm(monkeypatch, tmp_path):
 def test_build_without_a_compiler_fails_clearly(monkeypatch, tmp_path):
     monkeypatch.setenv("SOFTFORCE_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", "no-such-compiler-xyz")
-    compiled._source.cache_clear()
+    codegen._source.cache_clear()
     try:
-        assert compiled.library_path(4).parent == tmp_path / "casadi"
+        assert codegen.library_path(4).parent == tmp_path / "casadi"
         with pytest.raises(RuntimeError, match="not found"):
-            compiled.build_library(4)
+            codegen.build_library(4)
         monkeypatch.setenv("SOFTFORCE_BACKEND", "compiled")
         with pytest.raises(RuntimeError, match="not found"):
             compiled.compiled_problem(ROBOT, 20)
     finally:
-        compiled._source.cache_clear()
+        codegen._source.cache_clear()
 
 
 def test_piece_names_are_the_library_functions():
-    names = [fn.name() for fn in compiled.library_functions(3)]
-    assert names == [f"sfc3_{p}" for p in compiled.PIECES]
+    names = [fn.name() for fn in codegen.library_functions(3)]
+    assert names == [f"sfc3_{p}" for p in codegen.PIECES]
 
 
-def test_library_index_finds_the_library_without_regenerating(monkeypatch, tmp_path):
+def test_library_is_found_by_its_expression_hash_without_generating_c(monkeypatch, tmp_path):
     monkeypatch.setenv("SOFTFORCE_CACHE", str(tmp_path))
-    path = compiled.library_path(4)
+    path = codegen.library_path(4)
     assert path.parent == tmp_path / "casadi" and not path.exists()
+    assert codegen.expression_digest(4)[:8] != codegen.expression_digest(3)[:8]
     path.parent.mkdir(parents=True)
     path.write_bytes(b"")                       # stands in for a built library
-    assert compiled.library_path(4) == path     # found via the source hash; the index is written
-    assert len(list(path.parent.glob("index_rod4_*.txt"))) == 1
 
     def no_source(_n):
-        raise AssertionError("the index must avoid regenerating the source")
+        raise AssertionError("finding the library must not generate its C source")
 
-    monkeypatch.setattr(compiled, "_source", no_source)
-    assert compiled.library_path(4) == path
-    assert compiled.build_library(4) == path    # cached: nothing to compile
+    monkeypatch.setattr(codegen, "_source", no_source)
+    assert codegen.library_path(4) == path
+    assert codegen.build_library(4) == path    # cached: nothing to compile
+    monkeypatch.setenv("CC", "clang")           # another compiler: another library
+    assert codegen.library_path(4) != path
+
+
+# --- one rod law for both backends -------------------------------------------------------------------------
+@pytest.fixture
+def fresh_pieces():
+    """Clears the caches of generated pieces around a test that changes the rod law."""
+    def clear():
+        codegen.expression_digest.cache_clear()
+        codegen._source.cache_clear()
+        compiled.library_pieces.cache_clear()
+    clear()
+    yield
+    clear()
+
+
+def test_a_changed_rod_law_reaches_both_backends_and_the_cache_key(monkeypatch, fresh_pieces):
+    robot = cosserat.TendonRobot(gravity=(0.0, 0.0, 9.81))
+    stiffer = cosserat.TendonRobot(youngs_modulus=2.0 * robot.youngs_modulus, gravity=robot.gravity)
+    args = _loads(5)
+    want = ShootingProblem(stiffer, 3)          # the unchanged law on a robot twice as stiff
+    old_r = np.asarray(ShootingProblem(robot, 3).evaluate(*args)[0])
+    key = codegen.library_path(4)
+    law = rod.elastic_loads
+    monkeypatch.setattr(rod, "elastic_loads", lambda p, v, u: tuple(2.0 * a for a in law(p, v, u)))
+    codegen.expression_digest.cache_clear()
+    vm, fast = ShootingProblem(robot, 3), compiled.CompiledShootingProblem(robot, 3, None)
+    assert np.max(np.abs(np.asarray(vm.evaluate(*args)[0]) - old_r)) > 1e-3   # the change matters
+    for problem in (vm, fast):
+        _assert_same(problem.evaluate(*args), want.evaluate(*args), 1e-11)
+        _assert_same(problem.residual_jacobian(*args), want.residual_jacobian(*args), 1e-11)
+        _assert_same(problem.jacobian(("x", "tensions"))(*args), want.jacobian(("x", "tensions"))(*args), 1e-11)
+    assert compiled.check_against_rod(fast) < 1e-12     # no stale copy for the self-check to catch
+    assert codegen.library_path(4) != key                # a changed law is a new library, built afresh
 
 
 # --- the compiled library (only when already cached) ------------------------------------------------------
 def _cached_library():
-    path = compiled.library_path(4)
+    path = codegen.library_path(4)
     if not path.exists():
         pytest.skip(f"compiled library not cached ({path}); build it with `python -m cosserat.compiled`")
     return path
