@@ -1,11 +1,15 @@
-"""Input validation shared by the shape package: each check raises ValueError naming the argument."""
+"""Input validation shared by the shape package: each check raises ValueError naming the argument.
+
+Every helper takes the argument's name first, then its value, then the constraints: the order of
+:mod:`cosserat.validation` (``as_vector(name, value, size)``, ``as_count(name, value, minimum, maximum)``).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 
-def as_mask(mask, name: str = "mask") -> np.ndarray:
+def as_mask(name: str, mask) -> np.ndarray:
     """Return `mask` as an (H, W) bool array or raise ValueError naming `name`."""
     arr = np.asarray(mask)
     if arr.ndim != 2:
@@ -19,7 +23,7 @@ def as_mask(mask, name: str = "mask") -> np.ndarray:
     return arr > (127 if arr.dtype == np.uint8 and arr.max(initial=0) > 1 else 0)
 
 
-def as_depth(depth, shape: tuple[int, int] | None = None, name: str = "depth") -> np.ndarray:
+def as_depth(name: str, depth, shape: tuple[int, int] | None = None) -> np.ndarray:
     """Return `depth` as an (H, W) float array (non-finite or <= 0 becomes NaN), checking its shape."""
     arr = np.asarray(depth)
     if arr.ndim != 2:
@@ -33,7 +37,7 @@ def as_depth(depth, shape: tuple[int, int] | None = None, name: str = "depth") -
     return arr
 
 
-def check_depth(depth, shape: tuple[int, int], name: str = "depth") -> np.ndarray:
+def check_depth(name: str, depth, shape: tuple[int, int]) -> np.ndarray:
     """Return metric `depth` as a float (H, W) array without copying (invalid values are left to the reader).
 
     Integer depth is refused: it is a sensor's raw output (typically 16-bit millimetres), not metres.
@@ -52,13 +56,19 @@ def check_depth(depth, shape: tuple[int, int], name: str = "depth") -> np.ndarra
     return arr
 
 
-def as_intrinsics(K, name: str = "K") -> np.ndarray:
-    """Return `K` as a (3, 3) float pinhole matrix (fx, fy > 0, last row 0 0 1) or raise ValueError."""
-    arr = np.asarray(K, dtype=float)
-    if arr.shape != (3, 3):
-        raise ValueError(f"{name} must be a 3x3 intrinsic matrix, got shape {arr.shape}")
+def _finite(name: str, value, shape: tuple, what: str) -> np.ndarray:
+    """Return `value` as a finite float array of `shape` (described as `what`) or raise ValueError."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must be {what}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains non-finite values")
+    return arr
+
+
+def as_intrinsics(name: str, K) -> np.ndarray:
+    """Return `K` as a (3, 3) float pinhole matrix (fx, fy > 0, last row 0 0 1) or raise ValueError."""
+    arr = _finite(name, K, (3, 3), "a 3x3 intrinsic matrix")
     if arr[0, 0] <= 0 or arr[1, 1] <= 0:
         raise ValueError(f"{name} must have positive focal lengths, got fx={arr[0, 0]}, fy={arr[1, 1]}")
     if not np.allclose(arr[2], [0.0, 0.0, 1.0]) or abs(arr[1, 0]) > 1e-12:
@@ -66,29 +76,25 @@ def as_intrinsics(K, name: str = "K") -> np.ndarray:
     return arr
 
 
-def as_rotation(R, name: str = "R_CB") -> np.ndarray:
+def as_rotation(name: str, R) -> np.ndarray:
     """Return `R` as a (3, 3) proper rotation matrix or raise ValueError."""
-    arr = np.asarray(R, dtype=float)
-    if arr.shape != (3, 3):
-        raise ValueError(f"{name} must be a 3x3 rotation matrix, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains non-finite values")
+    arr = _finite(name, R, (3, 3), "a 3x3 rotation matrix")
     if not np.allclose(arr @ arr.T, np.eye(3), atol=1e-6) or np.linalg.det(arr) < 0:
         raise ValueError(f"{name} is not a proper rotation (R R^T != I or det < 0)")
     return arr
 
 
-def as_vector(v, n: int, name: str) -> np.ndarray:
-    """Return `v` as a finite float vector of length `n` or raise ValueError."""
-    arr = np.asarray(v, dtype=float).reshape(-1)
-    if arr.shape != (n,):
-        raise ValueError(f"{name} must have {n} elements, got shape {np.shape(v)}")
+def as_vector(name: str, value, size: int) -> np.ndarray:
+    """Return `value` as a finite float vector of length `size` (any shape holding `size` numbers) or raise."""
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must have {size} elements, got shape {np.shape(value)}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains non-finite values")
     return arr
 
 
-def as_points(points, name: str = "points") -> np.ndarray:
+def as_points(name: str, points) -> np.ndarray:
     """Return `points` as an (N, 3) finite float array or raise ValueError."""
     arr = np.asarray(points, dtype=float)
     if arr.ndim != 2 or arr.shape[1] != 3:
@@ -98,29 +104,29 @@ def as_points(points, name: str = "points") -> np.ndarray:
     return arr
 
 
-def as_positive(x, name: str, allow_zero: bool = False) -> float:
-    """Return `x` as a finite positive float (or >= 0 with allow_zero) or raise ValueError."""
+def as_positive(name: str, value, allow_zero: bool = False) -> float:
+    """Return `value` as a finite positive float (or >= 0 with allow_zero) or raise ValueError."""
     try:
-        val = float(x)
+        val = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {x!r}") from None
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
     if not np.isfinite(val) or val < 0 or (val == 0 and not allow_zero):
-        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'} and finite, got {x!r}")
+        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'} and finite, got {value!r}")
     return val
 
 
-def as_count(n, name: str, minimum: int = 1, maximum: int | None = None) -> int:
-    """Return `n` as an int in [`minimum`, `maximum`] or raise ValueError."""
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer, got {n!r}")
-    if n < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {n}")
-    if maximum is not None and n > maximum:
-        raise ValueError(f"{name} must be <= {maximum}, got {n}")
-    return int(n)
+def as_count(name: str, value, minimum: int = 1, maximum: int | None = None) -> int:
+    """Return `value` as an int in [`minimum`, `maximum`] or raise ValueError."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} must be <= {maximum}, got {value}")
+    return int(value)
 
 
-def as_rgb(rgb, name: str = "rgb") -> np.ndarray:
+def as_rgb(name: str, rgb) -> np.ndarray:
     """Return `rgb` as an (H, W, 3) uint8 array or raise ValueError."""
     arr = np.asarray(rgb)
     if arr.ndim != 3 or arr.shape[2] != 3:

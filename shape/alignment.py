@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from testbed.render import ray_capsule
+
 from ._checks import as_depth, as_intrinsics, as_mask, as_positive, as_rotation, as_vector
 from .camera import pixel_rays
 
@@ -54,18 +56,18 @@ def fit_depth_alignment(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=N
                         plane_mask=None, rod_length=None, base_uv=None, seed=0,
                         reach=0.3) -> DepthAlignment:
     """Fit 1/z = a * rel + b on the plate and base anchors; returns a DepthAlignment (see align_relative_depth)."""
-    mask = as_mask(mask)
-    rel = as_depth(np.where(np.isfinite(rel_inv_depth), rel_inv_depth, np.nan) + 0.0, mask.shape,
-                   "rel_inv_depth") if np.ndim(rel_inv_depth) == 2 else None
+    mask = as_mask("mask", mask)
+    rel = as_depth("rel_inv_depth", np.where(np.isfinite(rel_inv_depth), rel_inv_depth, np.nan) + 0.0,
+                   mask.shape) if np.ndim(rel_inv_depth) == 2 else None
     if rel is None:
         raise ValueError(f"rel_inv_depth must be a 2-D (H, W) array, got shape {np.shape(rel_inv_depth)}")
     rel = np.asarray(rel_inv_depth, dtype=float)          # keep negative values: relative, not metric
-    K = as_intrinsics(K)
-    r = as_positive(rod_radius, "rod_radius", allow_zero=True)
+    K = as_intrinsics("K", K)
+    r = as_positive("rod_radius", rod_radius, allow_zero=True)
     xs, ys, ws, uvs = [], [], [], []
     n_plane = n_base = 0
     if plane is not None:
-        centre = None if t_CB is None else as_vector(t_CB, 3, "t_CB")
+        centre = None if t_CB is None else as_vector("t_CB", t_CB, 3)
         xp, yp, up = _plane_samples(rel, mask, K, plane, plane_mask, seed, centre, reach)
         if xp.size:
             finite = rel[np.isfinite(rel)]
@@ -76,7 +78,7 @@ def fit_depth_alignment(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=N
             ws.append(wp / max(wp.sum(), 1e-300))
             n_plane = int(keep.sum())
     if R_CB is not None and t_CB is not None:
-        xb, yb, ub = _base_samples(rel, mask, K, as_rotation(R_CB), as_vector(t_CB, 3, "t_CB"), r)
+        xb, yb, ub = _base_samples(rel, mask, K, as_rotation("R_CB", R_CB), as_vector("t_CB", t_CB, 3), r)
         if xb.size:
             xs.append(xb); ys.append(yb); uvs.append(ub); ws.append(np.full(xb.size, 1.0 / xb.size))
             n_base = int(xb.size)
@@ -90,7 +92,7 @@ def fit_depth_alignment(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=N
     A = np.stack([x, np.ones_like(x)], axis=1)
     a, b = _huber_lstsq(A, y, w)
     if rod_length is not None:
-        a, b = _length_refine(a, b, rel, mask, K, r, as_positive(rod_length, "rod_length"), base_uv, x, y, w)
+        a, b = _length_refine(a, b, rel, mask, K, r, as_positive("rod_length", rod_length), base_uv, x, y, w)
     res = y - (a * x + b)
     return DepthAlignment(float(a), float(b), n_plane, n_base, float(np.sqrt(np.sum(w * res ** 2) / np.sum(w))))
 
@@ -106,13 +108,13 @@ def _proximity(mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def _plane_samples(rel, mask, K, plane, plane_mask, seed, centre=None, reach=0.3, max_samples=2500):
     """Return (rel, plane inverse depth, uv) at up to max_samples non-rod pixels whose rays meet the plane
     (within `reach` m of the base `centre` when given: the plate is where the tip can reach)."""
-    p = as_vector(plane[0], 3, "plane point")
-    n = as_vector(plane[1], 3, "plane normal")
+    p = as_vector("plane point", plane[0], 3)
+    n = as_vector("plane normal", plane[1], 3)
     n = n / np.linalg.norm(n)
     H, W = rel.shape
     away = ~cv2.dilate(mask.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
     if plane_mask is not None:
-        pm = as_mask(plane_mask, "plane_mask")
+        pm = as_mask("plane_mask", plane_mask)
         if pm.shape != mask.shape:
             raise ValueError(f"plane_mask shape {pm.shape} does not match mask shape {mask.shape}")
         away &= pm
@@ -150,28 +152,12 @@ def _base_samples(rel, mask, K, R, t, r):
     sel = mask[vv, uu] & np.isfinite(rel[vv, uu])
     uvs = np.stack([uu[sel], vv[sel]], axis=1).astype(float)
     d = pixel_rays(uvs, K)
-    tz = _ray_cylinder(d, t, axis, r, seg)
+    dn = d / np.linalg.norm(d, axis=1, keepdims=True)
+    tz = ray_capsule(dn, t, t + seg * axis, r, ends=False) * dn[:, 2]   # z-depth on the straight base cylinder
     ok = np.isfinite(tz)
     # keep the pixels well inside the silhouette (blurred relative depth mixes in the background)
     ok &= _interior(d, t, axis, r, 0.6)
     return rel[vv[sel][ok], uu[sel][ok]], 1.0 / tz[ok], uvs[ok]
-
-
-def _ray_cylinder(d, c, axis, r, length):
-    """Return the z-depth of the first hit of rays d (N, 3) from the origin on a finite cylinder (inf if none)."""
-    w = -c
-    dd, wa = d @ axis, w @ axis
-    dp = d - dd[:, None] * axis
-    wp = w - wa * axis
-    qa = np.einsum("ij,ij->i", dp, dp)
-    qb = 2 * dp @ wp
-    qc = wp @ wp - r * r
-    disc = qb * qb - 4 * qa * qc
-    with np.errstate(invalid="ignore", divide="ignore"):
-        tt = (-qb - np.sqrt(disc)) / (2 * qa)
-    s = wa + tt * dd
-    tt[~((disc >= 0) & (s >= 0) & (s <= length) & (tt > 0))] = np.inf
-    return tt * d[:, 2]
 
 
 def _interior(d, c, axis, r, frac):

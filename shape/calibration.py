@@ -14,7 +14,7 @@ def chessboard_points(board: tuple[int, int], square: float) -> np.ndarray:
     cols, rows = int(board[0]), int(board[1])
     if cols < 2 or rows < 2:
         raise ValueError(f"board must count at least 2x2 inner corners, got {board}")
-    square = as_positive(square, "square")
+    square = as_positive("square", square)
     g = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2).astype(np.float64) * square
     return np.hstack([g, np.zeros((len(g), 1))])
 
@@ -48,7 +48,7 @@ def calibrate_intrinsics(images, board: tuple[int, int], square: float, with_dis
 def _gray(image) -> np.ndarray:
     """uint8 grayscale of an RGB (H, W, 3) or grayscale (H, W) image."""
     img = np.asarray(image)
-    return cv2.cvtColor(as_rgb(img), cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img.astype(np.uint8)
+    return cv2.cvtColor(as_rgb("rgb", img), cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img.astype(np.uint8)
 
 
 def _calibrate_views(images, detect, what: str, criterion: str, with_distortion: bool):
@@ -85,8 +85,8 @@ def charuco_board(squares: tuple[int, int], square: float, marker: float, dictio
     cols, rows = int(squares[0]), int(squares[1])
     if cols < 3 or rows < 3:
         raise ValueError(f"squares must be at least 3x3, got {squares}")
-    square = as_positive(square, "square")
-    marker = as_positive(marker, "marker")
+    square = as_positive("square", square)
+    marker = as_positive("marker", marker)
     if marker >= square:
         raise ValueError(f"marker ({marker} m) must be smaller than square ({square} m)")
     return cv2.aruco.CharucoBoard((cols, rows), square, marker, _dictionary(dictionary))
@@ -134,7 +134,7 @@ def pose_from_points(points_B, pixels, K, dist=None):
     uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
     if len(P) < 4 or len(P) != len(uv):
         raise ValueError(f"need >= 4 matching points and pixels, got {len(P)} points and {len(uv)} pixels")
-    K = as_intrinsics(K)
+    K = as_intrinsics("K", K)
     d = np.zeros(5) if dist is None else np.asarray(dist, dtype=np.float64)
     ok, rvec, tvec = cv2.solvePnP(P, uv, K, d, flags=cv2.SOLVEPNP_ITERATIVE if len(P) >= 6 else cv2.SOLVEPNP_SQPNP)
     if not ok:
@@ -163,7 +163,7 @@ def marker_pose(image, K, marker_length: float, marker_id: int | None = None, di
     of it; (R_BM, t_BM) place it in B (x_B = R_BM x_M + t_BM); without them B = M.
     """
     gray = _gray(image)
-    L = as_positive(marker_length, "marker_length")
+    L = as_positive("marker_length", marker_length)
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     det = cv2.aruco.ArucoDetector(_dictionary(dictionary), params)
@@ -177,7 +177,7 @@ def marker_pose(image, K, marker_length: float, marker_id: int | None = None, di
             raise ValueError(f"marker {marker_id} not found (found {ids.tolist()})")
         k = int(k[0])
     obj = np.array([[-L / 2, L / 2, 0], [L / 2, L / 2, 0], [L / 2, -L / 2, 0], [-L / 2, -L / 2, 0]])
-    K = as_intrinsics(K)
+    K = as_intrinsics("K", K)
     d = np.zeros(5) if dist is None else np.asarray(dist, dtype=np.float64)
     ok, rvec, tvec = cv2.solvePnP(obj, corners[k].reshape(4, 2).astype(np.float64), K, d,
                                   flags=cv2.SOLVEPNP_IPPE_SQUARE)

@@ -64,22 +64,22 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
     bool mask of things that may hide the rod; plane an optional (point_C, normal_C) contact plane: a tip
     seen dipping into it is modelled as cut by it and put on it (tip_on_plane).
     """
-    mask = as_mask(mask)
-    depth = check_depth(depth, mask.shape)
-    K = as_intrinsics(K)
-    r = as_positive(rod_radius, "rod_radius", allow_zero=True)
-    n = as_count(n_points, "n_points", minimum=2, maximum=MAX_POINTS)
+    mask = as_mask("mask", mask)
+    depth = check_depth("depth", depth, mask.shape)
+    K = as_intrinsics("K", K)
+    r = as_positive("rod_radius", rod_radius, allow_zero=True)
+    n = as_count("n_points", n_points, minimum=2, maximum=MAX_POINTS)
     if rod_length is not None:
-        rod_length = as_positive(rod_length, "rod_length")
+        rod_length = as_positive("rod_length", rod_length)
     if tip_cap not in ("flat", "round"):
         raise ValueError(f"tip_cap must be 'flat' or 'round', got {tip_cap!r}")
     plane = None if plane is None else _as_plane(plane)
     occ = None
     if occluder is not None:
-        occ = as_mask(occluder, "occluder")
+        occ = as_mask("occluder", occluder)
         if occ.shape != mask.shape:
             raise ValueError(f"occluder shape {occ.shape} does not match mask shape {mask.shape}")
-    base = as_vector(base_uv, 2, "base_uv")
+    base = as_vector("base_uv", base_uv, 2)
     h, w = mask.shape
     if not (-w <= base[0] <= 2 * w and -h <= base[1] <= 2 * h):
         raise ValueError(f"base_uv {tuple(base.tolist())} px is far outside the {w}x{h} image (more than one image "
@@ -416,7 +416,7 @@ def _as_plane(plane) -> tuple[np.ndarray, np.ndarray]:
         plane = (plane.get("point"), plane.get("normal"))
     try:
         p, nrm = plane
-        p, nrm = as_vector(p, 3, "plane point"), as_vector(nrm, 3, "plane normal")
+        p, nrm = as_vector("plane point", p, 3), as_vector("plane normal", nrm, 3)
     except (TypeError, ValueError) as e:
         raise ValueError(f"plane must be (point_C, normal_C) with 3 finite numbers each: {e}") from None
     if np.linalg.norm(nrm) == 0:

@@ -20,11 +20,11 @@ def estimate_depth(rgb, backend: str = "oracle", *, depth=None, relative=None, m
     align holds mask, K and the anchors (plane, R_CB, t_CB, rod_radius ...).
     >>> z = estimate_depth(rgb, "relative", relative=rel, align=dict(mask=m, K=K, plane=pl, R_CB=R, t_CB=t))  # doctest: +SKIP
     """
-    rgb = as_rgb(rgb)
+    rgb = as_rgb("rgb", rgb)
     if backend == "oracle":
         if depth is None:
             raise ValueError("the oracle backend needs depth= (metric z-depth in metres)")
-        return as_depth(depth, rgb.shape[:2])
+        return as_depth("depth", depth, rgb.shape[:2])
     if backend == "dpt":
         from .dpt import load_dpt, predict_relative_depth
         if model is None:

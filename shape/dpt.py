@@ -54,7 +54,7 @@ def tiny_dpt(image_size: int = 64, seed: int = 0):
 
 def predict_relative_depth(rgb, model, processor) -> np.ndarray:
     """Return the (H, W) float32 relative inverse depth predicted for an (H, W, 3) uint8 image."""
-    rgb = as_rgb(rgb)
+    rgb = as_rgb("rgb", rgb)
     inputs = processor(images=rgb, return_tensors="pt")
     with torch.no_grad():
         pred = model(**inputs).predicted_depth

@@ -59,7 +59,7 @@ def to_tensor(rgb) -> torch.Tensor:
     """Return (B, 3, H, W) float32 in [0, 1] for an (H, W, 3) or (B, H, W, 3) uint8 image batch."""
     arr = np.asarray(rgb)
     if arr.ndim == 3:
-        arr = as_rgb(arr)[None]
+        arr = as_rgb("rgb", arr)[None]
     if arr.ndim != 4 or arr.shape[-1] != 3:
         raise ValueError(f"rgb must be (H, W, 3) or (B, H, W, 3), got shape {arr.shape}")
     return torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32) / 255.0).permute(0, 3, 1, 2)
@@ -87,8 +87,8 @@ def train_fcn(images, masks, epochs: int = 10, batch_size: int = 8, lr: float = 
         raise ValueError(f"images must be (N, H, W, 3), got shape {images.shape}")
     if masks.shape != images.shape[:3]:
         raise ValueError(f"masks shape {masks.shape} does not match images {images.shape[:3]}")
-    epochs = as_count(epochs, "epochs")
-    batch_size = as_count(batch_size, "batch_size")
+    epochs = as_count("epochs", epochs)
+    batch_size = as_count("batch_size", batch_size)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     model = model or FCN(width, depth)

@@ -33,8 +33,8 @@ def segment(rgb, backend: str = "classical", **kwargs) -> np.ndarray:
     if backend == "oracle":
         if "mask" not in kwargs:
             raise ValueError("the oracle backend needs mask= (the ground-truth mask)")
-        rgb = as_rgb(rgb)
-        mask = as_mask(kwargs["mask"])
+        rgb = as_rgb("rgb", rgb)
+        mask = as_mask("mask", kwargs["mask"])
         if mask.shape != rgb.shape[:2]:
             raise ValueError(f"mask shape {mask.shape} does not match rgb shape {rgb.shape[:2]}")
         return mask.copy()
@@ -43,7 +43,7 @@ def segment(rgb, backend: str = "classical", **kwargs) -> np.ndarray:
 
 def rod_score(rgb, color=None) -> np.ndarray:
     """Return a per-pixel 'rod-ness' (H, W) float: Lab chroma, or closeness to a reference colour (RGB 0-255)."""
-    lab = cv2.cvtColor(as_rgb(rgb), cv2.COLOR_RGB2LAB).astype(np.float32)
+    lab = cv2.cvtColor(as_rgb("rgb", rgb), cv2.COLOR_RGB2LAB).astype(np.float32)
     if color is None:
         return np.hypot(lab[..., 1] - 128.0, lab[..., 2] - 128.0)
     ref = cv2.cvtColor(np.asarray(color, dtype=np.uint8).reshape(1, 1, 3), cv2.COLOR_RGB2LAB).astype(np.float32)
@@ -59,10 +59,10 @@ def segment_classical(rgb, color=None, tolerance: float | None = None, open_px: 
     color: the rod's RGB (0-255) to match within `tolerance` Lab units; without it the most colourful
     region (Lab chroma, Otsu threshold) is taken. open_px: morphology kernel (default ~ image width / 160).
     """
-    rgb = as_rgb(rgb)
+    rgb = as_rgb("rgb", rgb)
     score = rod_score(rgb, color)
     if tolerance is not None:
-        tol = as_positive(tolerance, "tolerance")
+        tol = as_positive("tolerance", tolerance)
         binary = score >= (-tol if color is not None else tol)
     else:
         s8 = cv2.normalize(score, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)

@@ -71,8 +71,8 @@ def trace_skeleton(mask, base_uv) -> SkeletonPath:
 
     mask: (H, W) bool; base_uv: (u, v) pixel near the base end. Returns a SkeletonPath (pixels).
     """
-    mask = as_mask(mask)
-    base = as_vector(base_uv, 2, "base_uv")
+    mask = as_mask("mask", mask)
+    base = as_vector("base_uv", base_uv, 2)
     check_not_border_only(mask)
     rs, cs = mask_bbox(mask, margin=2)
     comp = largest_component(mask[rs, cs])

@@ -15,7 +15,7 @@ import numpy as np
 
 from .camera import Camera
 
-__all__ = ["Box", "Scene", "Renderer", "wall_texture"]
+__all__ = ["Box", "Scene", "Renderer", "wall_texture", "ray_capsule", "ray_sphere"]
 
 _INF = np.float64(np.inf)
 
@@ -98,8 +98,22 @@ def _ray_box(d: np.ndarray, box_c: np.ndarray, axes: np.ndarray, half: np.ndarra
     return t, normal
 
 
-def _capsule_hits(d, A, B, r):
-    """Nearest hit t of rays d (N, 3) from the origin against capsules A-B (N, 3) of radius r; inf if none."""
+def ray_sphere(d, C, r):
+    """Nearest hit t (N,) m of unit rays d (N, 3) from the origin on spheres of radius r (m) centred at C
+    ((3,) or (N, 3), m); inf where a ray misses."""
+    oc = -np.broadcast_to(C, d.shape)
+    b = np.einsum("ij,ij->i", d, oc)
+    h = b * b - (np.einsum("ij,ij->i", oc, oc) - r * r)
+    with np.errstate(invalid="ignore"):
+        t = -b - np.sqrt(h)
+    return np.where((h >= 0) & (t > 0), t, _INF)
+
+
+def ray_capsule(d, A, B, r, ends: bool = True):
+    """Nearest hit t (N,) m of unit rays d (N, 3) from the origin on capsules of radius r (m) from A to B
+    ((3,) or (N, 3), m): the cylinder between A and B and, with ``ends``, the spheres at both ends (without
+    them, a finite open cylinder); inf where a ray misses. The point hit is t d; its z-depth t d_z."""
+    A, B = np.broadcast_to(A, d.shape), np.broadcast_to(B, d.shape)
     ba = B - A
     oa = -A
     baba = np.einsum("ij,ij->i", ba, ba)
@@ -116,13 +130,9 @@ def _capsule_hits(d, A, B, r):
         y = baoa + t_cyl * bard
     ok = (h >= 0) & (a > 1e-14) & (y > 0) & (y < baba) & (t_cyl > 0)
     t = np.where(ok, t_cyl, _INF)
-    for centre_neg in (oa, -B):            # spheres at both ends (centre_neg = origin - centre)
-        bs = np.einsum("ij,ij->i", d, centre_neg)
-        cs = np.einsum("ij,ij->i", centre_neg, centre_neg) - r * r
-        hs = bs * bs - cs
-        with np.errstate(invalid="ignore"):
-            ts = -bs - np.sqrt(hs)
-        t = np.where((hs >= 0) & (ts > 0) & (ts < t), ts, t)
+    if ends:
+        for centre in (A, B):
+            t = np.minimum(t, ray_sphere(d, centre, r))
     return t
 
 
@@ -243,7 +253,7 @@ class Renderer:
         P = cam.to_camera(P_B)
         v, u, seg = self._rod_pixels(P)
         d = self.rays[v, u]
-        t = _capsule_hits(d, P[seg], P[seg + 1], self.radius)
+        t = ray_capsule(d, P[seg], P[seg + 1], self.radius)
         z = t * d[:, 2]
         hit = np.isfinite(z)
         v, u, seg, d, t, z = v[hit], u[hit], seg[hit], d[hit], t[hit], z[hit]

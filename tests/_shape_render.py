@@ -1,11 +1,15 @@
 """Tiny analytic ray-caster for the shape tests: a tube of radius r around a 3-D curve, a plate, a pinhole camera.
 
 Pixel centres sit at integer (u, v) (OpenCV). Rays are (x/z, y/z, 1), so the ray parameter equals z-depth.
+Cylinders and spheres are hit with testbed.render's ray_capsule / ray_sphere (the one ray-capsule
+intersection of the code base), on unit rays scaled back to z-depth.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from testbed.render import ray_capsule, ray_sphere
 
 
 def arc_B(length=0.15, curvature=0.0, azimuth=0.0, n=61, out_of_plane=0.0):
@@ -46,35 +50,20 @@ def _rays(width, height, K):
     return np.stack([x, y, np.ones_like(x)], axis=-1)
 
 
+def _unit(D):
+    """Unit rays and their z components (1/|D| for rays (x/z, y/z, 1)): a unit-ray hit t is at z-depth t dz."""
+    Dn = D / np.linalg.norm(D, axis=1, keepdims=True)
+    return Dn, Dn[:, 2]
+
+
 def _cyl_hit(D, A, B, r):
-    axis = B - A
-    h = np.linalg.norm(axis)
-    a = axis / h
-    w = -A
-    dd = D @ a
-    wa = w @ a
-    dp = D - dd[:, None] * a
-    wp = w - wa * a
-    qa = np.einsum("ij,ij->i", dp, dp)
-    qb = 2 * dp @ wp
-    qc = wp @ wp - r * r
-    disc = qb * qb - 4 * qa * qc
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = (-qb - np.sqrt(disc)) / (2 * qa)
-    s = wa + t * dd
-    t[~((disc >= 0) & (s >= 0) & (s <= h) & (t > 0))] = np.inf
-    return t
+    Dn, dz = _unit(D)
+    return ray_capsule(Dn, A, B, r, ends=False) * dz
 
 
 def _sphere_hit(D, C, r):
-    qa = np.einsum("ij,ij->i", D, D)
-    qb = -2 * D @ C
-    qc = C @ C - r * r
-    disc = qb * qb - 4 * qa * qc
-    with np.errstate(invalid="ignore"):
-        t = (-qb - np.sqrt(disc)) / (2 * qa)
-    t[~((disc >= 0) & (t > 0))] = np.inf
-    return t
+    Dn, dz = _unit(D)
+    return ray_sphere(Dn, C, r) * dz
 
 
 def _disc_hit(D, E, nrm, r):
