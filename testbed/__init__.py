@@ -11,8 +11,9 @@ Public entry points::
 See docs/testbed.md.
 """
 from .camera import Camera, look_at
-from .dataset import Dataset, Sequence, load_dataset
+from .dataset import Dataset, Sequence
 from .default import cache_root, default_dataset
+from .loader import load_dataset
 from .version import GENERATOR_VERSION
 from .motors import ActuationModel
 from .recorded import write_recorded

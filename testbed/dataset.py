@@ -1,5 +1,9 @@
 """The shared in-memory dataset interface: ``Dataset`` (ds.meta, ds.names, ds[name], ds.split(...)) and
-lazily read ``Sequence`` objects (seq["rgb"] ...), for testbed HDF5 folders and recorded-real folders.
+lazily read ``Sequence`` objects (seq["rgb"] ...).
+
+This module sits below both backends: :mod:`testbed.h5dataset` (testbed HDF5 folders) and
+:mod:`testbed.recorded` (recorded-real folders) subclass ``Sequence``; :mod:`testbed.loader` chooses between
+them (``testbed.load_dataset``). It imports neither.
 """
 from __future__ import annotations
 
@@ -8,10 +12,12 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from . import storage
 from .storage import DatasetError
 
-__all__ = ["Dataset", "Sequence", "H5Sequence", "load_dataset", "DatasetError"]
+__all__ = ["Dataset", "Sequence", "DatasetError", "default_split", "meta_to_numpy", "CONTACT_THRESHOLD"]
+
+#: N; |F| above which a frame counts as in contact when its source has no contact flags (recorded frames.csv)
+CONTACT_THRESHOLD = 0.02
 
 
 class Sequence:
@@ -59,41 +65,6 @@ class Sequence:
 
     def _load(self, key: str, frames=slice(None)) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
-
-
-class H5Sequence(Sequence):
-    """A sequence stored as one testbed HDF5 file (see testbed.storage)."""
-
-    def __init__(self, path: Path):
-        self.path = Path(path)
-        with storage.open_sequence(self.path) as f:
-            try:
-                n = int(f["time"].shape[0])
-                keys = tuple(sorted(f.keys()))
-                attrs = _json_attrs(f, self.path)
-            except DatasetError:
-                raise
-            except Exception as e:
-                raise DatasetError(f"{self.path}: corrupt HDF5 file ({e})") from None
-        super().__init__(attrs.get("name", self.path.stem), n, keys, attrs)
-
-    def _load(self, key: str, frames=slice(None)) -> np.ndarray:
-        with storage.open_sequence(self.path) as f:
-            try:
-                data = f[key][frames]
-            except Exception as e:
-                raise DatasetError(f"{self.path}: cannot read {key!r}, corrupt or truncated file ({e})") from None
-        if key == "depth_relative":
-            data = data.astype(np.float32)
-        return np.asarray(data)
-
-
-def _json_attrs(f, path: Path) -> dict:
-    import json
-    try:
-        return json.loads(f.attrs["attrs_json"])
-    except Exception as e:
-        raise DatasetError(f"{path}: corrupt sequence attributes ({e})") from None
 
 
 class Dataset:
@@ -161,66 +132,3 @@ def meta_to_numpy(meta: dict) -> dict:
             if k in plane:
                 plane[k] = np.asarray(plane[k], dtype=float)
     return meta
-
-
-def _load_testbed(root: Path, validate: bool | str = True) -> Dataset:
-    meta = storage.read_json(root / "meta.json")
-    if meta.get("format") != storage.FORMAT:
-        raise DatasetError(f"{root / 'meta.json'}: not a testbed dataset (format {meta.get('format')!r})")
-    names = meta.get("names", [])
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or not names:
-        raise DatasetError(f"{root / 'meta.json'}: 'names' must be a non-empty list of sequence names")
-    if len(set(names)) != len(names):
-        raise DatasetError(f"{root / 'meta.json'}: 'names' lists a sequence twice")
-    hint = f"resume with `python -m testbed.generate --out {root}`"
-    missing = [n for n in names if not (root / f"{n}.h5").exists()]
-    if missing:
-        raise DatasetError(f"{root}: incomplete dataset, {len(missing)} of {len(names)} sequence files missing "
-                           f"(e.g. {missing[0]}.h5); {hint}")
-    from .validate import validate_split, validate_testbed_meta
-    validate_split(meta.get("split"), names, root / "meta.json")
-    validate_testbed_meta(meta, root / "meta.json")
-    checksums = meta.get("checksums") if isinstance(meta.get("checksums"), dict) else {}
-    for n in names:                      # every file before any compute: its SHA-256, else its header
-        path = root / f"{n}.h5"
-        if validate and n in checksums and storage.file_sha256(path) != checksums[n]:
-            raise DatasetError(f"{path}: damaged: its SHA-256 differs from the one recorded in meta.json; {hint} "
-                               "(regenerates it)")
-        if validate == "full":
-            storage.verify_sequence(path, meta.get("n_frames"), (meta.get("width"), meta.get("height")))
-        else:
-            storage.open_sequence(path).close()
-    # the testbed's renderer draws the rod as capsules: every testbed dataset has round tip caps
-    meta.setdefault("tip_cap", "round")
-    meta_to_numpy(meta)
-    return Dataset(meta, names, lambda n: H5Sequence(root / f"{n}.h5"), root)
-
-
-def load_dataset(path, depth_backend: Callable | None = None, mask_backend: Callable | None = None,
-                 validate: bool | str = True) -> Dataset:
-    """Open a testbed HDF5 folder or a recorded-real folder (CONVENTIONS.md) as a lazy Dataset.
-
-    ``depth_backend(rgb (H,W,3) uint8) -> (H,W) float m`` and ``mask_backend(rgb) -> (H,W) bool`` fill in
-    depth/mask that a recorded folder lacks; without them such a sequence simply has no "depth"/"mask".
-    ``validate`` (default True) checks the whole folder before anything is computed: a recorded folder's
-    calibration, tables, split and every image header (:mod:`testbed.validate`); a testbed folder's split
-    and every file's SHA-256 against meta.json. ``"full"`` also decodes every image / reads every array;
-    False keeps only the cheap checks. Problems raise one DatasetError naming file, field and frame.
-
-    Example
-    -------
-    >>> ds = load_dataset(default_dataset(quick=True))            # doctest: +SKIP
-    >>> seq = ds[0]; seq["force"].shape                            # doctest: +SKIP
-    (20, 3)
-    """
-    root = Path(path)
-    if not root.is_dir():
-        raise DatasetError(f"{root}: dataset folder not found")
-    if validate not in (True, False, "full"):
-        raise ValueError(f"validate must be True, False or 'full', got {validate!r}")
-    if (root / "meta.json").exists():
-        return _load_testbed(root, validate)
-    if (root / "calibration.json").exists():
-        from .recorded import load_recorded
-        return load_recorded(root, depth_backend=depth_backend, mask_backend=mask_backend, validate=validate)
-    raise DatasetError(f"{root}: neither a testbed dataset (meta.json) nor a recorded dataset (calibration.json)")

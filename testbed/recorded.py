@@ -29,16 +29,12 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from .dataset import Dataset, Sequence, meta_to_numpy
+from .dataset import CONTACT_THRESHOLD, Dataset, Sequence, meta_to_numpy
 from .storage import DatasetError
+
 # testbed.validate is imported where it is used: `python -m testbed.validate` must be able to run it as a script
 
 __all__ = ["load_recorded", "write_recorded", "CONTACT_THRESHOLD"]
-
-#: N; |F| above which a frame counts as in contact when frames.csv has no contact column
-CONTACT_THRESHOLD = 0.02
-#: tip geometries a rig may declare (CONVENTIONS.md); "flat" when calibration.json does not say
-TIP_CAPS = ("flat", "round")
 
 
 def _imread(path: Path, flags: int) -> np.ndarray:

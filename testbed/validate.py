@@ -1,4 +1,7 @@
-"""One validation pass over a recorded dataset folder, before any compute (docs/testbed.md, "Validation").
+"""One validation pass over a dataset folder, before any compute (docs/testbed.md, "Validation").
+
+``validate_testbed(root)`` checks a testbed HDF5 folder (meta.json, the rig it declares, the split, every
+sequence file by its SHA-256 or header) and returns its meta; ``validate_folder(root)`` checks either kind.
 
 ``validate_recorded(root)`` checks everything the loader and the methods rely on and returns what the loader
 needs (calibration, per-sequence tables, image size); every problem found is collected and one
@@ -36,9 +39,12 @@ from pathlib import Path
 
 import numpy as np
 
+from . import storage
+from .dataset import CONTACT_THRESHOLD, default_split
 from .storage import DatasetError
 
-__all__ = ["validate_recorded", "validate_split", "validate_testbed_meta", "RecordedSequenceInfo", "RecordedInfo", "CALIBRATION_SCHEMA",
+__all__ = ["validate_recorded", "validate_testbed", "validate_folder", "folder_kind", "validate_split",
+           "validate_testbed_meta", "RecordedSequenceInfo", "RecordedInfo", "CALIBRATION_SCHEMA",
            "MAX_IMAGE_SIDE", "MAX_DEPTH_M"]
 
 MAX_IMAGE_SIDE = 8192          # pixels: larger images are refused before anything decodes them
@@ -467,7 +473,6 @@ def check_frames(folder: Path, n_tendons: int, problems: Problems) -> RecordedSe
                                f"{tens[k].tolist()}")
     if len(problems) > n0:
         return None
-    from .recorded import CONTACT_THRESHOLD
     arrays = {"time": t.copy(),
               "pwm": data[np.ix_(kept_idx, [col[f"pwm_{i}"] for i in range(n_tendons)])],
               "force": data[np.ix_(kept_idx, [col["fx"], col["fy"], col["fz"]])]}
@@ -772,7 +777,6 @@ def validate_recorded(root, images: bool | str = True) -> RecordedInfo:
         if split is not None:
             validate_split(split, names, split_path, problems)
     else:
-        from .dataset import default_split
         split = default_split(names)
     problems.raise_if_any()
     excluded = {n: s.excluded for n, s in seqs.items() if s.excluded}
@@ -785,6 +789,71 @@ def validate_recorded(root, images: bool | str = True) -> RecordedInfo:
                                **{k: list(v) for k, v in split.items() if k not in ("train", "test")}})
 
 
+def validate_testbed(root, level: bool | str = True) -> dict:
+    """Validate a testbed HDF5 folder -> its meta dict (JSON values); DatasetError naming file and field.
+
+    Checks meta.json (format, sequence names, the rig via :func:`validate_testbed_meta`, the split) and that
+    every sequence file exists; ``level`` True also checks each file's SHA-256 against meta.json, "full"
+    reads every array (Fletcher-32 checksums, shapes), False opens each file's header only.
+    """
+    root = Path(root)
+    meta = storage.read_json(root / "meta.json")
+    if meta.get("format") != storage.FORMAT:
+        raise DatasetError(f"{root / 'meta.json'}: not a testbed dataset (format {meta.get('format')!r})")
+    names = meta.get("names", [])
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or not names:
+        raise DatasetError(f"{root / 'meta.json'}: 'names' must be a non-empty list of sequence names")
+    if len(set(names)) != len(names):
+        raise DatasetError(f"{root / 'meta.json'}: 'names' lists a sequence twice")
+    hint = f"resume with `python -m testbed.generate --out {root}`"
+    missing = [n for n in names if not (root / f"{n}.h5").exists()]
+    if missing:
+        raise DatasetError(f"{root}: incomplete dataset, {len(missing)} of {len(names)} sequence files missing "
+                           f"(e.g. {missing[0]}.h5); {hint}")
+    validate_split(meta.get("split"), names, root / "meta.json")
+    validate_testbed_meta(meta, root / "meta.json")
+    checksums = meta.get("checksums") if isinstance(meta.get("checksums"), dict) else {}
+    for n in names:                      # every file before any compute: its SHA-256, else its header
+        path = root / f"{n}.h5"
+        if level and n in checksums and storage.file_sha256(path) != checksums[n]:
+            raise DatasetError(f"{path}: damaged: its SHA-256 differs from the one recorded in meta.json; {hint} "
+                               "(regenerates it)")
+        if level == "full":
+            storage.verify_sequence(path, meta.get("n_frames"), (meta.get("width"), meta.get("height")))
+        else:
+            storage.open_sequence(path).close()
+    return meta
+
+
+def folder_kind(root) -> str:
+    """The kind of a dataset folder: 'testbed' (it has a meta.json) or 'recorded' (a calibration.json).
+
+    DatasetError when the folder is missing or is neither.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: dataset folder not found")
+    if (root / "meta.json").exists():
+        return "testbed"
+    if (root / "calibration.json").exists():
+        return "recorded"
+    raise DatasetError(f"{root}: neither a testbed dataset (meta.json) nor a recorded dataset (calibration.json)")
+
+
+def validate_folder(root, level: bool | str = True) -> tuple[int, int]:
+    """Validate a testbed or recorded dataset folder -> (number of sequences, number of frames)."""
+    root = Path(root)
+    if folder_kind(root) == "testbed":
+        meta = validate_testbed(root, level)
+        frames = 0
+        for n in meta["names"]:
+            with storage.open_sequence(root / f"{n}.h5") as f:
+                frames += int(f["time"].shape[0])
+        return len(meta["names"]), frames
+    info = validate_recorded(root, images=level)
+    return len(info.sequences), sum(len(s.frames) for s in info.sequences.values())
+
+
 def main(argv=None) -> int:
     """``python -m testbed.validate DIR [--full]``: check a recorded (or testbed) dataset folder, print the result."""
     import argparse
@@ -792,14 +861,12 @@ def main(argv=None) -> int:
     p.add_argument("folder")
     p.add_argument("--full", action="store_true", help="decode every image and read every array")
     a = p.parse_args(argv)
-    from .dataset import load_dataset
     try:
-        ds = load_dataset(a.folder, validate="full" if a.full else True)
+        n_seq, n = validate_folder(a.folder, "full" if a.full else True)
     except DatasetError as e:
         print(e)
         return 1
-    n = sum(len(s) for s in ds)
-    print(f"{a.folder}: valid, {len(ds)} sequences, {n} frames")
+    print(f"{a.folder}: valid, {n_seq} sequences, {n} frames")
     return 0
 
 
