@@ -4,20 +4,22 @@ Each row carries its source so that the tables can mark it "cited" and never mix
 """
 from __future__ import annotations
 
-PAPER = "Zhu, Bu, Li, Xu, Wang: 3D force estimation for the cable-driven soft robot from monocular images"
+from learned import TABLE_I as _NETWORKS
 
-# Table I (label table_evaluation): RMSE in N, MRE in percent; input types (multi-inputs, PWM info, time series).
+
+def _row(name: str, rmse: tuple, mre: tuple) -> dict:
+    """A cited Table I row: the network's label and input types from learned.TABLE_I, the paper's numbers."""
+    net = _NETWORKS[name]
+    return {"label": net.label, "inputs": net.spec.input_types, "rmse": rmse, "mre": mre}
+
+
+# Table I (label table_evaluation): RMSE in N, MRE in percent per axis Fx, Fy, Fz and |Fc|.
 TABLE_I = [
-    {"label": "SCAlexNet", "inputs": (False, False, False),
-     "rmse": (0.017, 0.025, 0.0150, 0.030), "mre": (1.97, 3.15, 2.95, 2.78)},
-    {"label": "MCAlexNet", "inputs": (True, False, False),
-     "rmse": (0.016, 0.018, 0.014, 0.024), "mre": (1.71, 1.89, 2.36, 2.06)},
-    {"label": "MCAlexNet-PWM", "inputs": (True, "concat", False),
-     "rmse": (0.042, 0.068, 0.027, 0.081), "mre": (5.41, 8.10, 5.20, 7.93)},
-    {"label": "MCAlexPWMNet", "inputs": (True, True, False),
-     "rmse": (0.010, 0.010, 0.007, 0.012), "mre": (1.15, 1.07, 1.44, 1.10)},
-    {"label": "TMCAlexPWMNet", "inputs": (True, True, True),
-     "rmse": (0.008, 0.008, 0.007, 0.009), "mre": (0.97, 0.88, 1.36, 0.84)},
+    _row("scalexnet", rmse=(0.017, 0.025, 0.0150, 0.030), mre=(1.97, 3.15, 2.95, 2.78)),
+    _row("mcalexnet", rmse=(0.016, 0.018, 0.014, 0.024), mre=(1.71, 1.89, 2.36, 2.06)),
+    _row("mcalexnet-pwm", rmse=(0.042, 0.068, 0.027, 0.081), mre=(5.41, 8.10, 5.20, 7.93)),
+    _row("mcalexpwmnet", rmse=(0.010, 0.010, 0.007, 0.012), mre=(1.15, 1.07, 1.44, 1.10)),
+    _row("tmcalexpwmnet", rmse=(0.008, 0.008, 0.007, 0.009), mre=(0.97, 0.88, 1.36, 0.84)),
 ]
 TABLE_I_SOURCE = "cited: paper Table I (real rig, 800 test sequences)"
 

@@ -3,7 +3,8 @@
 RMSE = sqrt(mean (F − F')²) in N per axis; MRE = mean |F − F'| / Fmax in percent, with Fmax one scalar:
 the largest ground-truth |F| of the evaluated split (all evaluated frames, the same for every method).
 The |Fc| columns compare the magnitudes |F| and |F'|. Frames whose prediction is NaN (no trusted
-estimate) are left out of a method's metrics; ``n_frames`` counts the frames that entered them.
+estimate) are left out of a method's metrics; ``n_frames`` counts the frames that entered them. The metric
+itself is :func:`learned.metrics.force_metrics`, the same function the networks' own evaluation uses.
 """
 from __future__ import annotations
 
@@ -11,6 +12,11 @@ import csv
 from pathlib import Path
 
 import numpy as np
+
+from learned.metrics import force_metrics   # the one NaN-aware metric, shared with learned
+
+__all__ = ["force_metrics", "fmax_of", "coverage_2sigma", "Predictions", "write_metrics_csv", "read_metrics_csv",
+           "metrics_from_predictions", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "PREDICTION_COLUMNS", "STD_COLUMNS"]
 
 METRIC_COLUMNS = ["method", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "mre_fx", "mre_fy", "mre_fz", "mre_fc",
                   "fmax", "n_frames"]
@@ -47,36 +53,6 @@ def coverage_2sigma(true, pred, std) -> float:
     if not ok.any():
         return float("nan")
     return float(np.mean(np.abs(p[ok] - t[ok]) <= 2.0 * s[ok]))
-
-
-def force_metrics(true, pred, fmax: float) -> dict:
-    """RMSE (N) and MRE (%) per axis and for |F| between forces true (N,3) and pred (N,3) N, given Fmax (N).
-
-    Rows of ``pred`` holding NaN are skipped (counted out of n_frames).
-
-    >>> m = force_metrics([[1.0, 0, 0]], [[0.5, 0, 0]], fmax=1.0)
-    >>> round(m["rmse_fx"], 3), round(m["mre_fx"], 1), m["n_frames"]
-    (0.5, 50.0, 1)
-    """
-    t, p = _as_forces(true, "true"), _as_forces(pred, "pred")
-    if t.shape != p.shape:
-        raise ValueError(f"true and pred must have the same shape, got {t.shape} and {p.shape}")
-    if not (np.isfinite(fmax) and fmax > 0):
-        raise ValueError(f"fmax must be a positive number of newtons, got {fmax!r}")
-    if not np.all(np.isfinite(t)):
-        raise ValueError("true must be finite")
-    ok = np.all(np.isfinite(p), axis=1)
-    t, p = t[ok], p[ok]
-    out = {"fmax": float(fmax), "n_frames": int(ok.sum())}
-    if not ok.any():
-        for k in ("fx", "fy", "fz", "fc"):
-            out[f"rmse_{k}"] = out[f"mre_{k}"] = float("nan")
-        return out
-    err = np.column_stack([p - t, np.linalg.norm(p, axis=1) - np.linalg.norm(t, axis=1)])
-    for j, k in enumerate(("fx", "fy", "fz", "fc")):
-        out[f"rmse_{k}"] = float(np.sqrt(np.mean(err[:, j] ** 2)))
-        out[f"mre_{k}"] = float(100.0 * np.mean(np.abs(err[:, j])) / fmax)
-    return out
 
 
 class Predictions:

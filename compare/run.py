@@ -17,7 +17,7 @@ from .harness import run_comparison
 from .manifest import build_manifest, dataset_hash, write_manifest
 from .method import RunConfig
 from .metrics import write_metrics_csv
-from .registry import UnknownMethodError, available_methods, method_class, parse_method_list
+from .registry import available_methods, method_class, parse_method_list
 
 MAX_THREADS = 256
 RUNTIME_COLUMNS = ["method", "family", "fit_s", "predict_s", "ms_per_frame", "ms_per_frame_median",
@@ -172,9 +172,7 @@ def _main(argv, locks: list) -> int:
         if a.data and (out.resolve() == Path(a.data).resolve() or Path(a.data).resolve() in out.resolve().parents):
             raise ValueError(f"--out {out} lies inside --data {a.data}: results never go into the dataset folder")
         locks.append(_OutLock(out))       # before any compute: a folder, writable, not in use
-    except UnknownMethodError as e:
-        parser.error(str(e))
-    except ValueError as e:
+    except ValueError as e:               # UnknownMethodError included
         parser.error(str(e))
     import torch
     import testbed

@@ -1,5 +1,9 @@
 """The Table I family as one configurable network, ForceNet, plus the PWM pre-training network.
 
+``TABLE_I`` is the one registry of the paper's networks: each ``register_model`` call adds a name, its
+label, what it sees and how it fuses, and returns the model's builder; ``SPECS``, ``MODEL_NAMES``, the
+input-type columns and compare's network methods are all read from it.
+
 ForceNet(spec, cfg): a shared (Siamese) AlexNet encoder over the views of ``spec``, a fusion step
 ("concat", "concat_pwm" or "cross_attention" with the frozen Feature-pwm as the query), and a
 decoder (an MLP per frame, or an LSTM over the sequence when ``spec.temporal``).
@@ -19,12 +23,11 @@ from torch import nn
 from .alexnet import AlexNetEncoder
 from .config import NetConfig, get_config
 
-__all__ = ["ModelSpec", "ForceNet", "MODEL_NAMES", "SPECS", "PWM_NET", "build_model",
-           "build_pwm_net", "scalexnet", "mcalexnet", "mcalexnet_pwm", "mcalexpwmnet",
-           "tmcalexpwmnet"]
+__all__ = ["ModelSpec", "TableIModel", "TABLE_I", "register_model", "ForceNet", "MODEL_NAMES", "SPECS",
+           "PWM_NET", "build_model", "build_pwm_net", "scalexnet", "mcalexnet", "mcalexnet_pwm",
+           "mcalexpwmnet", "tmcalexpwmnet"]
 
 N_PWM = 4
-VIEW_CHANNELS = {"rgb": 3, "depth": 1, "mask": 1}
 
 
 @dataclass(frozen=True)
@@ -42,16 +45,61 @@ class ModelSpec:
         """True when the network uses the pre-trained Feature-pwm (cross-attention fusion)."""
         return self.fusion == "cross_attention"
 
+    @property
+    def input_types(self) -> tuple:
+        """Table I's input-type columns (multi-inputs, PWM info, time series): bools, PWM info "concat" for the
+        raw concatenation of MCAlexNet-PWM."""
+        pwm = {"concat": False, "concat_pwm": "concat", "cross_attention": True}[self.fusion]
+        return (len(self.views) > 1, pwm, self.temporal)
+
+
+@dataclass(frozen=True)
+class TableIModel:
+    """One network of the paper's Table I: its spec, its name in the tables and a one-line summary."""
+
+    spec: ModelSpec
+    label: str
+    summary: str
+
+    @property
+    def name(self) -> str:
+        """The registry name (``build_model``'s argument), e.g. "tmcalexpwmnet"."""
+        return self.spec.name
+
 
 ALL_VIEWS = ("rgb", "depth", "mask")
-SPECS: dict[str, ModelSpec] = {
-    "scalexnet": ModelSpec("scalexnet", ("rgb",), "concat", False),
-    "mcalexnet": ModelSpec("mcalexnet", ALL_VIEWS, "concat", False),
-    "mcalexnet-pwm": ModelSpec("mcalexnet-pwm", ALL_VIEWS, "concat_pwm", False),
-    "mcalexpwmnet": ModelSpec("mcalexpwmnet", ALL_VIEWS, "cross_attention", False),
-    "tmcalexpwmnet": ModelSpec("tmcalexpwmnet", ALL_VIEWS, "cross_attention", True),
-}
-MODEL_NAMES = tuple(SPECS)
+#: the paper's Table I, in its order: name -> TableIModel (filled by register_model)
+TABLE_I: dict[str, TableIModel] = {}
+
+
+def register_model(name: str, label: str, views: tuple, fusion: str, temporal: bool, summary: str):
+    """Add a network to TABLE_I (name, table label, views, fusion, LSTM or not, summary); returns its builder
+    NetConfig -> untrained ForceNet."""
+    if name in TABLE_I:
+        raise ValueError(f"model {name!r} is registered twice")
+    entry = TableIModel(ModelSpec(name, tuple(views), fusion, temporal), label, summary)
+    TABLE_I[name] = entry
+
+    def build(cfg: NetConfig) -> "ForceNet":
+        return ForceNet(entry.spec, cfg)
+
+    build.__name__ = build.__qualname__ = name.replace("-", "_")
+    build.__doc__ = f"{label}: {summary} NetConfig -> untrained ForceNet."
+    return build
+
+
+scalexnet = register_model("scalexnet", "SCAlexNet", ("rgb",), "concat", False,
+                           "RGB only, no PWM, time-discrete.")
+mcalexnet = register_model("mcalexnet", "MCAlexNet", ALL_VIEWS, "concat", False,
+                           "RGB, depth and mask through one shared encoder, features concatenated.")
+mcalexnet_pwm = register_model("mcalexnet-pwm", "MCAlexNet-PWM", ALL_VIEWS, "concat_pwm", False,
+                               "MCAlexNet with the 4 (normalised) PWM values concatenated to the features.")
+mcalexpwmnet = register_model("mcalexpwmnet", "MCAlexPWMNet", ALL_VIEWS, "cross_attention", False,
+                              "Feature-pwm (frozen pre-trained PWM net) queries the three image features.")
+tmcalexpwmnet = register_model("tmcalexpwmnet", "TMCAlexPWMNet", ALL_VIEWS, "cross_attention", True,
+                               "MCAlexPWMNet with an LSTM over the 5 Hz sequence.")
+SPECS: dict[str, ModelSpec] = {name: entry.spec for name, entry in TABLE_I.items()}
+MODEL_NAMES = tuple(TABLE_I)
 # "The same encoder-decoder architecture, same inputs, outputs changed to the PWM signals".
 PWM_NET = ModelSpec("pwmnet", ALL_VIEWS, "concat", False, out_dim=N_PWM)
 
@@ -253,43 +301,14 @@ class ForceNet(nn.Module):
         return self
 
 
-def scalexnet(cfg: NetConfig) -> ForceNet:
-    """SCAlexNet: RGB only, no PWM, time-discrete."""
-    return ForceNet(SPECS["scalexnet"], cfg)
-
-
-def mcalexnet(cfg: NetConfig) -> ForceNet:
-    """MCAlexNet: RGB, depth and mask through one shared encoder, features concatenated."""
-    return ForceNet(SPECS["mcalexnet"], cfg)
-
-
-def mcalexnet_pwm(cfg: NetConfig) -> ForceNet:
-    """MCAlexNet-PWM: MCAlexNet with the 4 (normalised) PWM values concatenated to the features."""
-    return ForceNet(SPECS["mcalexnet-pwm"], cfg)
-
-
-def mcalexpwmnet(cfg: NetConfig) -> ForceNet:
-    """MCAlexPWMNet: Feature-pwm (frozen pre-trained PWM net) queries the three image features."""
-    return ForceNet(SPECS["mcalexpwmnet"], cfg)
-
-
-def tmcalexpwmnet(cfg: NetConfig) -> ForceNet:
-    """TMCAlexPWMNet: MCAlexPWMNet with an LSTM over the 5 Hz sequence."""
-    return ForceNet(SPECS["tmcalexpwmnet"], cfg)
-
-
-_BUILDERS = {"scalexnet": scalexnet, "mcalexnet": mcalexnet, "mcalexnet-pwm": mcalexnet_pwm,
-             "mcalexpwmnet": mcalexpwmnet, "tmcalexpwmnet": tmcalexpwmnet}
-
-
 def build_model(name: str, config: Any = "paper", **overrides: Any) -> ForceNet:
     """Table I name + config ("paper" | "small" | NetConfig | dict) -> untrained ForceNet.
 
     Example: ``build_model("tmcalexpwmnet", config="small")``.
     """
-    if not isinstance(name, str) or name.lower() not in _BUILDERS:
+    if not isinstance(name, str) or name.lower() not in SPECS:
         raise ValueError(f"name must be one of {', '.join(MODEL_NAMES)}; got {name!r}")
-    return _BUILDERS[name.lower()](get_config(config, **overrides))
+    return ForceNet(SPECS[name.lower()], get_config(config, **overrides))
 
 
 def build_pwm_net(config: Any = "paper", **overrides: Any) -> ForceNet:

@@ -212,6 +212,16 @@ def test_predictions_fmax_is_shared_and_roundtrips(tmp_path):
     assert metrics_from_predictions(tmp_path / "p.csv") == p.metrics()
 
 
+def test_network_methods_and_cited_rows_come_from_learned_table_i():
+    import learned
+    assert compare.force_metrics is learned.force_metrics          # one NaN-aware metric for both packages
+    for model, row in zip(learned.TABLE_I.values(), cited.TABLE_I):
+        cls = registry.method_class(model.name)
+        assert (cls.label, cls.model_name) == (model.label, model.name)
+        assert (cls.inputs.multi_inputs, cls.inputs.pwm_info, cls.inputs.time_series) == model.spec.input_types
+        assert (row["label"], row["inputs"]) == (model.label, model.spec.input_types)
+
+
 def test_registry_takes_one_class_and_rejects_bad_ones():
     class Zero(Method):
         name = "zero-test"

@@ -43,6 +43,19 @@ def test_paper_config_has_4096_d_features_at_224():
     assert convs[0].kernel_size == (11, 11) and convs[0].stride == (4, 4)
 
 
+def test_table_i_registry_gives_names_builders_and_input_columns():
+    assert learned.MODEL_NAMES == tuple(learned.TABLE_I) == tuple(SPECS)
+    assert {n: m.spec.input_types for n, m in learned.TABLE_I.items()} == {   # the paper's Table I columns
+        "scalexnet": (False, False, False), "mcalexnet": (True, False, False),
+        "mcalexnet-pwm": (True, "concat", False), "mcalexpwmnet": (True, True, False),
+        "tmcalexpwmnet": (True, True, True)}
+    from learned import model
+    net = model.mcalexnet_pwm(learned.get_config("small"))
+    assert net.spec is learned.TABLE_I["mcalexnet-pwm"].spec and model.mcalexnet_pwm.__name__ == "mcalexnet_pwm"
+    with pytest.raises(ValueError, match="twice"):
+        model.register_model("scalexnet", "again", ("rgb",), "concat", False, "a duplicate")
+
+
 def test_unknown_name_lists_the_valid_names():
     with pytest.raises(ValueError, match="scalexnet.*tmcalexpwmnet"):
         learned.build_model("resnet", config="small")

@@ -1,7 +1,7 @@
 """The paper's five networks (Table I), trained here with the small CPU config unless a checkpoint is given.
 
-One factory makes a registered Method per learned model name: `scalexnet`, `mcalexnet`, `mcalexnet-pwm`,
-`mcalexpwmnet`, `tmcalexpwmnet`.
+One factory makes a registered Method per entry of ``learned.TABLE_I`` (its name, label and input-type
+columns): `scalexnet`, `mcalexnet`, `mcalexnet-pwm`, `mcalexpwmnet`, `tmcalexpwmnet`.
 """
 from __future__ import annotations
 
@@ -11,17 +11,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import learned
+
 from ..method import InputTypes, Method, Prediction
 from ..registry import register
 
-# Table I of the paper: display name and input-type columns (multi-inputs, PWM info, time series).
-TABLE_I = {
-    "scalexnet": ("SCAlexNet", InputTypes(False, False, False)),
-    "mcalexnet": ("MCAlexNet", InputTypes(True, False, False)),
-    "mcalexnet-pwm": ("MCAlexNet-PWM", InputTypes(True, "concat", False)),
-    "mcalexpwmnet": ("MCAlexPWMNet", InputTypes(True, True, False)),
-    "tmcalexpwmnet": ("TMCAlexPWMNet", InputTypes(True, True, True)),
-}
 # Training length (the paper: 300 epochs on a GPU). The default run trains the small config's own 30 epochs
 # (PWM pre-training 15): about 10 s per epoch for all five networks together on an idle 2-core machine,
 # several times more on a loaded one. --quick trains 3 (2) epochs: a smoke run. --epochs overrides both.
@@ -43,7 +37,6 @@ class NetworkMethod(Method):
     def fit(self, train, meta):
         """Train on the training sequences (resumes/reuses a finished run in the workdir) or load a checkpoint."""
         super().fit(train, meta)
-        import learned
         torch.manual_seed(self.config.seed)
         path = self.config.checkpoints.get(self.name)
         t0 = time.perf_counter()
@@ -83,7 +76,6 @@ class NetworkMethod(Method):
 
     def _train(self, train, out: Path) -> Path:
         """learned.train_model with the small config and the run's epochs into out -> checkpoint path."""
-        import learned
         return learned.train_model(self.model_name, list(train), config="small", out_dir=out,
                                    seed=int(self.config.seed), device="cpu", progress=self.config.progress,
                                    **self._epochs())
@@ -94,16 +86,17 @@ class NetworkMethod(Method):
         return Prediction(forces)
 
 
-def _network(model_name: str) -> type:
-    label, inputs = TABLE_I[model_name]
-    cls = type(f"Net_{model_name.replace('-', '_')}", (NetworkMethod,), {
-        "name": model_name, "label": label, "inputs": inputs, "model_name": model_name,
+def _network(model: learned.TableIModel) -> type:
+    """The registered Method class of one Table I network."""
+    inputs = InputTypes(*model.spec.input_types)
+    cls = type(f"Net_{model.name.replace('-', '_')}", (NetworkMethod,), {
+        "name": model.name, "label": model.label, "inputs": inputs, "model_name": model.name,
         "sensor": "Monocular-vision (RGB)" if not inputs.multi_inputs else "Monocular-vision (RGB + depth + mask)"
                   + (" + PWM" if inputs.pwm_info else ""),
-        "description": f"{label} (Table I), small CPU config: quarter-width AlexNet at 96x96",
-        "__doc__": f"The paper's {label}."})
+        "description": f"{model.label} (Table I), small CPU config: quarter-width AlexNet at 96x96",
+        "__doc__": f"The paper's {model.label}: {model.summary}"})
     return register(cls)
 
 
-for _name in TABLE_I:
-    _network(_name)
+for _model in learned.TABLE_I.values():
+    _network(_model)
