@@ -1,6 +1,6 @@
 """Damped Newton / Levenberg–Marquardt for the small nonlinear systems of the rod models.
 
-Undamped Gauss–Newton from a cold start diverges on some rod problems (see NOTES.md), so every step is
+Undamped Gauss–Newton from a cold start diverges on some rod problems, so every step is
 damped: Levenberg–Marquardt with Nielsen's update of the damping, and a step is only taken if it lowers
 the residual.
 """

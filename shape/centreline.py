@@ -49,7 +49,16 @@ def reconstruct_centreline(mask, depth, K, base_uv, rod_radius: float = 0.01, n_
     """Return (n_points, 3) centreline points in camera frame C (m), base -> tip, from a mask and metric z-depth.
 
     mask (H, W) bool, depth (H, W) z-depth in metres, K (3, 3), base_uv a pixel near the base end.
-    >>> pts = reconstruct_centreline(mask, depth, K, base_uv=(320, 400))   # doctest: +SKIP
+    A straight rod 5 pixels wide, 0.5 m away, its base at the bottom of a 30 x 40 image:
+
+    >>> mask = np.zeros((40, 30), bool); mask[4:36, 13:18] = True
+    >>> depth = np.where(mask, 0.5, np.nan)
+    >>> K = np.array([[300.0, 0, 15], [0, 300.0, 20], [0, 0, 1]])
+    >>> pts = reconstruct_centreline(mask, depth, K, base_uv=(15, 35), rod_radius=0.004, n_points=5)
+    >>> pts.shape, bool(pts[0, 1] > pts[-1, 1])       # base -> tip runs up the image (y_C points down)
+    ((5, 3), True)
+    >>> round(float(pts[0, 2]), 3)                     # behind the visible surface (z = 0.5 m)
+    0.504
     """
     return reconstruct(mask, depth, K, base_uv, rod_radius=rod_radius, n_points=n_points).points
 

@@ -17,8 +17,14 @@ def estimate_depth(rgb, backend: str = "oracle", *, depth=None, relative=None, m
     oracle: depth= the true metric depth (validated, non-finite -> NaN). dpt: model=/processor= (or
     weights= a local folder) predict relative inverse depth, relative: relative= a given relative inverse
     depth (e.g. the testbed's depth_relative); both are aligned with align_relative_depth(**align), where
-    align holds mask, K and the anchors (plane, R_CB, t_CB, rod_radius ...).
-    >>> z = estimate_depth(rgb, "relative", relative=rel, align=dict(mask=m, K=K, plane=pl, R_CB=R, t_CB=t))  # doctest: +SKIP
+    align holds mask, K and the anchors (plane, R_CB, t_CB, rod_radius ...), e.g.
+    ``estimate_depth(rgb, "relative", relative=rel, align=dict(mask=m, K=K, plane=pl, R_CB=R, t_CB=t))``.
+
+    >>> rgb = np.zeros((4, 6, 3), np.uint8)
+    >>> depth = np.full((4, 6), 0.5); depth[0, 0] = np.inf
+    >>> z = estimate_depth(rgb, "oracle", depth=depth)
+    >>> z.shape, float(z[1, 1]), bool(np.isnan(z[0, 0]))
+    ((4, 6), 0.5, True)
     """
     rgb = as_rgb("rgb", rgb)
     if backend == "oracle":

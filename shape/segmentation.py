@@ -15,9 +15,15 @@ def segment(rgb, backend: str = "classical", **kwargs) -> np.ndarray:
     """Return the rod mask (H, W) bool of an RGB image (H, W, 3) uint8 with the chosen backend.
 
     classical: segment_classical(rgb, **kwargs); fcn: kwargs model= (an FCN) or weights= (a path);
-    oracle: kwargs mask= (the testbed's mask), returned validated.
-    >>> mask = segment(rgb)                                   # doctest: +SKIP
-    >>> mask = segment(rgb, "fcn", weights="fcn.pt")          # doctest: +SKIP
+    oracle: kwargs mask= (the testbed's mask), returned validated. A trained FCN: ``segment(rgb, "fcn",
+    weights="fcn.pt")``. An orange rod 5 pixels wide on a grey background:
+
+    >>> rgb = np.full((40, 30, 3), 90, np.uint8); rgb[4:36, 13:18] = (230, 120, 40)
+    >>> mask = segment(rgb)
+    >>> bool(mask[20, 15]), bool(mask[20, 5])
+    (True, False)
+    >>> bool((segment(rgb, "oracle", mask=mask) == mask).all())
+    True
     """
     if backend == "classical":
         return segment_classical(rgb, **kwargs)

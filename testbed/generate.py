@@ -200,11 +200,11 @@ def _run_jobs(jobs, backend: str, workers: int, progress: bool, ray_address: str
 
 def _warm(rig: Rig) -> None:
     """Build (and cache in this process) the CasADi rod problems of a free and a contact solve."""
-    from .simulate import _contact_solver
+    from cosserat import solve_plane_contact
     robot = rig.tendon_robot()
     tau = np.zeros(robot.n_tendons)
     tau[0] = 0.8 * rig.actuation.tension_max
-    _contact_solver()(robot, tau, rig.plane_point, rig.plane_normal, rig.friction)
+    solve_plane_contact(robot, tau, rig.plane_point, rig.plane_normal, rig.friction)
 
 
 def _pool(rig: Rig, workers: int):

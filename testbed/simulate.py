@@ -37,14 +37,6 @@ class PhysicsResult:
     stats: dict = field(default_factory=dict)
 
 
-def _contact_solver():
-    import cosserat
-    if hasattr(cosserat, "solve_plane_contact"):
-        return cosserat.solve_plane_contact
-    from cosserat.contact import solve_plane_contact
-    return solve_plane_contact
-
-
 def _ramp(solve, robot, rig: Rig, tau_from, tau_to, anchor, warm, n_sub: int):
     """Step the tensions from tau_from to tau_to in n_sub increments, carrying anchor and warm start."""
     args = (rig.plane_point, rig.plane_normal, rig.friction)
@@ -120,7 +112,7 @@ def _free_or_touch(robot, rig: Rig, tau, prev_tau, warm, stats: dict):
 def _solve_frame(robot, rig: Rig, tau, prev_tau, anchor, warm, stats: dict):
     """One frame given the previous stick point and state; failures are retried cold and with finer
     tension increments (carrying the stick point)."""
-    solve = _contact_solver()
+    from cosserat import solve_plane_contact as solve
     if anchor is None:
         free, anchor = _free_or_touch(robot, rig, tau, prev_tau, warm, stats)
         if free is not None:
