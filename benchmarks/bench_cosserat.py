@@ -8,7 +8,8 @@ One single-threaded process, pinned to one core (``--no-pin`` leaves it free). A
 
 cold (every frame from the straight rod) and warm (each frame from the previous frame's solution), by
 
-- ``compiled``: cosserat on the compiled backend (``SOFTFORCE_BACKEND=compiled``, cosserat/compiled.py, cosserat/codegen.py);
+- ``compiled``: cosserat on the compiled backend (``SOFTFORCE_BACKEND=compiled``, cosserat/codegen.py builds
+  the library, cosserat/compiled.py runs it);
 - ``vm``: cosserat on CasADi's virtual machine (``SOFTFORCE_BACKEND=vm``);
 - ``scipy``: a plain implementation of the same rod model written here in NumPy: ``solve_ivp`` (RK45) for
   the ODE, ``least_squares`` (finite-difference Jacobians) for the forward BVP, and for the inverse an

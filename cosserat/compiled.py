@@ -228,8 +228,8 @@ def check_against_rod(problem: CompiledShootingProblem, seed: int = 0) -> float:
         d_ref, w_ref, g_ref, r_ref = (np.asarray(a).ravel() for a in ref(yv, tv, xv, Fv, Mv))
         y0, g = (np.asarray(a).ravel() for a in e["init0"](xv, tv, c))
         load = 1.0 + float(np.max(np.abs(xv)))  # the mismatch is a load error: compare it to the loads
-        pairs = [(np.asarray(e["d0"](yv, tv, c)).ravel(), d_ref, 0.0), (y0[12:rod.STATE_SIZE], w_ref, 0.0), (g, g_ref, load),
-                 (np.asarray(e["tip"](yv, tv, Fv, Mv, c)).ravel(), r_ref, 0.0)]
+        pairs = [(np.asarray(e["d0"](yv, tv, c)).ravel(), d_ref, 0.0), (y0[12:rod.STATE_SIZE], w_ref, 0.0),
+                 (g, g_ref, load), (np.asarray(e["tip"](yv, tv, Fv, Mv, c)).ravel(), r_ref, 0.0)]
         for got, want, scale in pairs:
             worst = max(worst, float(np.max(np.abs(got - want)) / (1e-12 + scale + np.max(np.abs(want)))))
     return worst

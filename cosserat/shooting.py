@@ -13,7 +13,6 @@ from __future__ import annotations
 from functools import lru_cache
 
 import casadi as ca
-import numpy as np
 
 from . import rod
 from .problem import BLOCKS, ShootingProblemBase
