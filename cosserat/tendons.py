@@ -37,9 +37,9 @@ def tendon_loads(offsets, v, u, tensions):
     moment = ca.SX.zeros(3)
     for i, r in enumerate(offsets):
         q = v + ca.cross(u, r)
-        t = q / ca.norm_2(q)
-        force += tensions[i] * t
-        moment += tensions[i] * ca.cross(r, t)
+        w = tensions[i] / ca.norm_2(q)      # τ_i t_i = w q_i: one division, so that AD of the law adds few
+        force += w * q
+        moment += w * ca.cross(r, q)
     return force, moment
 
 
