@@ -49,7 +49,16 @@ def reconstruct_centreline(mask, depth, K, base_uv, rod_radius: float = 0.01, n_
     """Return (n_points, 3) centreline points in camera frame C (m), base -> tip, from a mask and metric z-depth.
 
     mask (H, W) bool, depth (H, W) z-depth in metres, K (3, 3), base_uv a pixel near the base end.
-    >>> pts = reconstruct_centreline(mask, depth, K, base_uv=(320, 400))   # doctest: +SKIP
+    A straight rod 5 pixels wide, 0.5 m away, its base at the bottom of a 30 x 40 image:
+
+    >>> mask = np.zeros((40, 30), bool); mask[4:36, 13:18] = True
+    >>> depth = np.where(mask, 0.5, np.nan)
+    >>> K = np.array([[300.0, 0, 15], [0, 300.0, 20], [0, 0, 1]])
+    >>> pts = reconstruct_centreline(mask, depth, K, base_uv=(15, 35), rod_radius=0.004, n_points=5)
+    >>> pts.shape, bool(pts[0, 1] > pts[-1, 1])       # base -> tip runs up the image (y_C points down)
+    ((5, 3), True)
+    >>> round(float(pts[0, 2]), 3)                     # behind the visible surface (z = 0.5 m)
+    0.504
     """
     return reconstruct(mask, depth, K, base_uv, rod_radius=rod_radius, n_points=n_points).points
 
@@ -64,22 +73,22 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
     bool mask of things that may hide the rod; plane an optional (point_C, normal_C) contact plane: a tip
     seen dipping into it is modelled as cut by it and put on it (tip_on_plane).
     """
-    mask = as_mask(mask)
-    depth = check_depth(depth, mask.shape)
-    K = as_intrinsics(K)
-    r = as_positive(rod_radius, "rod_radius", allow_zero=True)
-    n = as_count(n_points, "n_points", minimum=2, maximum=MAX_POINTS)
+    mask = as_mask("mask", mask)
+    depth = check_depth("depth", depth, mask.shape)
+    K = as_intrinsics("K", K)
+    r = as_positive("rod_radius", rod_radius, allow_zero=True)
+    n = as_count("n_points", n_points, minimum=2, maximum=MAX_POINTS)
     if rod_length is not None:
-        rod_length = as_positive(rod_length, "rod_length")
+        rod_length = as_positive("rod_length", rod_length)
     if tip_cap not in ("flat", "round"):
         raise ValueError(f"tip_cap must be 'flat' or 'round', got {tip_cap!r}")
     plane = None if plane is None else _as_plane(plane)
     occ = None
     if occluder is not None:
-        occ = as_mask(occluder, "occluder")
+        occ = as_mask("occluder", occluder)
         if occ.shape != mask.shape:
             raise ValueError(f"occluder shape {occ.shape} does not match mask shape {mask.shape}")
-    base = as_vector(base_uv, 2, "base_uv")
+    base = as_vector("base_uv", base_uv, 2)
     h, w = mask.shape
     if not (-w <= base[0] <= 2 * w and -h <= base[1] <= 2 * h):
         raise ValueError(f"base_uv {tuple(base.tolist())} px is far outside the {w}x{h} image (more than one image "
@@ -416,7 +425,7 @@ def _as_plane(plane) -> tuple[np.ndarray, np.ndarray]:
         plane = (plane.get("point"), plane.get("normal"))
     try:
         p, nrm = plane
-        p, nrm = as_vector(p, 3, "plane point"), as_vector(nrm, 3, "plane normal")
+        p, nrm = as_vector("plane point", p, 3), as_vector("plane normal", nrm, 3)
     except (TypeError, ValueError) as e:
         raise ValueError(f"plane must be (point_C, normal_C) with 3 finite numbers each: {e}") from None
     if np.linalg.norm(nrm) == 0:
