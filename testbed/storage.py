@@ -67,6 +67,14 @@ def read_json(path) -> dict:
     return obj
 
 
+def _digest(a: np.ndarray) -> str:
+    """SHA-256 (hex) of an array's dtype, shape and bytes."""
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def write_sequence(path, arrays: dict, attrs: dict) -> None:
     """Write one sequence (dict of per-frame NumPy arrays, dict of JSON-able attributes) atomically to path."""
     path = Path(path)
@@ -82,7 +90,13 @@ def write_sequence(path, arrays: dict, attrs: dict) -> None:
                 else:                      # checksummed so that corruption is an error, not silent
                     f.create_dataset(key, data=value, chunks=value.shape or None, fletcher32=value.ndim > 0)
             f.attrs["format"] = FORMAT
-            f.attrs["attrs_json"] = json.dumps(attrs, sort_keys=True)
+            text = json.dumps(attrs, sort_keys=True)
+            f.attrs["attrs_json"] = text
+            # SHA-256 of every array's bytes and of the attributes: HDF5's Fletcher-32 misses some damage
+            # (a corrupted byte of a compressed chunk was measured to read back changed without an error)
+            f.attrs["sha256_json"] = json.dumps({k: _digest(np.asarray(v)) for k, v in arrays.items()}
+                                                | {"attrs_json": hashlib.sha256(text.encode()).hexdigest()},
+                                                sort_keys=True)
             f.attrs["complete"] = True
         os.replace(tmp, path)
     finally:
@@ -134,12 +148,19 @@ def verify_sequence(path, n_frames: int | None = None, size: tuple[int, int] | N
             attrs = json.loads(f.attrs["attrs_json"])
             if not isinstance(attrs, dict):
                 raise ValueError("attributes are not a JSON object")
+            digests = json.loads(f.attrs["sha256_json"]) if "sha256_json" in f.attrs else {}
+            if digests and digests.get("attrs_json") != hashlib.sha256(f.attrs["attrs_json"].encode()).hexdigest():
+                raise ValueError("attributes do not match their SHA-256")
             shapes = {}
             for key in f.keys():
                 data = f[key][...]
                 if key in FINITE_KEYS and not np.all(np.isfinite(data)):
                     raise ValueError("non-finite values")
+                if digests and digests.get(key) != _digest(data):
+                    raise ValueError("data do not match their SHA-256")
                 shapes[key] = data.shape
+            if digests and sorted(set(digests) - {"attrs_json"}) != sorted(f.keys()):
+                raise ValueError("the arrays are not those written")
             key = None
         except Exception as e:  # h5py/zlib/fletcher32 errors come in many types
             where = f"array {key!r}" if key else "attributes"
