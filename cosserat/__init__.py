@@ -5,7 +5,8 @@ a piecewise-constant-curvature model, a pseudo-rigid-body chain (pinocchio), pla
 Units are SI and frames are those of CONVENTIONS.md.
 """
 from . import actuation, pcc, prbm
-from .actuation import PWMTensionMap, calibrate_tension_map
+from .actuation import PWMTensionMap
+from .calibration import calibrate_tension_map
 from .contact import ContactState, Plate, solve_plane_contact
 from .estimation import ForcePrior, TensionPrior
 from .noise import PointNoise, fit_point_noise

@@ -29,9 +29,10 @@ from .forward import solve_forward
 from .inverse import CosseratSide
 from .noise import PointNoise, ResidualSample, directions, fit_point_noise, whitening
 from .robot import TendonRobot
+from .validation import as_count, as_points, as_tolerance
 
 __all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "fit_tension_prior",
-           "contact_gap_std"]
+           "contact_gap_std", "calibrate_tension_map", "CalibrationReport"]
 
 # finite-difference steps per parameter kind: gain N/PWM, deadband PWM, hysteresis (-), time constant s,
 # log modulus (-), tendon offset m
@@ -568,3 +569,89 @@ def fit_tension_prior(delta: np.ndarray, tau: np.ndarray) -> TensionPrior:
                 ((1.0, 0.1), (0.3, 1.0), (0.1, 2.0))), key=lambda r: r.fun)
     a, b = np.exp(best.x)
     return TensionPrior(absolute=float(max(a, 1e-4)), relative=float(min(b, 2.0)))
+
+
+@dataclass
+class CalibrationReport:
+    """Outcome of a calibration: fitted map, RMS point misfit (m), iterations, converged flag, frames used."""
+
+    tension_map: PWMTensionMap
+    rms: float
+    iterations: int
+    converged: bool
+    n_frames: int
+    message: str
+
+
+def calibrate_tension_map(robot: TendonRobot, pwm, points, initial: PWMTensionMap, free=None, time=None,
+                          sequence=None, fit_hysteresis: bool = False, fit_time_constant: bool = False,
+                          max_iterations: int = 15, tol: float = 1e-6) -> CalibrationReport:
+    """Fit gain and deadband per motor (optionally h and the lag time constant) from contact-free frames.
+
+    Takes PWM (T, n) of one or more whole sequences in time order, the observed centrelines ``points`` (T
+    entries, each (M_j, 3) m in B, or None where a frame was not observed), the starting map, a mask ``free``
+    (T,) of frames without contact (default all), the sample times ``time`` (T,) s (needed for the lag) and
+    ``sequence`` (T,) labels (frames with one label form one sequence; default: all one sequence). Only free,
+    observed frames enter the misfit; every frame drives the map's history (lag, friction).
+    Returns a CalibrationReport.
+
+    Example
+    -------
+    >>> robot = TendonRobot()
+    >>> truth = PWMTensionMap.linear(4, 0.03, deadband=10.0)
+    >>> pwm = np.vstack([np.diag([60.0] * 4), np.diag([120.0] * 4)])     # one motor at a time, two levels
+    >>> pts = [solve_forward(robot, t).at(np.linspace(0, robot.length, 20)) for t in truth.tensions(pwm)]
+    >>> rep = calibrate_tension_map(robot, pwm, pts, PWMTensionMap.linear(4, 0.02))
+    >>> bool(rep.converged), np.round(rep.tension_map.deadband, 3).tolist()
+    (True, [10.0, 10.0, 10.0, 10.0])
+    """
+    if not isinstance(robot, TendonRobot):
+        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
+    if not isinstance(initial, PWMTensionMap):
+        raise ValueError(f"initial must be a PWMTensionMap, got {type(initial).__name__}")
+    max_iterations = as_count("max_iterations", max_iterations, 1, 1000,
+                              lambda k: "too long: every iteration solves the rod on every calibration frame")
+    tol = as_tolerance("tol", tol, 1e-1, unit="(relative parameter change)", lower=1e-15)
+    try:
+        pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
+    except (TypeError, ValueError):
+        raise ValueError("pwm must be a (T, n) array of numbers") from None
+    n = robot.n_tendons
+    if pwm.ndim != 2 or pwm.shape[1] != n:
+        raise ValueError(f"pwm must have shape (T, {n}), got {pwm.shape}")
+    T = len(pwm)
+    free = np.ones(T, bool) if free is None else np.asarray(free, bool)
+    if free.shape != (T,):
+        raise ValueError(f"free must have shape ({T},), got {free.shape}")
+    if len(points) != T:
+        raise ValueError(f"points must hold one entry (centreline or None) per PWM frame ({T}), got {len(points)}")
+    idx = np.flatnonzero(free & np.array([p is not None for p in points]))
+    if len(idx) < 2:
+        raise ValueError("calibration needs at least 2 contact-free frames with observed points")
+    frames = [CalibrationFrame(int(k), as_points(points[k], 0.2 * robot.length)) for k in idx]
+    cal = calibrate_rig(robot, pwm, frames, initial, time=time, sequence=sequence, fit_hysteresis=fit_hysteresis,
+                        fit_time_constant=fit_time_constant, measure_noise=False, max_iterations=max_iterations,
+                        tol=tol)
+    converged, message = cal.converged, cal.message
+    undetermined = undetermined_motors(pwm, idx, cal.tension_map)
+    if undetermined:
+        converged, message = False, f"not determined by these frames: {undetermined}; the other parameters: {message}"
+    return CalibrationReport(cal.tension_map, cal.rms, cal.iterations, converged, cal.n_frames, message)
+
+
+def undetermined_motors(pwm: np.ndarray, frames: np.ndarray, tension_map: PWMTensionMap) -> str:
+    """Which motors' gain and deadband the calibration frames cannot determine, in words ('' if none).
+
+    A motor whose PWM never exceeds the fitted deadband on any calibration frame carries no tension there,
+    whatever its gain; one held at a single PWM level above it only fixes the product g (pwm - d).
+    """
+    out = []
+    for i in range(pwm.shape[1]):
+        levels = np.unique(pwm[frames, i])
+        driven = levels[levels > tension_map.deadband[i]]
+        if driven.size == 0:
+            out.append(f"gain and deadband of motor {i} (its PWM never exceeds the deadband "
+                       f"{tension_map.deadband[i]:.3g} on a calibration frame)")
+        elif np.unique(pwm[:, i]).size < 2:
+            out.append(f"gain and deadband of motor {i} separately (one PWM level, {driven[0]:.6g}, throughout)")
+    return "; ".join(out)

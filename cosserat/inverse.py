@@ -74,6 +74,18 @@ class CosseratSide:
         return None
 
 
+def checked_inputs(robot, tensions, points, warm_start, model: str):
+    """The validated (tensions (n,) N, points (M, 3) m) of an estimate_tip_force call; ValueError naming
+    a bad robot, tensions, points or warm start (``model``: the estimator's model name)."""
+    if not isinstance(robot, TendonRobot):
+        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
+    tau = as_tensions(tensions, robot.n_tendons)
+    pts = as_points(points, BASE_TOLERANCE_FRACTION * robot.length)
+    if not isinstance(warm_start, np.ndarray):
+        check_warm_start(warm_start, model)
+    return tau, pts
+
+
 def check_warm_start(warm_start, model: str) -> None:
     """Raise ValueError unless warm_start is None or a ForceEstimate / Shape of ``model``."""
     if warm_start is None:
@@ -108,11 +120,7 @@ def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *,
     >>> bool(est.converged and np.allclose(est.force, (0.1, -0.05, 0.0), atol=1e-6))
     True
     """
-    if not isinstance(robot, TendonRobot):
-        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
-    tau = as_tensions(tensions, robot.n_tendons)
-    pts = as_points(points, BASE_TOLERANCE_FRACTION * robot.length)
-    check_warm_start(warm_start, "cosserat")
+    tau, pts = checked_inputs(robot, tensions, points, warm_start, "cosserat")
     return estimate(CosseratSide(robot, n_steps), tau, pts, warm_start=warm_start, noise=noise, prior=prior,
                     tension_prior=tension_prior, plate=plate, contact_probability=contact_probability,
                     tip_observed=tip_observed, max_iterations=max_iterations)

@@ -22,12 +22,12 @@ import casadi as ca
 import numpy as np
 
 from .estimation import ForcePrior, TensionPrior, estimate
-from .inverse import BASE_TOLERANCE_FRACTION, check_warm_start
+from .inverse import checked_inputs
 from .newton import SolveReport, levenberg_marquardt
 from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
 from .tendons import skew
-from .validation import as_count, as_points, as_tensions, as_tolerance, as_vector
+from .validation import as_count, as_tensions, as_tolerance, as_vector
 
 DEFAULT_SEGMENTS = 4
 MAX_SEGMENTS = 64   # the symbolic problem's build time grows as ~n^1.5..2: 32 segments ~1.3 s, 64 ~3.5 s
@@ -228,11 +228,7 @@ def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *,
     >>> bool(est.converged and np.allclose(est.force[:2], (0.05, 0.02), atol=1e-5))
     True
     """
-    if not isinstance(robot, TendonRobot):
-        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
-    tau = as_tensions(tensions, robot.n_tendons)
-    pts = as_points(points, BASE_TOLERANCE_FRACTION * robot.length)
-    check_warm_start(warm_start, "pcc")
+    tau, pts = checked_inputs(robot, tensions, points, warm_start, "pcc")
     side = PCCSide(pcc_problem(robot, int(n_segments)))
     return estimate(side, tau, pts, warm_start=warm_start, noise=noise, prior=prior, tension_prior=tension_prior,
                     plate=plate, contact_probability=contact_probability, tip_observed=tip_observed,

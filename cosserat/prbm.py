@@ -23,12 +23,12 @@ from __future__ import annotations
 import numpy as np
 
 from .estimation import ForcePrior, TensionPrior, estimate
-from .inverse import check_warm_start
+from .inverse import checked_inputs
 from .newton import SolveReport, levenberg_marquardt
 from .prbm_chain import DEFAULT_JOINTS, DEFAULT_ROUTING_GAP, PRBChain, prb_chain
 from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
-from .validation import as_count, as_points, as_tensions, as_tolerance, as_vector
+from .validation import as_count, as_tensions, as_tolerance, as_vector
 
 __all__ = ["solve_forward", "estimate_tip_force", "PRBSide", "PRBChain", "prb_chain", "DEFAULT_JOINTS",
            "DEFAULT_ROUTING_GAP"]
@@ -225,10 +225,8 @@ def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *,
     True
     """
     chain = _chain(robot, n_joints, torsion, routing_gap)
-    tau = as_tensions(tensions, robot.n_tendons)
-    pts = as_points(points, BASE_TOLERANCE_FRACTION * robot.length)
+    tau, pts = checked_inputs(robot, tensions, points, warm_start, "prbm")
     if warm_start is not None and not isinstance(warm_start, np.ndarray):
-        check_warm_start(warm_start, "prbm")
         shape = getattr(warm_start, "shape", warm_start)
         if _warm_shape(shape, chain) is None:
             _warm_angles(warm_start, chain, strict=True)          # raises with the reason

@@ -89,7 +89,7 @@ def fit_depth_alignment(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=N
     if n_plane + n_base < 2 or (n_plane == 0 and n_base < 2) or (n_plane == 0 and np.ptp(np.concatenate(xs)) == 0):
         raise ValueError("relative depth alignment needs anchors: give plane=(point_C, normal_C) with the plate "
                          "in view and/or R_CB, t_CB with the rod's base visible in mask")
-    x, y, w, uv = np.concatenate(xs), np.concatenate(ys), np.concatenate(ws), np.concatenate(uvs)
+    x, y, w = np.concatenate(xs), np.concatenate(ys), np.concatenate(ws)
     A = np.stack([x, np.ones_like(x)], axis=1)
     a, b = _huber_lstsq(A, y, w)
     if rod_length is not None:
