@@ -10,7 +10,11 @@ second. Figures are CPU time on this machine (one core); a loaded machine reads 
 from __future__ import annotations
 
 import argparse
+import os
 import time
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):   # one core, as the table says
+    os.environ.setdefault(_var, "1")
 
 import numpy as np
 

@@ -45,7 +45,7 @@ MIN_DISTINCT_POINTS = 4        # fewer distinct observed points cannot determine
 MIN_EXTENT_FRACTION = 0.15     # observed points spanning less than this fraction of L do not either
 MAX_RESIDUAL_FRACTION = 0.02   # without a noise model: an RMS misfit above 2 % of L is points the model cannot explain
 MAX_CHI2_PER_ROW = 9.0         # with one: a whitened misfit above 3 sigma RMS is
-STEP_SIGMA = 0.01              # converged: the last step is below 1 % of every parameter's std
+STEP_SIGMA = 0.05              # converged: the last step is below 5 % of every parameter's std
 RETRY_CHI2 = 4.0               # a warm fit whose chi² per row exceeds 4x the last frame's (+1) is redone cold
 _IID_FLOOR = 1e-12             # m: floor of the residual-estimated iid noise scale
 
