@@ -131,14 +131,14 @@ def fig_overlay(out: Path, test: list, meta: dict, config) -> list[Path]:
     curves = {}
     if "centreline" in seq.keys():
         curves["true centreline"] = (np.asarray(seq["centreline"][k], float), "g-")
-    recs = [(label, v) for (label, name), v in config.cache.get("reconstruction", {}).items() if name == seq.name]
+    recs = [(label, v) for (label, name), v in config.cache.reconstruction.items() if name == seq.name]
     if recs:
         label, rec = recs[0]
-        if rec["points"][k] is not None:
-            curves[f"reconstructed ({label})"] = (rec["points"][k], "r.")
+        if rec.points[k] is not None:
+            curves[f"reconstructed ({label})"] = (rec.points[k], "r.")
         else:
-            ax.text(2, 8, f"reconstruction failed: {rec['failed'].get(k, '')}"[:80], color="w", fontsize=7)
-    fitted = config.cache.get("fitted_shapes", {}).get(("cosserat", seq.name), {})
+            ax.text(2, 8, f"reconstruction failed: {rec.failed.get(k, '')}"[:80], color="w", fontsize=7)
+    fitted = config.cache.fitted_shapes.get(("cosserat", seq.name), {})
     if k in fitted:
         curves["Cosserat fit"] = (fitted[k], "b--")
     for name, (P, style) in curves.items():

@@ -38,7 +38,7 @@ def _runtime_row(method: Method, fit_s: float, wall_s: float, frame_s: np.ndarra
 def views_for(method: Method, config: RunConfig, meta: dict, train: list) -> Views:
     """The Views (segmentation + depth backends) that feed ``method``: its own ViewSpec or the run's, shared."""
     spec = method.views if method.views is not None else (config.views or ViewSpec())
-    cache = config.cache.setdefault("views", {})
+    cache = config.cache.views
     if spec not in cache:
         cache[spec] = Views(spec, meta, train, fcn_weights=config.fcn_weights, dpt_weights=config.dpt_weights,
                             seed=config.seed, progress=config.progress)

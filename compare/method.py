@@ -17,6 +17,30 @@ class InputTypes:
 
 
 @dataclass
+class Reconstructed:
+    """One sequence's reconstruction: points (list of (M, 3) m in B, or None), tip_observed (T,), seconds (T,),
+    failed {frame: message}."""
+
+    points: list
+    tip_observed: np.ndarray
+    seconds: np.ndarray
+    failed: dict
+
+
+@dataclass
+class RunCache:
+    """What the methods of one run share, by name: the views per ViewSpec, reconstructions per (views label,
+    sequence), rig calibrations per views label, rod-model error models per (views label, model), and the
+    fitted centrelines per (method, sequence) {frame: (K, 3) m} that the overlay figure shows."""
+
+    views: dict = field(default_factory=dict)
+    reconstruction: dict = field(default_factory=dict)
+    calibration: dict = field(default_factory=dict)
+    model_calibration: dict = field(default_factory=dict)
+    fitted_shapes: dict = field(default_factory=dict)
+
+
+@dataclass
 class RunConfig:
     """What every method is built with: quick mode, seed, checkpoints {name: path}, progress bars, shared cache.
 
@@ -29,7 +53,7 @@ class RunConfig:
     checkpoints: dict = field(default_factory=dict)
     progress: bool = True
     workdir: Path = Path("runs/compare/work")
-    cache: dict = field(default_factory=dict)
+    cache: RunCache = field(default_factory=RunCache)
     records: dict = field(default_factory=dict)
     epochs: int | None = None            # override of the networks' training epochs
     views: object = None                 # the run's compare.views.ViewSpec (None: auto, auto)

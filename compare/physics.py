@@ -28,6 +28,8 @@ import cosserat
 import shape
 from cosserat.calibration import CalibrationFrame, calibrate_rig, contact_gap_std, measure_errors
 
+from .method import Reconstructed
+
 N_POINTS = 30                     # reconstructed centreline points handed to the inverse
 #: training frames of each kind used by the calibration (default run, --quick)
 CALIBRATION_FRAMES = {False: {"free": 50, "contact": 50, "check": 80}, True: {"free": 24, "contact": 24, "check": 40}}
@@ -97,10 +99,10 @@ def reconstruct_points(mask, depth, rig: Rig, n_points: int = N_POINTS):
     return pts, tip_observed, rec
 
 
-def reconstruct_sequence(seq, rig: Rig, config, label: str, desc: str = "reconstruct") -> dict:
-    """All frames of a (viewed) sequence -> {"points": list of (M,3) or None, "tip_observed" (T,), "seconds" (T,),
-    "failed": {frame: message}}, cached in config.cache by (views label, sequence name)."""
-    cache = config.cache.setdefault("reconstruction", {})
+def reconstruct_sequence(seq, rig: Rig, config, label: str, desc: str = "reconstruct") -> Reconstructed:
+    """All frames of a (viewed) sequence -> Reconstructed (points, tip_observed, seconds, failed), cached in
+    config.cache.reconstruction by (views label, sequence name)."""
+    cache = config.cache.reconstruction
     key = (label, seq.name)
     if key in cache:
         return cache[key]
@@ -115,7 +117,7 @@ def reconstruct_sequence(seq, rig: Rig, config, label: str, desc: str = "reconst
             pts, failed[k] = None, str(e)
         seconds[k] = time.perf_counter() - t0
         points.append(pts)
-    cache[key] = {"points": points, "tip_observed": observed, "seconds": seconds, "failed": failed}
+    cache[key] = Reconstructed(points, observed, seconds, failed)
     return cache[key]
 
 
@@ -193,7 +195,7 @@ class ModelCalibration:
 
 def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
     """Calibrate the rig model on the training split as the views ``label`` show it (cached for the run)."""
-    cache = config.cache.setdefault("calibration", {})
+    cache = config.cache.calibration
     if label in cache:
         return cache[label]
     t0 = time.perf_counter()
@@ -291,7 +293,7 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
     estimate_tip_force; ``frames`` {"calibration": [...], "check": [...]} of (tensions, force, points,
     tip_observed, contact) tuples (default: the shared calibration's).
     """
-    cache = config.cache.setdefault("model_calibration", {})
+    cache = config.cache.model_calibration
     key = (label, name)
     if key in cache:
         return cache[key]

@@ -93,7 +93,7 @@ class PhysicsMethod(Method):
             observed, rec_s, failed = np.ones(T, bool), np.zeros(T), {}
         else:
             rec = physics.reconstruct_sequence(sequence, self.shared.rig, self.config, self.label_views)
-            points, observed, rec_s, failed = rec["points"], rec["tip_observed"], rec["seconds"], rec["failed"]
+            points, observed, rec_s, failed = rec.points, rec.tip_observed, rec.seconds, rec.failed
         if self.tension_source == "truth":
             tau = np.asarray(sequence["tension"], float)
         else:
@@ -103,7 +103,7 @@ class PhysicsMethod(Method):
         forces, std, valid, seconds, info, shapes = physics.estimate_along(
             self.estimator, shared, self.errors, tau, points, observed, desc=f"{self.name} {sequence.name}",
             progress=self.config.progress)
-        self.config.cache.setdefault("fitted_shapes", {})[(self.name, sequence.name)] = shapes
+        self.config.cache.fitted_shapes[(self.name, sequence.name)] = shapes
         info["reconstruction_failed"] = len(failed)
         info["stage_seconds"] = {"reconstruction": rec_s, "inverse": seconds}
         return Prediction(forces, valid, seconds + rec_s, info, std=std)
