@@ -36,6 +36,14 @@ CALIBRATION_FRAMES = {False: {"free": 50, "contact": 50, "check": 80}, True: {"f
 CALIBRATION_ITERATIONS = {False: 15, True: 8}
 COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
 INFLATION_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)
+PRIOR_INFLATION_STEPS = (1.5, 2.0, 3.0)   # then the force prior's std too, with the noise at its largest
+
+
+def _scaled_prior(prior: cosserat.ForcePrior, factor: float) -> cosserat.ForcePrior:
+    """The force prior with its standard deviations multiplied by ``factor`` (same mean)."""
+    if factor == 1.0:
+        return prior
+    return cosserat.ForcePrior(prior.mean, tuple(map(tuple, (np.asarray(prior.covariance) * factor**2).tolist())))
 PLATE_POSITION_STD = 5e-4         # m: the calibrated plate's position uncertainty (the rig's calibration)
 
 
@@ -191,6 +199,7 @@ class ModelCalibration:
     inflation: float
     record: dict = field(default_factory=dict)
     plate: cosserat.Plate | None = None
+    prior: cosserat.ForcePrior | None = None     # the force prior this model uses (tempered if it had to be)
 
 
 def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
@@ -316,36 +325,50 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
     record["measured"] = {"noise": None if noise is None else noise.as_dict(), "contact_gap_rms_m": gap,
                           "plate_position_std_m": None if plate is None else plate.position_std}
     check = frames["check"]
-    inflation, coverage = 1.0, float("nan")
+    inflation, prior_inflation, coverage = 1.0, 1.0, float("nan")
     tried = []
+    prior = shared.prior
+
+    def check_coverage(factor, pfactor):
+        nz = noise.scaled(factor)
+        tp = None if tprior is None else cosserat.TensionPrior(tprior.absolute * factor, tprior.relative * factor)
+        pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
+        pr = _scaled_prior(shared.prior, pfactor)
+        z = []
+        for tau, F, pts, tip_obs, _ in check:
+            try:
+                est = estimator(robot, tau, pts, noise=nz, tension_prior=tp, prior=pr, plate=pl,
+                                contact_probability=shared.contact_probability, tip_observed=tip_obs)
+            except ValueError:
+                continue
+            if est.converged:
+                z.append(np.abs(est.force - F) <= 2 * est.std + 1e-9)
+        cov = float(np.mean(z)) if z else float("nan")
+        tried.append([factor, pfactor, cov, len(z)])
+        return cov
+
     if noise is not None and len(check) >= 10:
-        for factor in INFLATION_STEPS:
-            nz = noise.scaled(factor)
-            tp = None if tprior is None else cosserat.TensionPrior(tprior.absolute * factor, tprior.relative * factor)
-            pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
-            z = []
-            for tau, F, pts, tip_obs, _ in check:
-                try:
-                    est = estimator(robot, tau, pts, noise=nz, tension_prior=tp, prior=shared.prior,
-                                    plate=pl, contact_probability=shared.contact_probability,
-                                    tip_observed=tip_obs)
-                except ValueError:
-                    continue
-                if est.converged:
-                    z.append(np.abs(est.force - F) <= 2 * est.std + 1e-9)
-            coverage = float(np.mean(z)) if z else float("nan")
-            tried.append([factor, coverage, len(z)])
-            inflation = factor
-            if z and coverage >= COVERAGE_TARGET:
+        # the measured error model first; if even 8x the noise does not cover the held-out errors, what the
+        # data cannot see is mis-stated too: temper the force prior as well
+        steps = [(f, 1.0) for f in INFLATION_STEPS] + [(INFLATION_STEPS[-1], p) for p in PRIOR_INFLATION_STEPS]
+        for factor, pfactor in steps:
+            coverage = check_coverage(factor, pfactor)
+            inflation, prior_inflation = factor, pfactor
+            if np.isfinite(coverage) and coverage >= COVERAGE_TARGET:
                 break
         noise = noise.scaled(inflation)
         if tprior is not None:
             tprior = cosserat.TensionPrior(tprior.absolute * inflation, tprior.relative * inflation)
         if plate is not None:
             plate = replace(plate, position_std=plate.position_std * inflation)
-    record.update(inflation=inflation, check_coverage_2sigma=coverage, check_frames=len(check), tried=tried,
-                  seconds=time.perf_counter() - t0)
-    out = ModelCalibration(noise, tprior, inflation, record, plate)
+        prior = _scaled_prior(shared.prior, prior_inflation)
+    record.update(inflation=inflation, prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
+                  check_frames=len(check), tried=tried, seconds=time.perf_counter() - t0,
+                  coverage_target_reached=bool(np.isfinite(coverage) and coverage >= COVERAGE_TARGET))
+    if not record["coverage_target_reached"] and config.progress and np.isfinite(coverage):
+        print(f"compare: {name}: held-out 2-sigma coverage {coverage:.2f} below {COVERAGE_TARGET} even with the "
+              "error model and prior tempered: its uncertainty is optimistic on this rig", flush=True)
+    out = ModelCalibration(noise, tprior, inflation, record, plate, prior)
     cache[key] = out
     return out
 
@@ -372,7 +395,8 @@ def estimate_along(estimator, shared: SharedCalibration, model: ModelCalibration
         t0 = time.perf_counter()
         try:
             est = estimator(shared.robot, tensions[k], points[k], prev, noise=model.noise,
-                            tension_prior=model.tension_prior, prior=shared.prior,
+                            tension_prior=model.tension_prior,
+                            prior=model.prior if model.prior is not None else shared.prior,
                             plate=model.plate if model.plate is not None else shared.rig.plate,
                             contact_probability=shared.contact_probability, tip_observed=bool(tip_observed[k]))
         except ValueError as e:                 # points the estimator refuses (it says why): an invalid frame

@@ -8,6 +8,8 @@ diagnostic bounds, marked † in the tables.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 import cosserat as rod
@@ -79,8 +81,7 @@ class PhysicsMethod(Method):
                                                   estimator, self.config, self.label_views,
                                                   frames=_true_frames(train, self.config), robot=self.robot)
         if self.tension_source == "truth":
-            self.errors = physics.ModelCalibration(self.errors.noise, None, self.errors.inflation,
-                                                   self.errors.record)
+            self.errors = replace(self.errors, tension_prior=None)
         self.record("error_model", self.errors.record)
         self.record("robot", {"source": self.robot_source, "youngs_modulus_Pa": self.robot.youngs_modulus,
                               "tendon_offset_m": self.robot.tendon_offset})
@@ -127,7 +128,6 @@ def _true_frames(train, config) -> dict:
 
 
 def _with_robot(shared, robot):
-    from dataclasses import replace
     return replace(shared, robot=robot)
 
 
