@@ -371,10 +371,7 @@ def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteres
         return m, rb
 
     def map_tensions(m):
-        tau = np.empty_like(pwm)
-        for r in runs:
-            tau[r] = m.tensions(pwm[r], None if time is None else time[r])
-        return tau[idx]
+        return _map_tensions(m, pwm, idx, time, runs)
 
     weights = _Weights(None if camera_B is None else np.asarray(camera_B, float), noise)
     warms: dict = {}

@@ -284,15 +284,19 @@ class _Eval:
         return out
 
 
-def _reduced(lin, layout: _Layout, ni: int):
-    """Jacobians of c-consistent node positions/tangents with respect to θ (K, 3, p) (implicit function theorem)."""
+def _manifold(lin, ni: int):
+    """(S, dP, dT): dx/d(F, τ) = −S and the node positions' and tangents' derivatives (K, 3, 3 + n) with respect
+    to (F, τ) along the equilibrium manifold c = 0 (implicit function theorem), from a linearisation."""
     c, dc, P, dP, T, dT = lin
+    S = np.linalg.solve(dc[:, :ni], dc[:, ni:])
+    return S, dP[:, :, ni:] - dP[:, :, :ni] @ S, dT[:, :, ni:] - dT[:, :, :ni] @ S
+
+
+def _reduced(lin, layout: _Layout, ni: int):
+    """(P, dP/dθ, T, dT/dθ (K, 3, p), S (ni, p), d tip/d(F, τ) (3, 3 + n)) along the equilibrium manifold."""
     cols = np.vstack([layout.dF, layout.dT])
-    dc_th = dc[:, ni:] @ cols
-    S = np.linalg.solve(dc[:, :ni], dc_th) if layout.p else np.zeros((ni, 0))
-    dP_th = dP[:, :, ni:] @ cols - dP[:, :, :ni] @ S
-    dT_th = dT[:, :, ni:] @ cols - dT[:, :, :ni] @ S
-    return P, dP_th, T, dT_th, S
+    S, dP, dT = _manifold(lin, ni)
+    return lin[2], dP @ cols, lin[4], dT @ cols, S @ cols, dP[-1]
 
 
 def _plate_rows(frame: _Frame, hyp: Hypothesis, P, dP):
@@ -338,11 +342,7 @@ def _evaluate(frame: _Frame, hyp: Hypothesis, layout: _Layout, theta, x, want_ja
     F, tau = layout.loads(frame, theta)
     S = tip_grad = None
     if want_jac:
-        lin = model.linearise(x, F, tau)
-        P, dP, T, dT, S = _reduced(lin, layout, model.n_internal)
-        c_, dc_, _, dP_, _, _ = lin
-        ni = model.n_internal
-        tip_grad = dP_[-1][:, ni:] - dP_[-1][:, :ni] @ np.linalg.solve(dc_[:, :ni], dc_[:, ni:])  # d tip/d(F, τ)
+        P, dP, T, dT, S, tip_grad = _reduced(model.linearise(x, F, tau), layout, model.n_internal)
     else:
         _, P, T = model.evaluate(x, F, tau)
         dP = dT = None
@@ -406,11 +406,8 @@ def matched_residuals(model: ModelSide, x, force, tensions, points):
     """
     n = len(tensions)
     lin = model.linearise(x, force, tensions)
-    c, dc, P, dP, T, dT = lin
-    ni = model.n_internal
-    S = np.linalg.solve(dc[:, :ni], dc[:, ni:])
-    dP_th = dP[:, :, ni:] - dP[:, :, :ni] @ S
-    dT_th = dT[:, :, ni:] - dT[:, :, :ni] @ S
+    P, T = lin[2], lin[4]
+    _, dP_th, dT_th = _manifold(lin, model.n_internal)
     match = closest_points(model.s_nodes, P, T, points)
     e = points - match.points
     J = -matched_jacobian(match, model.s_nodes, dP_th, dT_th)
