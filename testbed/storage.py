@@ -79,10 +79,12 @@ def write_sequence(path, arrays: dict, attrs: dict) -> None:
     """Write one sequence (dict of per-frame NumPy arrays, dict of JSON-able attributes) atomically to path."""
     path = Path(path)
     tmp = _tmp_path(path)
+    # -0.0 -> 0.0, so that a file's bytes (its SHA-256 in meta.json) are a function of the values alone
+    arrays = {k: (a + a.dtype.type(0)) if a.dtype.kind == "f" else a for k, a in
+              ((k, np.asarray(v)) for k, v in arrays.items())}
     try:
         with h5py.File(tmp, "w") as f:
             for key, value in arrays.items():
-                value = np.asarray(value)
                 if key in IMAGE_KEYS:
                     chunks = (1,) + value.shape[1:]
                     f.create_dataset(key, data=value, chunks=chunks, compression="lzf",
@@ -94,7 +96,7 @@ def write_sequence(path, arrays: dict, attrs: dict) -> None:
             f.attrs["attrs_json"] = text
             # SHA-256 of every array's bytes and of the attributes: HDF5's Fletcher-32 misses some damage
             # (a corrupted byte of a compressed chunk was measured to read back changed without an error)
-            f.attrs["sha256_json"] = json.dumps({k: _digest(np.asarray(v)) for k, v in arrays.items()}
+            f.attrs["sha256_json"] = json.dumps({k: _digest(v) for k, v in arrays.items()}
                                                 | {"attrs_json": hashlib.sha256(text.encode()).hexdigest()},
                                                 sort_keys=True)
             f.attrs["complete"] = True

@@ -79,8 +79,19 @@ def test_resume_without_recorded_checksums_reads_every_array(made, copy):
         storage.verify_sequence(copy / "seq_00000.h5")
     _gen(copy)
     assert _same(_arrays(copy), _arrays(made))
-    assert json.loads((copy / "meta.json").read_text())["checksums"] == \
-        json.loads((made / "meta.json").read_text())["checksums"]
+    assert _stored_digests(copy / "seq_00000.h5") == _stored_digests(made / "seq_00000.h5")   # bit for bit
+    recorded = json.loads((copy / "meta.json").read_text())["checksums"]
+    assert recorded == {n: storage.file_sha256(copy / f"{n}.h5") for n in ("seq_00000", "seq_00001")}
+    assert recorded["seq_00001"] == json.loads((made / "meta.json").read_text())["checksums"]["seq_00001"]
+
+
+def _stored_digests(path):
+    """The per-array SHA-256 a sequence file stores, and its attributes less the solver's run statistics."""
+    with h5py.File(path, "r") as f:
+        attrs = json.loads(f.attrs["attrs_json"])
+        digests = json.loads(f.attrs["sha256_json"])
+    digests.pop("attrs_json")
+    return digests, {k: v for k, v in attrs.items() if k not in ("retries", "touchdowns")}
 
 
 def test_the_resume_hint_works_as_written(made, copy, capsys):
