@@ -16,6 +16,10 @@ _BAND = np.linspace(-0.6, 0.6, 7)   # lateral depth samples, in units of the sil
 _CUT_IN = 0.5     # a cut edge's inside pixel lies within this many radii of the plane
 _CUT_COUNT = 2    # cut stations near the tip needed to call the tip touching the plane
 _MIN_SIN = 0.3                      # cap of the 1/sin(view angle) radius correction
+# stations this many half-widths before the silhouette's tip end are not used: their normals may meet the end
+# outline, whose chords are off the axis under perspective (flat: the end face's rim; round: the cap's limb).
+# Measured on the second-source rigs (docs/shape.md): flat-tip error 2.1 -> 0.3-0.7 mm across the rod.
+_TIP_GUARD = {"flat": 1.0, "round": 1.5, "open": 0.0}
 MAX_POINTS = 100_000                # centreline samples: far more than pixels along any rod
 MAX_DEPTH_M = 50.0                  # m: a rod seen farther away than this is a units error (millimetres)
 DEPTH_SCALE_FACTOR = 30.0           # silhouette-implied radius vs rod_radius beyond this factor: wrong depth units
@@ -95,7 +99,9 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
                          "size beyond its border): it cannot tell which end of the rod is the base")
     path = trace_skeleton(mask, base)
     _check_depth_on_rod(depth, path, K, r)
-    curve = _ImageCurve.from_path(path).refined(path, depth, K, r, plane, occ)
+    curve = _ImageCurve.from_path(path)
+    tip_occ_seed = _end_occlusion(curve, path, occ)[1]
+    curve = curve.refined(path, depth, K, r, plane, occ, "open" if tip_occ_seed else tip_cap)
     base_occ, tip_occ = _end_occlusion(curve, path, occ)
     caps = ("open" if base_occ else "flat", "open" if tip_occ else tip_cap)
     fit = _fit_axis_depth(curve, depth, K, r, caps)
@@ -104,7 +110,7 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
     Pq = fit.points(tq)
     on_plane = False
     if not tip_occ and r > 0:
-        k = locate_tip(Pq, tq, curve(np.array([curve.t1]))[0], curve.db, r, tip_cap, K,
+        k = locate_tip(Pq, tq, _far_end(curve, path), curve.db, r, tip_cap, K,
                        plane if curve.cut_tail else None)
         Pq, tq = Pq[:k + 1], tq[:k + 1]
         on_plane = plane is not None and curve.cut_tail
@@ -206,13 +212,14 @@ class _ImageCurve:
         return cls(t[keep], uv[keep], path.half_width, path)
 
     def refined(self, path: SkeletonPath, depth: np.ndarray, K: np.ndarray, r: float,
-                plane=None, occluder=None) -> "_ImageCurve":
+                plane=None, occluder=None, tip_cap: str = "flat") -> "_ImageCurve":
         """Return the curve refit through sub-pixel silhouette centres.
 
         At each station the two silhouette edges are found along the normal. An edge that is not a
         contour (the rod dips into the contact plane, which hides the rest of it, or meets the occluder
         mask) is not used: there the centre is put one projected radius in from the other edge. Two-sided stations narrower than 3/4 of the
-        median (ends cut by the clamp or the cap) are left out.
+        median (ends cut by the clamp or the cap) are left out, and so are the stations within
+        ``_TIP_GUARD[tip_cap]`` half-widths of the tip end (an occluded tip: "open", none).
         """
         ts = np.arange(self.t0, self.t1 + 1e-9, max(1.0, self.hw / 8.0))
         p = self(ts)
@@ -235,17 +242,19 @@ class _ImageCurve:
             two &= (width >= 0.75 * med) & (width <= 1.25 * med)   # ends cut or normals tilted by spurs
         # near the base, normals may meet the end cut (the clamp edge) instead of a side
         two &= ts >= self.t0 + 1.2 * self.hw
+        near_tip = ts > self.t1 - _TIP_GUARD[tip_cap] * self.hw
         centre = p + (0.5 * (e_pos - e_neg))[:, None] * nrm
         hw = float(np.median(0.5 * width[two])) if two.sum() >= 4 else self.hw
         if r > 0:
             z_axis = _lookup(depth, p) + r
             hw_loc = r * float(np.sqrt(K[0, 0] * K[1, 1])) / z_axis
             for e, c_this, c_other, sign in ((e_pos, c_pos, c_neg, 1.0), (e_neg, c_neg, c_pos, -1.0)):
-                one = both & c_this & ~c_other & np.isfinite(hw_loc) & ~two
+                one = both & c_this & ~c_other & np.isfinite(hw_loc) & ~two & ~near_tip
                 centre[one] = p[one] + (sign * (e[one] - hw_loc[one]))[:, None] * nrm[one]
                 H, W = depth.shape                        # a centre beyond the image border is not seen
                 one &= (centre[:, 0] >= 0) & (centre[:, 1] >= 0) & (centre[:, 0] <= W - 1) & (centre[:, 1] <= H - 1)
                 two |= one
+        two &= ~near_tip
         if two.sum() < 4:
             return self
         out = _ImageCurve(ts[two], centre[two], hw, path)
@@ -327,6 +336,25 @@ def _cut_edge(depth, K, edge_uv, outward, delta, r, plane, occluder) -> np.ndarr
 def _normals(tangents: np.ndarray) -> np.ndarray:
     """Return image normals (rotated +90 degrees) of (N, 2) unit tangents."""
     return np.stack([-tangents[:, 1], tangents[:, 0]], axis=1)
+
+
+def _far_end(curve: "_ImageCurve", path: SkeletonPath) -> np.ndarray:
+    """Return (2,) px: the silhouette's farthest reach along the tip direction, near the curve's tip end.
+
+    The cap model's projection is compared with this (locate_tip): an end face seen obliquely reaches
+    farthest at a rim corner, off the centre line along which the curve's end t1 was marched.
+    """
+    reach_px = int(np.ceil(max(curve.eb, 0.0) + 3.0 * curve.hw + 2.0))          # a window around the tip end
+    c0, r0 = (np.floor(curve.pb).astype(int) - reach_px) - (path.offset[1], path.offset[0])
+    c0, r0 = max(c0, 0), max(r0, 0)
+    window = path.component[r0:r0 + 2 * reach_px + 1, c0:c0 + 2 * reach_px + 1]
+    rows, cols = np.nonzero(window)
+    uv = np.stack([cols + c0 + path.offset[1], rows + r0 + path.offset[0]], axis=1).astype(float) - curve.pb
+    along = uv @ curve.db
+    lateral = np.abs(uv @ np.array([-curve.db[1], curve.db[0]]))
+    near = (along > -2.0 * curve.hw) & (lateral <= 1.25 * curve.hw + 1.0)
+    reach = max(float(along[near].max()) + 0.5, curve.eb) if near.any() else curve.eb
+    return curve.pb + reach * curve.db
 
 
 def _march_to_edge(path: SkeletonPath, start, direction, max_len: float) -> float:

@@ -287,12 +287,16 @@ def reconstruction_errors(rigs):
         ds = testbed.load_dataset(folder)
         m = ds.meta
         K, R, t = (np.asarray(m["camera"][k], float) for k in ("K", "R_CB", "t_CB"))
+        plane = None                       # the rig's plate, declared in its calibration.json, as compare uses it
+        if m.get("plane"):
+            plane = shape.plane_to_camera(np.asarray(m["plane"]["point"], float),
+                                          np.asarray(m["plane"]["normal"], float), R, t)
         errs = []
         for seq in ds:
             for k in range(len(seq)):
                 rec = shape.reconstruct(seq["mask"][k], seq["depth"][k], K, shape.base_pixel(K, R, t),
                                         float(m["robot"]["radius"]), rod_length=float(m["robot"]["length"]),
-                                        tip_cap=m["tip_cap"])
+                                        tip_cap=m["tip_cap"], plane=plane)
                 errs.append(_errors_mm(rec.to_base(R, t), seq["centreline"][k]))
         out[name] = np.asarray(errs)
     for name, e in out.items():
@@ -307,9 +311,11 @@ def test_shape_reconstruct_recovers_the_centreline_to_a_millimetre(reconstructio
         assert np.median(e[:, 0]) < 1.0, (name, e[:, 0])
 
 
-@pytest.mark.xfail(strict=True, reason="known: shape.reconstruct's tip is 1-6 mm off on second-source "
-                   "frames (flat-end skeleton fork, oblique end faces, tips cut by the plate); see "
-                   "docs/second_source.md")
-def test_shape_reconstruct_tip_within_a_millimetre_and_a_half(reconstruction_errors):
-    for name, e in reconstruction_errors.items():
-        assert e[:, 1].mean() < 1.5, (name, e[:, 1])
+@pytest.mark.parametrize("name", [
+    "flat640", "round480", "free400",
+    pytest.param("flat320", marks=pytest.mark.xfail(strict=True, reason=(
+        "known: its stored masks leave out the dark end face of a tip pressed flat on the plate, so the "
+        "visible silhouette ends 3-5 mm short of the tip; see docs/second_source.md")))])
+def test_shape_reconstruct_tip_within_a_millimetre_and_a_half(reconstruction_errors, name):
+    e = reconstruction_errors[name]
+    assert e[:, 1].mean() < 1.5, (name, e[:, 1])
