@@ -17,9 +17,10 @@ _CUT_IN = 0.5     # a cut edge's inside pixel lies within this many radii of the
 _CUT_COUNT = 2    # cut stations near the tip needed to call the tip touching the plane
 _MIN_SIN = 0.3                      # cap of the 1/sin(view angle) radius correction
 # stations this many half-widths before the silhouette's tip end are not used: their normals may meet the end
-# outline, whose chords are off the axis under perspective (flat: the end face's rim; round: the cap's limb).
-# Measured on the second-source rigs (docs/shape.md): flat-tip error 2.1 -> 0.3-0.7 mm across the rod.
-_TIP_GUARD = {"flat": 1.0, "round": 1.5, "open": 0.0}
+# face's rim, whose chords lie off the axis when the face is seen obliquely under perspective. A round cap's
+# outline is a circle about the tip centre (symmetric chords): no guard. docs/shape.md has the measurements.
+_TIP_GUARD = {"flat": 1.0, "round": 0.0, "open": 0.0}
+_EDGE_PX = 0.25   # px from the farthest mask-pixel centre to the silhouette edge it stands for
 MAX_POINTS = 100_000                # centreline samples: far more than pixels along any rod
 MAX_DEPTH_M = 50.0                  # m: a rod seen farther away than this is a units error (millimetres)
 DEPTH_SCALE_FACTOR = 30.0           # silhouette-implied radius vs rod_radius beyond this factor: wrong depth units
@@ -353,7 +354,7 @@ def _far_end(curve: "_ImageCurve", path: SkeletonPath) -> np.ndarray:
     along = uv @ curve.db
     lateral = np.abs(uv @ np.array([-curve.db[1], curve.db[0]]))
     near = (along > -2.0 * curve.hw) & (lateral <= 1.25 * curve.hw + 1.0)
-    reach = max(float(along[near].max()) + 0.5, curve.eb) if near.any() else curve.eb
+    reach = max(float(along[near].max()) + _EDGE_PX, curve.eb) if near.any() else curve.eb
     return curve.pb + reach * curve.db
 
 
