@@ -294,6 +294,11 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
     return shared
 
 
+def coverage_tolerance(n: int) -> float:
+    """One binomial standard error of a 2σ coverage measured on n force components at the target rate."""
+    return float(np.sqrt(COVERAGE_TARGET * (1.0 - COVERAGE_TARGET) / max(int(n), 1)))
+
+
 def calibrate_model(shared: SharedCalibration, name: str, side, estimator, config, label: str,
                     frames: dict | None = None, robot=None) -> ModelCalibration:
     """Measure a rod model's error model (noise, tension error) and check its coverage on held-out frames.
@@ -347,6 +352,13 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
         tried.append([factor, pfactor, cov, len(z)])
         return cov
 
+    def reached(cov) -> bool:
+        """The held-out coverage is not below the target by more than its sampling error (one binomial
+        standard error over the checked force components): a plateau a step short of 0.95 is not bought
+        with a doubled noise scale, whose only other effect is a worse estimate."""
+        n = 3 * tried[-1][3] if tried else 0
+        return bool(np.isfinite(cov) and n and cov >= COVERAGE_TARGET - coverage_tolerance(n))
+
     if noise is not None and len(check) >= 10:
         # the measured error model first; if even 8x the noise does not cover the held-out errors, what the
         # data cannot see is mis-stated too: temper the force prior as well
@@ -354,7 +366,7 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
         for factor, pfactor in steps:
             coverage = check_coverage(factor, pfactor)
             inflation, prior_inflation = factor, pfactor
-            if np.isfinite(coverage) and coverage >= COVERAGE_TARGET:
+            if reached(coverage):
                 break
         noise = noise.scaled(inflation)
         if tprior is not None:
@@ -364,7 +376,8 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
         prior = _scaled_prior(shared.prior, prior_inflation)
     record.update(inflation=inflation, prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
                   check_frames=len(check), tried=tried, seconds=time.perf_counter() - t0,
-                  coverage_target_reached=bool(np.isfinite(coverage) and coverage >= COVERAGE_TARGET))
+                  coverage_tolerance=coverage_tolerance(3 * tried[-1][3]) if tried and tried[-1][3] else None,
+                  coverage_target_reached=reached(coverage))
     if not record["coverage_target_reached"] and config.progress and np.isfinite(coverage):
         print(f"compare: {name}: held-out 2-sigma coverage {coverage:.2f} below {COVERAGE_TARGET} even with the "
               "error model and prior tempered: its uncertainty is optimistic on this rig", flush=True)
