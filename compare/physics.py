@@ -35,6 +35,7 @@ N_POINTS = 30                     # reconstructed centreline points handed to th
 CALIBRATION_FRAMES = {False: {"free": 50, "contact": 50, "check": 80}, True: {"free": 24, "contact": 24, "check": 40}}
 CALIBRATION_ITERATIONS = {False: 15, True: 8}
 COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
+RESOLUTION_PX = 0.1               # the floor of the measured point noise, in pixels at the rod (resolution)
 INFLATION_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)
 PRIOR_INFLATION_STEPS = (1.5, 2.0, 3.0)   # then the force prior's std too, with the noise at its largest
 
@@ -236,8 +237,9 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
             continue
         observed[(i, k)] = (pts, tip_obs, np.asarray(frame_of(seq, "force", k), float), bool(contact_of(seq)[k]))
     cal_pairs = [p for p in pick_free + pick_touch if p in observed]
-    frames = [CalibrationFrame(int(offset[i] + k), observed[(i, k)][0],
-                               observed[(i, k)][2] if observed[(i, k)][3] else np.zeros(3)) for i, k in cal_pairs]
+    # the force is the sensor's reading (CONVENTIONS: frames.csv holds the tip force), also on a frame not
+    # flagged as plate contact: a rig may load the tip otherwise (free400 hangs loads on a free tip)
+    frames = [CalibrationFrame(int(offset[i] + k), observed[(i, k)][0], observed[(i, k)][2]) for i, k in cal_pairs]
     n = robot.n_tendons
 
     scan_frames = ([f for f in frames if not np.any(f.force)] + [f for f in frames if np.any(f.force)])[:8]
@@ -273,7 +275,9 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
         robot_c, tmap = robot, initial
         record.update(converged=False, message=f"calibration failed, nominal model used: {e}")
     # priors from the training split: contact forces (mean, covariance) and how often the tip touches
-    F = np.concatenate([np.asarray(s["force"], float)[contact_of(s)] for s in train] + [np.zeros((0, 3))])
+    # (with a plate, the prior is the contact hypothesis's: contact frames; without one, every frame's load)
+    loaded = (lambda s: contact_of(s)) if rig.plate is not None else (lambda s: np.ones(len(s), bool))
+    F = np.concatenate([np.asarray(s["force"], float)[loaded(s)] for s in train] + [np.zeros((0, 3))])
     if len(F) >= 5:
         prior = cosserat.ForcePrior(tuple(F.mean(0)), tuple(map(tuple, (np.cov(F.T) + 1e-6 * np.eye(3)).tolist())))
     else:
@@ -286,12 +290,23 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
         tau_all[i] = tmap.tensions(np.asarray(train[i]["pwm"], float), np.asarray(train[i]["time"], float))
     groups = {}
     for kind, pairs in (("calibration", cal_pairs), ("check", [p for p in pick_check if p in observed])):
-        groups[kind] = [(tau_all[i][k], observed[(i, k)][2] if observed[(i, k)][3] else np.zeros(3),
+        groups[kind] = [(tau_all[i][k], observed[(i, k)][2],
                          observed[(i, k)][0], observed[(i, k)][1], observed[(i, k)][3]) for i, k in pairs]
     shared = SharedCalibration(rig, robot_c, tmap, prior, pc, groups, record)
     config.records.setdefault("calibration", {})[label] = record
     cache[label] = shared
     return shared
+
+
+def resolution(rig: Rig) -> float:
+    """The reconstruction's resolution (m): RESOLUTION_PX pixels' footprint at the rod's mid-length.
+
+    The floor of every measured noise std: a few training frames whose errors happen to be smooth must not
+    yield a white noise of microns, under which any later frame's sub-pixel kink reads as a misfit of tens of σ.
+    """
+    mid = np.array([0.0, 0.0, 0.5 * rig.robot.length])
+    f = float(np.sqrt(rig.K[0, 0] * rig.K[1, 1]))
+    return RESOLUTION_PX * float(np.linalg.norm(np.asarray(rig.camera_B, float) - mid)) / f
 
 
 def coverage_tolerance(n: int) -> float:
@@ -319,7 +334,7 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
     tprior, noise = None, None          # the map's tension error is part of the measured point noise
     if len(cal) >= 4:
         noise = measure_errors(side, np.array([c[0] for c in cal]), np.array([c[1] for c in cal]),
-                               [c[2] for c in cal], shared.rig.camera_B)
+                               [c[2] for c in cal], shared.rig.camera_B, min_std=resolution(shared.rig))
     plate = shared.rig.plate
     gap = float("nan")
     if plate is not None and len(cal) >= 4:

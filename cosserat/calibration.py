@@ -506,14 +506,16 @@ def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteres
             "n_frames": int(sum(ok)), "params": params, "weights": weights}
 
 
-def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list, camera_B=None):
+def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list, camera_B=None,
+                   min_std: float = 2e-5):
     """PointNoise of a model side on frames with known forces and mapped tensions, or None with < 4 frames.
 
     Takes the side (any rod model), the tensions the calibrated map gives (F, n) N, the known forces (F, 3) N
     and the observed points (list of (M, 3) m in B). Each frame's equilibrium under those loads is matched to
     its points and nothing is fitted per frame, so the residuals hold every error the estimator will face —
     reconstruction, the map's tension error and the model's own — and their depth, lateral and along-rod
-    components (view from ``camera_B``) give the PointNoise by maximum likelihood.
+    components (view from ``camera_B``) give the PointNoise by maximum likelihood, each std at least
+    ``min_std`` (m; e.g. the reconstruction's resolution).
     """
     samples, rms = [], []
     for tau, F, pts in zip(np.asarray(tensions, float), np.asarray(forces, float), points):
@@ -529,7 +531,8 @@ def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list,
     # left to the estimator's misfit test ("points the model cannot explain")
     limit = OUTLIER_FACTOR * float(np.median(rms))
     kept = [smp for smp, v in zip(samples, rms) if v <= limit]
-    return fit_point_noise(kept, camera_B=None if camera_B is None else tuple(np.asarray(camera_B, float)))
+    return fit_point_noise(kept, camera_B=None if camera_B is None else tuple(np.asarray(camera_B, float)),
+                           min_std=min_std)
 
 
 def contact_gap_std(side, tensions: np.ndarray, forces: np.ndarray, plate) -> float:

@@ -30,6 +30,7 @@ __all__ = ["PointNoise", "ResidualSample", "fit_point_noise", "whitening", "dire
 
 _MIN_STD = 1e-6      # m: floor of every standard deviation (keeps the covariances invertible)
 _WHITE_FLOOR = 0.02  # white std at least this fraction of the correlated std (conditioning)
+MIN_END_SAMPLES = 3  # observed end residuals needed to measure end_std (else the point error stands in)
 
 
 def _nonneg(name: str, v) -> float:
@@ -219,7 +220,8 @@ def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5) -> Poin
     """Maximum-likelihood PointNoise from residual samples of frames with known loads (list of ResidualSample).
 
     Each direction's (std, corr, white) maximises the Gaussian-process likelihood of all frames together;
-    ``end_std`` is the RMS of the end points' along-rod residuals. Standard deviations are floored at
+    ``end_std`` is the RMS of the end points' along-rod residuals (with fewer than MIN_END_SAMPLES of them, at
+    least the larger direction's total point std). Standard deviations are floored at
     ``min_std`` (m). Raises ValueError with fewer than 2 samples.
 
     Example
@@ -252,8 +254,12 @@ def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5) -> Poin
         std, corr, white = np.exp(best.x)
         corr = float(np.clip(corr, 1e-4, 10 * span))
         out[which] = (max(std, min_std), corr, max(white, min_std))
-    along = np.concatenate([smp.along_end for smp in samples])
-    end_std = max(float(np.sqrt(np.mean(along**2))) if along.size else out["lateral"][2], min_std)
     (ls, lc, lw), (ds, dc, dw) = out["lateral"], out["depth"]
+    along = np.concatenate([smp.along_end for smp in samples])
+    # too few observed ends to measure their error: the larger point error stands in (never a white-noise
+    # floor, which would pin a later frame's observed tip to microns)
+    stand_in = max(float(np.hypot(ls, lw)), float(np.hypot(ds, dw)))
+    rms = float(np.sqrt(np.mean(along**2))) if along.size else 0.0
+    end_std = max(rms if along.size >= MIN_END_SAMPLES else max(rms, stand_in), min_std)
     return PointNoise(lateral_std=ls, lateral_corr=lc, lateral_white=lw, depth_std=ds, depth_corr=dc,
                       depth_white=dw, end_std=end_std, camera_B=camera_B)

@@ -24,7 +24,7 @@ OUTPUTS = ["metrics.csv", "predictions.csv", "runtime.csv", "manifest.json", "ta
 def tiny(tmp_path_factory):
     import testbed
     path = tmp_path_factory.mktemp("tiny") / "tb"
-    testbed.generate_dataset(path, n_sequences=3, n_frames=7, seed=1, width=80, height=60, workers=1,
+    testbed.generate_dataset(path, n_sequences=4, n_frames=9, seed=1, width=80, height=60, workers=1,
                              progress=False)
     return path
 
@@ -338,3 +338,25 @@ def test_a_flat_tipped_rig_in_contact_is_not_read_as_free(flat_rig, tmp_path):
     normal = np.asarray(json.loads((flat_rig / "calibration.json").read_text())["plane"]["normal"])
     assert np.mean(np.linalg.norm(pred[ok], axis=1) > 0.3 * np.linalg.norm(true[ok], axis=1)) > 0.9
     assert np.all(pred[ok] @ normal > 0)
+
+
+def test_loads_on_a_free_tip_reach_the_calibration(tmp_path):
+    """A rig that loads its tip without a plate (free400: contact flags all 0, the sensor reads the hung load):
+    the calibration fits the modulus to those known loads, and the force prior is theirs."""
+    from compare import physics
+    from compare.method import RunConfig
+    from compare.views import ViewSpec, Views
+    import testbed
+    from testbed.second_source import write_rig
+    write_rig(tmp_path / "free", "free400", n_sequences=3, n_frames=8, seed=2)
+    ds = testbed.load_dataset(tmp_path / "free")
+    train = ds.split("train")
+    assert not any(np.any(s["contact"]) for s in train)
+    views = Views(ViewSpec(), ds.meta, train)
+    shared = physics.calibrate([views.wrap(s) for s in train], ds.meta, RunConfig(quick=True, progress=False),
+                               views.label)
+    used = [f for _, f, *_ in shared.frames["calibration"]]
+    assert len(used) >= 8 and np.mean([np.linalg.norm(f) > 1e-3 for f in used]) > 0.9    # the sensor's readings
+    assert "log_modulus" in shared.record["parameters"]                                  # fitted to them
+    loads = np.concatenate([np.asarray(s["force"], float) for s in train])
+    np.testing.assert_allclose(shared.prior.mean, loads.mean(0), atol=1e-9)

@@ -116,6 +116,19 @@ def test_fit_point_noise_recovers_a_correlated_depth_error():
     assert noise.end_std == pytest.approx(1e-3, rel=0.25)
 
 
+def test_unseen_ends_borrow_the_point_error_not_a_white_noise_floor():
+    """Frames whose tips were not observed carry no end residuals: the end error is not measured, so it may
+    not come out at the white-noise floor (a later observed tip would then be pinned to microns)."""
+    rng = np.random.default_rng(7)
+    s = np.linspace(0.0, 0.15, 30)
+    smooth = [ResidualSample(s, np.full(30, rng.normal(0, 2e-3)), np.full(30, rng.normal(0, 5e-4)), np.zeros(0))
+              for _ in range(20)]                      # errors constant along the rod: white ~ 0
+    noise = fit_point_noise(smooth)
+    assert min(noise.depth_white, noise.lateral_white) < 1e-4
+    assert noise.end_std >= max(np.hypot(noise.depth_std, noise.depth_white),
+                                np.hypot(noise.lateral_std, noise.lateral_white))
+
+
 @pytest.mark.parametrize("module", [cosserat.pcc, cosserat.prbm])
 def test_reduced_models_share_the_estimator_and_its_contact_decision(module):
     rng = np.random.default_rng(6)
