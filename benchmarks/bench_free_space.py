@@ -1,0 +1,94 @@
+"""Free space, shape only: the calibrated Cosserat pipeline on a second-source rig whose free tip carries loads.
+
+``python benchmarks/bench_free_space.py [--data DIR] [--true-tensions]`` generates the ``free400`` rig of
+``testbed.second_source`` (independent renderer, rod off its datasheet, loads hung on a free tip; 15 x 20
+frames, seed 3, about a minute) unless ``--data`` names one, calibrates the rig model and its error model on
+the training split exactly as ``compare.run`` does, estimates every test frame warm-started along its
+sequence, and prints the force error split at the true tip tangent: the perpendicular part as % of Fmax
+(issue #11's target: 5 %) and how often the tangential part lies within its reported 2σ (full covariance).
+``--true-tensions`` feeds the recorded tensions instead of the calibrated PWM map.
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import testbed
+from compare import physics
+from compare.method import RunConfig
+from compare.methods.physics import MODELS
+from compare.views import ViewSpec, Views
+
+
+def split_errors(est_force, covariance, force, tangent) -> tuple[float, float, float]:
+    """(3,) estimate, (3, 3) covariance, (3,) true force N, (3,) unit tip tangent -> (perpendicular error N,
+    tangential error N, tangential std N)."""
+    e = np.asarray(est_force, float) - np.asarray(force, float)
+    t = np.asarray(tangent, float)
+    et = float(e @ t)
+    return float(np.linalg.norm(e - et * t)), et, float(np.sqrt(t @ np.asarray(covariance, float) @ t))
+
+
+def main(argv=None) -> int:
+    """Run the check and print its figures."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=None, help="a free-space rig folder (default: generate free400)")
+    ap.add_argument("--true-tensions", action="store_true", help="the recorded tensions, not the PWM map")
+    a = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        data = a.data
+        if data is None:
+            from testbed.second_source import write_rig
+            data = Path(tmp) / "free400"
+            t0 = time.perf_counter()
+            write_rig(data, "free400", 15, 20, seed=3)
+            print(f"generated free400 (15 x 20 frames) in {time.perf_counter() - t0:.0f} s")
+        ds = testbed.load_dataset(data)
+        config = RunConfig(progress=False)
+        train, test = ds.split("train"), ds.split("test")
+        views = Views(ViewSpec(), ds.meta, train)
+        t0 = time.perf_counter()
+        shared = physics.calibrate([views.wrap(s) for s in train], ds.meta, config, views.label)
+        est_fn, side = MODELS["cosserat"]
+        mc = physics.calibrate_model(shared, "cosserat", side(shared.robot), est_fn, config, views.label)
+        print(f"calibration {time.perf_counter() - t0:.0f} s: modulus {shared.robot.youngs_modulus / 1e6:.3f} MPa "
+              f"(declared {ds.meta['robot']['youngs_modulus'] / 1e6:.3f}), error model x{mc.inflation:g}")
+        perp, tang, ok, loads = [], [], [], []
+        for seq in (views.wrap(s) for s in test):
+            rec = physics.reconstruct_sequence(seq, shared.rig, config, views.label)
+            tau = (np.asarray(seq["tension"], float) if a.true_tensions
+                   else shared.tension_map.tensions(np.asarray(seq["pwm"], float), np.asarray(seq["time"], float)))
+            prev = None
+            for k in range(len(seq)):
+                if rec.points[k] is None:
+                    prev = None
+                    continue
+                est = est_fn(shared.robot, tau[k], rec.points[k], prev, noise=mc.noise, prior=mc.prior,
+                             plate=mc.plate, contact_probability=shared.contact_probability,
+                             tip_observed=bool(rec.tip_observed[k]))
+                prev = est if est.converged else None
+                if not est.converged:
+                    continue
+                c = np.asarray(seq["centreline"][k], float)
+                t = c[-1] - c[-3]
+                p, et, st = split_errors(est.force, est.covariance, seq["force"][k], t / np.linalg.norm(t))
+                perp.append(p)
+                tang.append(abs(et))
+                ok.append(abs(et) <= 2.0 * st)
+                loads.append(float(np.linalg.norm(seq["force"][k])))
+    fmax = max(loads)
+    print(f"{'true tensions' if a.true_tensions else 'calibrated PWM map'}: {len(perp)} test frames, "
+          f"Fmax {fmax:.2f} N")
+    print(f"  perpendicular to the tip tangent: {100 * np.mean(perp) / fmax:.2f} % of Fmax "
+          f"(p90 {100 * np.percentile(perp, 90) / fmax:.1f} %)")
+    print(f"  along it: |error| {100 * np.mean(tang) / fmax:.1f} % of Fmax, within the reported 2 sigma "
+          f"{np.mean(ok):.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
