@@ -9,10 +9,12 @@ from .alexnet import AlexNetEncoder
 from .checkpoint import CheckpointError, load_checkpoint
 from .config import CONFIGS, NetConfig, get_config
 from .metrics import force_metrics
-from .model import MODEL_NAMES, TABLE_I, ForceNet, ModelSpec, TableIModel, build_model, build_pwm_net
+from .model import (HYBRID_SPECS, MODEL_NAMES, N_PHYSICS, TABLE_I, ForceNet, ModelSpec, TableIModel, build_model,
+                    build_pwm_net, pack_physics)
 from .predict import Predictor, load_predictor
 from .training import train_model
 
 __all__ = ["AlexNetEncoder", "CONFIGS", "NetConfig", "get_config", "MODEL_NAMES", "TABLE_I", "TableIModel", "ForceNet",
            "ModelSpec", "build_model", "build_pwm_net", "train_model", "load_predictor",
-           "Predictor", "load_checkpoint", "CheckpointError", "force_metrics"]
+           "Predictor", "load_checkpoint", "CheckpointError", "force_metrics", "HYBRID_SPECS", "N_PHYSICS",
+           "pack_physics"]

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from .config import get_config
-from .model import MODEL_NAMES, PWM_NET, SPECS, ForceNet, build_model, build_pwm_net
+from .model import HYBRID_SPECS, MODEL_NAMES, PWM_NET, SPECS, ForceNet, ModelSpec, build_model, build_pwm_net
 
 __all__ = ["FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint", "model_from_checkpoint",
            "verify_checkpoint", "payload_digest"]
@@ -158,11 +158,15 @@ def verify_checkpoint(ckpt: dict[str, Any], source: str = "checkpoint", expected
     name = ckpt.get("name")
     if expected_name is not None and name != expected_name:
         raise CheckpointError(f"{where} holds model {name!r}, not {expected_name!r}")
-    known = {**SPECS, PWM_NET.name: PWM_NET}
+    known = {**SPECS, **HYBRID_SPECS, PWM_NET.name: PWM_NET}
     if name not in known:
         raise CheckpointError(f"{where} holds unknown model {name!r} (known: {', '.join(known)})")
     spec = ckpt.get("spec")
     want = dataclasses.asdict(known[name])
+    # fields added to ModelSpec later (the hybrid ones) read as their defaults in older checkpoints
+    defaults = {f.name: f.default for f in dataclasses.fields(ModelSpec) if f.default is not dataclasses.MISSING}
+    if isinstance(spec, dict):
+        spec = {**{k: v for k, v in defaults.items() if k not in spec}, **spec}
     if not isinstance(spec, dict) or {k: (list(v) if isinstance(v, tuple) else v) for k, v in spec.items()} != \
             {k: (list(v) if isinstance(v, tuple) else v) for k, v in want.items()}:
         raise CheckpointError(f"{where} names model {name!r} but its spec {spec!r} is not that model's {want!r}")
@@ -213,7 +217,7 @@ def model_from_checkpoint(ckpt: dict[str, Any], source: str = "checkpoint") -> F
         raise CheckpointError(f"checkpoint {source!r} has an invalid config: {exc}") from None
     if name == PWM_NET.name:
         model = build_pwm_net(cfg)
-    elif name in MODEL_NAMES:
+    elif name in MODEL_NAMES or name in HYBRID_SPECS:
         model = build_model(name, cfg)
     else:
         raise CheckpointError(f"checkpoint {source!r} holds unknown model {name!r}")

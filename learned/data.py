@@ -84,7 +84,7 @@ class FrameStore:
     """
 
     def __init__(self, sequences: SequenceT[Any], views: Iterable[str], image_size: int,
-                 target: str = "force"):
+                 target: str = "force", physics: dict | None = None, loss_weight: dict | None = None):
         sequences = list(sequences)
         if not sequences:
             raise ValueError("sequences is empty: no frames to train or evaluate on")
@@ -96,6 +96,22 @@ class FrameStore:
         self.lengths = np.array([p["pwm"].shape[0] for p in parts], dtype=np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(self.lengths)[:-1]]).astype(np.int64)
         self.data = {k: torch.cat([p[k] for p in parts], dim=0) for k in parts[0]}
+        # hybrid networks: per-frame physics inputs (T, 13) and loss weights (T,), by sequence name
+        for key, arrays, width in (("physics", physics, 13), ("weight", loss_weight, None)):
+            if arrays is not None:
+                self.data[key] = torch.cat([self._per_frame(arrays, n, int(t), key, width)
+                                            for n, t in zip(self.names, self.lengths)], dim=0)
+
+    @staticmethod
+    def _per_frame(arrays: dict, name: str, t: int, key: str, width: int | None) -> torch.Tensor:
+        """arrays[name] checked to be (t, width) (or (t,)) finite values -> float32 tensor."""
+        if name not in arrays:
+            raise ValueError(f"{key} has no entry for sequence {name!r}")
+        a = np.asarray(arrays[name], dtype=np.float32)
+        shape = (t, width) if width else (t,)
+        if a.shape != shape or not np.all(np.isfinite(a)):
+            raise ValueError(f"{key} of sequence {name!r} must be finite with shape {shape}, got {a.shape}")
+        return torch.from_numpy(a)
 
     def __len__(self) -> int:
         return int(self.lengths.sum())
@@ -133,10 +149,14 @@ class FrameStore:
         idx = samples[:, :1] + np.minimum(steps, samples[:, 1:2] - 1)
         index = torch.from_numpy(idx.reshape(-1))
         b = samples.shape[0]
+        keys = (*self.views, "pwm") + (("physics",) if "physics" in self.data else ())
         inputs = {k: self.data[k].index_select(0, index).view(b, length, *self.data[k].shape[1:])
-                  for k in (*self.views, "pwm")}
+                  for k in keys}
         target = self.data[self.target].index_select(0, index).view(b, length, -1)
-        return inputs, target, torch.from_numpy(valid)
+        valid = torch.from_numpy(valid)
+        if "weight" in self.data:            # frames excluded from the loss (weight 0) are not valid steps
+            valid = valid & (self.data["weight"].index_select(0, index).view(b, length) > 0)
+        return inputs, target, valid
 
 
 def compute_stats(store: FrameStore) -> dict[str, np.ndarray]:

@@ -12,7 +12,7 @@ normalises them with statistics stored in its buffers and returns forces in newt
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -25,9 +25,13 @@ from .config import NetConfig, get_config
 
 __all__ = ["ModelSpec", "TableIModel", "TABLE_I", "register_model", "ForceNet", "MODEL_NAMES", "SPECS",
            "PWM_NET", "build_model", "build_pwm_net", "scalexnet", "mcalexnet", "mcalexnet_pwm",
-           "mcalexpwmnet", "tmcalexpwmnet"]
+           "mcalexpwmnet", "tmcalexpwmnet", "HYBRID_SPECS", "register_hybrid", "pack_physics", "N_PHYSICS"]
 
 N_PWM = 4
+#: the raw physics input of a hybrid network, per frame: force (3) N, covariance (9, row-major) N^2, valid (1)
+N_PHYSICS = 13
+_PHYSICS_FEATURES = 10       # standardised force (3), log std (3), correlations (3), valid (1)
+_LOGVAR_RANGE = (-12.0, 6.0)  # clamp of the Gaussian head's standardised log-variance
 
 
 @dataclass(frozen=True)
@@ -39,6 +43,16 @@ class ModelSpec:
     fusion: str            # "concat" | "concat_pwm" | "cross_attention"
     temporal: bool
     out_dim: int = 3       # 3 for (Fx, Fy, Fz); 4 for the PWM pre-training network
+    # hybrid networks (docs/learned.md, "Hybrid"); the Table I networks keep the defaults
+    physics: str = "none"          # "none" | "token": the physics estimate as an extra input token
+    head: str = "point"            # "point" (MSE) | "gaussian" (mean and log-variance per axis, Gaussian NLL)
+    residual: bool = False         # the output is the physics force plus a learned correction
+    physics_dropout: float = 0.0   # training: fraction of frames whose physics token is withheld
+
+    @property
+    def is_hybrid(self) -> bool:
+        """True for a network with a physics input or a Gaussian head (trained on standardised outputs)."""
+        return self.physics != "none" or self.head != "point"
 
     @property
     def needs_pretraining(self) -> bool:
@@ -103,6 +117,45 @@ MODEL_NAMES = tuple(TABLE_I)
 # "The same encoder-decoder architecture, same inputs, outputs changed to the PWM signals".
 PWM_NET = ModelSpec("pwmnet", ALL_VIEWS, "concat", False, out_dim=N_PWM)
 
+#: hybrid configurations of the family (not Table I rows): name -> ModelSpec, filled by register_hybrid
+HYBRID_SPECS: dict[str, ModelSpec] = {}
+
+
+def register_hybrid(name: str, base: str, physics: str = "none", head: str = "gaussian", residual: bool = False,
+                    physics_dropout: float = 0.0) -> ModelSpec:
+    """Add a hybrid configuration of the Table I network ``base`` (physics token, head, residual) -> its spec."""
+    if name in HYBRID_SPECS or name in TABLE_I or base not in TABLE_I:
+        raise ValueError(f"hybrid {name!r} is registered twice or its base {base!r} is not a Table I network")
+    if physics not in ("none", "token") or head not in ("point", "gaussian") or not 0 <= physics_dropout < 1:
+        raise ValueError(f"hybrid {name!r}: physics must be none|token, head point|gaussian, dropout in [0, 1)")
+    if residual and physics == "none":
+        raise ValueError(f"hybrid {name!r}: a residual needs the physics input")
+    spec = replace(TABLE_I[base].spec, name=name, physics=physics, head=head, residual=residual,
+                   physics_dropout=float(physics_dropout))
+    HYBRID_SPECS[name] = spec
+    return spec
+
+
+# the physics estimate as a fourth key/value token beside the three views in TMCAlexPWMNet's cross-attention
+# (Feature-pwm the query), LSTM over the sequence, output = physics force + learned residual, Gaussian head
+register_hybrid("tmcalexpwmnet-token", "tmcalexpwmnet", physics="token", head="gaussian", residual=True,
+                physics_dropout=0.1)
+# TMCAlexPWMNet with a Gaussian-likelihood head only: fused with the physics outside the network
+register_hybrid("tmcalexpwmnet-gauss", "tmcalexpwmnet", physics="none", head="gaussian")
+
+
+def pack_physics(force: np.ndarray, covariance: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Physics estimates force (T,3) N, covariance (T,3,3) N^2, valid (T,) -> (T, 13) float32 network input.
+
+    Frames that are not valid (or hold non-finite values) get zeros and the valid flag 0.
+    """
+    f = np.asarray(force, float).reshape(-1, 3)
+    c = np.asarray(covariance, float).reshape(len(f), 9)
+    v = np.asarray(valid, bool).reshape(len(f)) & np.all(np.isfinite(f), 1) & np.all(np.isfinite(c), 1)
+    out = np.zeros((len(f), N_PHYSICS), np.float32)
+    out[v, :3], out[v, 3:12], out[v, 12] = f[v], c[v], 1.0
+    return out
+
 
 def _default_stats(out_dim: int) -> dict[str, np.ndarray]:
     return {"rgb_mean": np.full(3, 0.5), "rgb_std": np.full(3, 0.25),
@@ -149,7 +202,16 @@ class ForceNet(nn.Module):
             fused = len(spec.views) * d + N_PWM
         else:
             fused = len(spec.views) * d
+        if spec.physics == "token":
+            # the physics estimate (standardised force, log std, correlations, valid) lifted to one token:
+            # a fourth key/value of the cross-attention, or concatenated for the concat fusions
+            self.physics_embed = nn.Sequential(nn.Linear(_PHYSICS_FEATURES, cfg.head_hidden), nn.ReLU(inplace=True),
+                                               nn.Linear(cfg.head_hidden, d))
+            self.physics_token = nn.Parameter(torch.zeros(d))
+            if spec.fusion != "cross_attention":
+                fused += d
         self.fused_dim = fused
+        out = spec.out_dim * (2 if spec.head == "gaussian" else 1)
         if spec == PWM_NET:
             # stage 1b: lifts the measured PWM into this network's Feature-pwm space
             self.elevation = nn.Sequential(nn.Linear(N_PWM, cfg.head_hidden), nn.ReLU(inplace=True),
@@ -160,13 +222,13 @@ class ForceNet(nn.Module):
             self.lstm = nn.LSTM(fused, cfg.lstm_hidden, cfg.lstm_layers, batch_first=True)
             self.decoder = nn.Sequential(nn.Linear(cfg.lstm_hidden, cfg.head_hidden),
                                          nn.ReLU(inplace=True),
-                                         nn.Linear(cfg.head_hidden, spec.out_dim))
+                                         nn.Linear(cfg.head_hidden, out))
         else:
             # decoder[0:2] is the feature_dim-wide decoder feature (Feature-pwm in the PWM net)
             self.decoder = nn.Sequential(nn.Linear(fused, d), nn.ReLU(inplace=True),
                                          nn.Dropout(cfg.dropout),
                                          nn.Linear(d, cfg.head_hidden), nn.ReLU(inplace=True),
-                                         nn.Linear(cfg.head_hidden, spec.out_dim))
+                                         nn.Linear(cfg.head_hidden, out))
 
     # ----------------------------------------------------------------- normalisation
     def set_normalisation(self, stats: Mapping[str, Any]) -> None:
@@ -205,7 +267,7 @@ class ForceNet(nn.Module):
         mean, std = getattr(self, f"{view}_mean"), getattr(self, f"{view}_std")
         return (x - mean.view(1, -1, 1, 1)) / std.view(1, -1, 1, 1)
 
-    def _check_inputs(self, rgb, depth, mask, pwm) -> tuple[int, int]:
+    def _check_inputs(self, rgb, depth, mask, pwm, physics=None) -> tuple[int, int]:
         for label, x in (("rgb", rgb), ("depth", depth), ("mask", mask), ("pwm", pwm)):
             if x is not None and not isinstance(x, torch.Tensor):
                 raise ValueError(f"{label} must be a torch.Tensor, got {type(x).__name__} (torch.from_numpy "
@@ -223,6 +285,14 @@ class ForceNet(nn.Module):
             raise ValueError(f"pwm must be (B, T, {N_PWM}) with B={b}, T={t}, got {got}")
         if pwm.is_floating_point() and not bool(torch.isfinite(pwm).all()):
             raise ValueError("pwm must be finite (NaN or inf in the PWM input)")
+        if physics is not None:
+            if self.spec.physics == "none":
+                raise ValueError(f"{self.name} takes no physics input")
+            if not isinstance(physics, torch.Tensor) or tuple(physics.shape) != (b, t, N_PHYSICS) \
+                    or not bool(torch.isfinite(physics).all()):
+                got = tuple(physics.shape) if isinstance(physics, torch.Tensor) else type(physics).__name__
+                raise ValueError(f"physics must be a finite (B, T, {N_PHYSICS}) tensor with B={b}, T={t} "
+                                 f"(learned.pack_physics), got {got}")
         return b, t
 
     def _all_views(self) -> tuple[str, ...]:
@@ -242,14 +312,35 @@ class ForceNet(nn.Module):
         """PWM network only: raw pwm (N, 4) -> (N, feature_dim) elevated Feature-pwm."""
         return self.elevation((pwm.float() - self.pwm_mean) / self.pwm_std)
 
-    def fuse(self, frames: Mapping[str, torch.Tensor], pwm: torch.Tensor) -> torch.Tensor:
-        """Raw views (N, C, H, W) and pwm (N, 4) -> (N, fused_dim) fused frame features."""
+    def physics_features(self, physics: torch.Tensor) -> torch.Tensor:
+        """Raw physics (N, 13) (learned.pack_physics) -> (N, 10): standardised force, log std and
+        correlations, zero where not valid, and the valid flag."""
+        valid = (physics[:, 12:13] > 0.5).to(physics.dtype)
+        force = (physics[:, :3] - self.out_mean) / self.out_std
+        cov = physics[:, 3:12].reshape(-1, 3, 3)
+        var = torch.diagonal(cov, dim1=1, dim2=2).clamp_min(1e-12)
+        log_sd = (0.5 * torch.log(var) - torch.log(self.out_std)).clamp(-10.0, 10.0)
+        sd = var.sqrt()
+        corr = torch.stack([cov[:, 0, 1] / (sd[:, 0] * sd[:, 1]), cov[:, 0, 2] / (sd[:, 0] * sd[:, 2]),
+                            cov[:, 1, 2] / (sd[:, 1] * sd[:, 2])], dim=1).clamp(-1.0, 1.0)
+        return torch.cat([torch.cat([force, log_sd, corr], dim=1) * valid, valid], dim=1)
+
+    def _physics_token(self, physics: torch.Tensor | None, n: int, like: torch.Tensor) -> torch.Tensor:
+        """(N, 13) raw physics or None (no estimate) -> (N, feature_dim) physics token."""
+        if physics is None:
+            physics = torch.zeros(n, N_PHYSICS, dtype=like.dtype, device=like.device)
+        return self.physics_embed(self.physics_features(physics.to(like.dtype))) + self.physics_token
+
+    def fuse(self, frames: Mapping[str, torch.Tensor], pwm: torch.Tensor,
+             physics: torch.Tensor | None = None) -> torch.Tensor:
+        """Raw views (N, C, H, W), pwm (N, 4) and, for a hybrid, physics (N, 13) -> (N, fused_dim) features."""
         feats = self.view_features(frames)
         pwm_n = (pwm.float() - self.pwm_mean) / self.pwm_std
+        token = self._physics_token(physics, pwm.shape[0], feats[0]) if self.spec.physics == "token" else None
         if self.spec.fusion == "concat":
-            return torch.cat(feats, dim=1)
+            return torch.cat(feats + ([token] if token is not None else []), dim=1)
         if self.spec.fusion == "concat_pwm":
-            return torch.cat(feats + [pwm_n], dim=1)
+            return torch.cat(feats + [pwm_n] + ([token] if token is not None else []), dim=1)
         with torch.no_grad():
             if self.cfg.pwm_query == "elevated":
                 query = self.pwm_net.elevate(pwm)
@@ -259,6 +350,8 @@ class ForceNet(nn.Module):
             query = query + self.pwm_embed(pwm_n)
         n = query.shape[0]
         tokens = self.kv_norm(torch.cat(feats, dim=1)).view(n, len(feats), -1) + self.view_embed
+        if token is not None:
+            tokens = torch.cat([tokens, token[:, None]], dim=1)
         q = self.q_norm(query)
         attended, _ = self.attn(q[:, None], tokens, tokens, need_weights=False)   # (N, 1, D)
         return self.attn_norm(q + attended[:, 0])
@@ -270,19 +363,55 @@ class ForceNet(nn.Module):
             return self.decoder(hidden)
         return self.decoder(fused)
 
-    def forward_normalised(self, rgb, depth, mask, pwm) -> torch.Tensor:
-        """Raw (B,T,...) inputs -> (B, T, out_dim) standardised predictions (the training output)."""
-        b, t = self._check_inputs(rgb, depth, mask, pwm)
+    def head(self, decoded: torch.Tensor, physics: torch.Tensor | None = None) -> torch.Tensor:
+        """Decoder output (..., out_dim or 2 out_dim) and raw physics (..., 13) -> standardised outputs:
+        (..., out_dim) means, for a Gaussian head followed by (..., out_dim) log-variances; a residual network
+        adds the standardised physics force on frames where it is valid."""
+        k = self.spec.out_dim
+        mean = decoded[..., :k]
+        if self.spec.residual and physics is not None:
+            valid = (physics[..., 12:13] > 0.5).to(mean.dtype)
+            mean = mean + valid * (physics[..., :3].to(mean.dtype) - self.out_mean) / self.out_std
+        if self.spec.head != "gaussian":
+            return mean
+        return torch.cat([mean, decoded[..., k:].clamp(*_LOGVAR_RANGE)], dim=-1)
+
+    def _drop_physics(self, physics: torch.Tensor | None) -> torch.Tensor | None:
+        """Training only: withhold the physics of a random spec.physics_dropout fraction of frames."""
+        p = self.spec.physics_dropout
+        if physics is None or not self.training or p <= 0:
+            return physics
+        keep = (torch.rand(physics.shape[:-1], device=physics.device) >= p).to(physics.dtype)
+        return physics * keep[..., None]
+
+    def forward_normalised(self, rgb, depth, mask, pwm, physics=None) -> torch.Tensor:
+        """Raw (B,T,...) inputs (+ physics (B,T,13) for a hybrid) -> (B, T, out_dim) standardised predictions
+        (the training output; a Gaussian head appends (B, T, out_dim) standardised log-variances)."""
+        b, t = self._check_inputs(rgb, depth, mask, pwm, physics)
         frames = {"rgb": rgb.flatten(0, 1)}
         for label, x in (("depth", depth), ("mask", mask)):
             if label in self._all_views():
                 frames[label] = x.flatten(0, 1)
-        fused = self.fuse(frames, pwm.reshape(b * t, N_PWM))
-        return self.decode(fused.view(b, t, -1))
+        physics = self._drop_physics(physics)
+        flat = None if physics is None else physics.reshape(b * t, N_PHYSICS)
+        fused = self.fuse(frames, pwm.reshape(b * t, N_PWM), flat)
+        return self.head(self.decode(fused.view(b, t, -1)), physics)
 
-    def forward(self, rgb, depth, mask, pwm) -> torch.Tensor:
-        """Raw (B,T,3,H,W), (B,T,1,H,W), (B,T,1,H,W), (B,T,4) -> (B,T,out_dim) forces in N."""
-        return self.forward_normalised(rgb, depth, mask, pwm) * self.out_std + self.out_mean
+    def forward(self, rgb, depth, mask, pwm, physics=None, normalised: bool = False) -> torch.Tensor:
+        """Raw (B,T,3,H,W), (B,T,1,H,W), (B,T,1,H,W), (B,T,4) [, physics (B,T,13)] -> (B,T,out_dim) forces
+        in N (``normalised``: the standardised training output of forward_normalised instead)."""
+        out = self.forward_normalised(rgb, depth, mask, pwm, physics)
+        if normalised:
+            return out
+        return out[..., :self.spec.out_dim] * self.out_std + self.out_mean
+
+    def gaussian(self, normalised: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gaussian head only: standardised (..., 2 out_dim) outputs -> (mean N, variance N^2), each (..., out_dim)."""
+        if self.spec.head != "gaussian":
+            raise ValueError(f"{self.name} has no Gaussian head")
+        k = self.spec.out_dim
+        return (normalised[..., :k] * self.out_std + self.out_mean,
+                torch.exp(normalised[..., k:]) * self.out_std ** 2)
 
     # ----------------------------------------------------------------- PWM stage
     def load_pwm_net(self, state: Mapping[str, torch.Tensor]) -> None:
@@ -302,13 +431,15 @@ class ForceNet(nn.Module):
 
 
 def build_model(name: str, config: Any = "paper", **overrides: Any) -> ForceNet:
-    """Table I name + config ("paper" | "small" | NetConfig | dict) -> untrained ForceNet.
+    """Table I (or hybrid) name + config ("paper" | "small" | NetConfig | dict) -> untrained ForceNet.
 
     Example: ``build_model("tmcalexpwmnet", config="small")``.
     """
-    if not isinstance(name, str) or name.lower() not in SPECS:
-        raise ValueError(f"name must be one of {', '.join(MODEL_NAMES)}; got {name!r}")
-    return ForceNet(SPECS[name.lower()], get_config(config, **overrides))
+    known = {**SPECS, **HYBRID_SPECS}
+    if not isinstance(name, str) or name.lower() not in known:
+        raise ValueError(f"name must be one of {', '.join(MODEL_NAMES)} (or a hybrid: {', '.join(HYBRID_SPECS)}); "
+                         f"got {name!r}")
+    return ForceNet(known[name.lower()], get_config(config, **overrides))
 
 
 def build_pwm_net(config: Any = "paper", **overrides: Any) -> ForceNet:

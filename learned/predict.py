@@ -36,12 +36,33 @@ class Predictor:
         self.history = (checkpoint or {}).get("history", [])
 
     @torch.no_grad()
-    def predict_sequence(self, seq: Any) -> np.ndarray:
-        """A testbed Sequence (or mapping with rgb, depth, mask, pwm) -> (T, 3) float64 forces in N."""
+    def predict_sequence(self, seq: Any, physics: np.ndarray | None = None) -> np.ndarray:
+        """A testbed Sequence (or mapping with rgb, depth, mask, pwm) [+ a hybrid's physics (T, 13),
+        learned.pack_physics] -> (T, 3) float64 forces in N."""
+        return self.predict_gaussian(seq, physics)[0] if self.model.spec.head == "gaussian" else \
+            self._predict_prepared(self._prepare(seq, physics))
+
+    @torch.no_grad()
+    def predict_gaussian(self, seq: Any, physics: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Gaussian-head networks: a sequence [+ physics (T, 13)] -> (mean (T, 3) N, variance (T, 3) N^2)."""
+        if self.model.spec.head != "gaussian":
+            raise ValueError(f"{self.name} has no Gaussian head")
+        out = torch.as_tensor(self._predict_prepared(self._prepare(seq, physics), standardised=True))
+        mean, var = self.model.gaussian(out.to(self.model.out_std.dtype))
+        return mean.double().numpy(), var.double().numpy()
+
+    def _prepare(self, seq: Any, physics: np.ndarray | None) -> dict[str, torch.Tensor]:
         model = self.model
         views = ALL_VIEWS if model.spec.needs_pretraining else model.spec.views
         data = prepare_sequence(seq, views, model.cfg.image_size, targets=())
-        return self._predict_prepared(data)
+        if physics is not None:
+            if model.spec.physics == "none":
+                raise ValueError(f"{self.name} takes no physics input")
+            p = torch.as_tensor(np.asarray(physics, np.float32))
+            if tuple(p.shape) != (data["pwm"].shape[0], 13) or not bool(torch.isfinite(p).all()):
+                raise ValueError(f"physics must be finite (T={data['pwm'].shape[0]}, 13), got {tuple(p.shape)}")
+            data["physics"] = p
+        return data
 
     @torch.no_grad()
     def predict_arrays(self, rgb: np.ndarray, depth: np.ndarray | None, mask: np.ndarray | None,
@@ -50,13 +71,15 @@ class Predictor:
         seq = {"rgb": rgb, "depth": depth, "mask": mask, "pwm": pwm}
         return self.predict_sequence(seq)
 
-    def _predict_prepared(self, data: dict[str, torch.Tensor]) -> np.ndarray:
+    def _predict_prepared(self, data: dict[str, torch.Tensor], standardised: bool = False) -> np.ndarray:
         model, dev = self.model, self.device
         t = data["pwm"].shape[0]
+        physics = data.get("physics")
         fused = []
         for i in range(0, t, self.batch_size):
-            frames = {k: v[i:i + self.batch_size].to(dev) for k, v in data.items() if k != "pwm"}
-            fused.append(model.fuse(frames, data["pwm"][i:i + self.batch_size].to(dev)))
+            frames = {k: v[i:i + self.batch_size].to(dev) for k, v in data.items() if k not in ("pwm", "physics")}
+            phys = None if physics is None else physics[i:i + self.batch_size].to(dev)
+            fused.append(model.fuse(frames, data["pwm"][i:i + self.batch_size].to(dev), phys))
         fused = torch.cat(fused, dim=0)                                     # (T, fused_dim)
         if not model.spec.temporal:
             out = model.decode(fused[None])[0]
@@ -64,6 +87,11 @@ class Predictor:
             out = model.decode(fused[None])[0]
         else:
             out = self._windowed(fused)
+        if model.spec.is_hybrid:
+            out = model.head(out, None if physics is None else physics.to(dev))
+            if standardised:
+                return out.double().cpu().numpy()
+            out = out[..., :model.spec.out_dim]
         forces = out * model.out_std + model.out_mean
         return forces.double().cpu().numpy()
 

@@ -19,7 +19,7 @@ from .checkpoint import CheckpointError, check_optimizer_state, load_checkpoint,
 from .config import NetConfig, get_config
 from .data import FrameStore, compute_stats
 from .distributed import DistContext, setup_distributed
-from .model import ALL_VIEWS, MODEL_NAMES, ForceNet, build_model, build_pwm_net
+from .model import ALL_VIEWS, HYBRID_SPECS, MODEL_NAMES, ForceNet, build_model, build_pwm_net
 
 __all__ = ["train_model", "split_sequences", "evaluate_store", "fit_elevation"]
 
@@ -100,11 +100,29 @@ def _to(inputs: dict[str, torch.Tensor], device: torch.device) -> dict[str, torc
 
 
 def _masked_loss(model: ForceNet, pred, target, valid) -> tuple[torch.Tensor, torch.Tensor]:
-    """Standardised MSE over valid steps -> (loss, number of valid steps)."""
-    err = ((pred - target) / model.out_std) ** 2
+    """Standardised MSE (a hybrid network: on its standardised output; a Gaussian head: the Gaussian negative
+    log-likelihood, constant dropped) over valid steps -> (loss, number of valid steps)."""
+    if model.spec.is_hybrid:
+        k = model.spec.out_dim
+        z = model.normalise_target(target)
+        if model.spec.head == "gaussian":
+            mean, logvar = pred[..., :k], pred[..., k:]
+            err = 0.5 * (logvar + (mean - z) ** 2 * torch.exp(-logvar))
+        else:
+            err = (pred - z) ** 2
+    else:
+        err = ((pred - target) / model.out_std) ** 2
     w = valid[..., None].to(err.dtype)
     count = w.sum()
     return (err * w).sum() / (count * err.shape[-1]).clamp_min(1.0), count
+
+
+def _run(net, model: ForceNet, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
+    """One forward pass of ``net`` (the model or its DDP wrapper) on a batch -> the output the loss takes."""
+    if model.spec.is_hybrid:
+        return net(inputs["rgb"], inputs.get("depth"), inputs.get("mask"), inputs["pwm"],
+                   physics=inputs.get("physics"), normalised=True)
+    return net(inputs["rgb"], inputs.get("depth"), inputs.get("mask"), inputs["pwm"])
 
 
 @torch.no_grad()
@@ -123,7 +141,8 @@ def evaluate_store(model: ForceNet, store: FrameStore, device: torch.device,
         inputs, target, valid = store.batch(samples[i:i + per], length)
         inputs = _to(inputs, device)
         target, valid = target.to(device), valid.to(device)
-        pred = model(inputs["rgb"], inputs.get("depth"), inputs.get("mask"), inputs["pwm"])
+        pred = model(inputs["rgb"], inputs.get("depth"), inputs.get("mask"), inputs["pwm"],
+                     **({"physics": inputs["physics"]} if "physics" in inputs else {}))
         w = valid[..., None].to(pred.dtype)
         sq_phys += (((pred - target) ** 2) * w).sum(dim=(0, 1)).double().cpu()
         sq_std += ((((pred - target) / model.out_std) ** 2) * w).sum(dim=(0, 1)).double().cpu()
@@ -185,7 +204,7 @@ def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: 
             inputs, target, valid = store.batch(samples[order[i:j]], length)
             inputs = _to(inputs, ctx.device)
             target, valid = target.to(ctx.device), valid.to(ctx.device)
-            pred = net(inputs["rgb"], inputs.get("depth"), inputs.get("mask"), inputs["pwm"])
+            pred = _run(net, model, inputs)
             loss, count = _masked_loss(model, pred, target, valid)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -247,7 +266,7 @@ def train_model(name: str, dataset: Any, config: Any = "small", epochs: int | No
                 out_dir: str | Path | None = None, seed: int = 0, device: Any = None,
                 progress: bool = True, *, pretrain_epochs: int | None = None,
                 stop_after: int | None = None, pwm_checkpoint: str | Path | None = None,
-                **overrides: Any) -> Path:
+                physics: dict | None = None, loss_weight: dict | None = None, **overrides: Any) -> Path:
     """Train a Table I model on a testbed dataset's "train" split -> Path of its final checkpoint.
 
     Runs the PWM pre-training stage first when the model needs Feature-pwm (its checkpoint is
@@ -256,10 +275,17 @@ def train_model(name: str, dataset: Any, config: Any = "small", epochs: int | No
     one returns at once. ``stop_after`` caps the epochs each stage runs in this call.
     ``pwm_checkpoint`` reuses a finished PWM pre-training checkpoint (same architecture and
     training split, e.g. from the sibling model) instead of training stage 1 again.
+    A hybrid network (``learned.HYBRID_SPECS``) takes ``physics`` {sequence name: (T, 13) pack_physics
+    array} when it has a physics input, and any model ``loss_weight`` {sequence name: (T,)}: frames of
+    weight 0 stay in the input windows but not in its loss (the PWM stage ignores both).
     Example: ``train_model("mcalexnet", testbed.load_dataset(d), "small", epochs=5, out_dir="runs/m")``.
     """
-    if not isinstance(name, str) or name not in MODEL_NAMES:
-        raise ValueError(f"name must be one of {', '.join(MODEL_NAMES)}; got {name!r}")
+    if not isinstance(name, str) or (name not in MODEL_NAMES and name not in HYBRID_SPECS):
+        raise ValueError(f"name must be one of {', '.join(MODEL_NAMES)} or a hybrid ({', '.join(HYBRID_SPECS)}); "
+                         f"got {name!r}")
+    needs_physics = name in HYBRID_SPECS and HYBRID_SPECS[name].physics != "none"
+    if needs_physics != (physics is not None):
+        raise ValueError(f"{name} {'needs' if needs_physics else 'takes no'} physics estimates (physics=)")
     if not isinstance(seed, int) or isinstance(seed, bool):
         raise ValueError(f"seed must be an integer, got {seed!r}")
     if stop_after is not None and (not isinstance(stop_after, int) or stop_after < 0):
@@ -281,8 +307,9 @@ def train_model(name: str, dataset: Any, config: Any = "small", epochs: int | No
     torch.manual_seed(seed)
     model = build_model(name, cfg)
     views = ALL_VIEWS if model.spec.needs_pretraining else model.spec.views
-    store = FrameStore(train_seqs, views, cfg.image_size, target="force")
-    val_store = FrameStore(val_seqs, views, cfg.image_size, target="force") if val_seqs else None
+    store = FrameStore(train_seqs, views, cfg.image_size, target="force", physics=physics, loss_weight=loss_weight)
+    val_store = FrameStore(val_seqs, views, cfg.image_size, target="force", physics=physics,
+                           loss_weight=loss_weight) if val_seqs else None
     stats = compute_stats(store)
     names = {"train_names": store.names, "val_names": val_store.names if val_store else []}
     extra: dict[str, Any] = dict(names)
@@ -397,4 +424,6 @@ def _retarget(store: FrameStore, target: str) -> FrameStore:
     clone = object.__new__(FrameStore)
     clone.__dict__.update(store.__dict__)
     clone.target = target
+    # the PWM stage sees neither a hybrid's physics inputs nor its loss weights: the same stage as Table I's
+    clone.data = {k: v for k, v in store.data.items() if k not in ("physics", "weight")}
     return clone
