@@ -30,14 +30,16 @@ class Reconstructed:
 @dataclass
 class RunCache:
     """What the methods of one run share, by name: the views per ViewSpec, reconstructions per (views label,
-    sequence), rig calibrations per views label, rod-model error models per (views label, model), and the
-    fitted centrelines per (method, sequence) {frame: (K, 3) m} that the overlay figure shows."""
+    sequence), rig calibrations per views label, rod-model error models per (views label, model), the
+    fitted centrelines per (method, sequence) {frame: (K, 3) m} that the overlay figure shows, and the
+    physics methods' estimates per (method, views label, sequence), which the hybrid methods reuse."""
 
     views: dict = field(default_factory=dict)
     reconstruction: dict = field(default_factory=dict)
     calibration: dict = field(default_factory=dict)
     model_calibration: dict = field(default_factory=dict)
     fitted_shapes: dict = field(default_factory=dict)
+    estimates: dict = field(default_factory=dict)   # a physics method's Prediction per (method, views, sequence)
 
 
 @dataclass
@@ -83,6 +85,7 @@ class Prediction:
     frame_seconds: np.ndarray | None = None
     info: dict = field(default_factory=dict)
     std: np.ndarray | None = None        # (T, 3) N: the method's own standard deviation per axis, if it has one
+    covariance: np.ndarray | None = None  # (T, 3, 3) N^2: its full covariance, if it has one (not written out)
 
     def __post_init__(self):
         f = np.asarray(self.forces, dtype=float)
@@ -99,6 +102,11 @@ class Prediction:
             if sd.shape != f.shape or np.any(sd[self.valid] < 0) or not np.all(np.isfinite(sd[self.valid])):
                 raise ValueError(f"std must be ({len(f)}, 3) finite values >= 0 on valid frames, got shape {sd.shape}")
             self.std = np.where(self.valid[:, None], sd, np.nan)
+        if self.covariance is not None:
+            cov = np.asarray(self.covariance, dtype=float)
+            if cov.shape != (len(f), 3, 3) or not np.all(np.isfinite(cov[self.valid])):
+                raise ValueError(f"covariance must be ({len(f)}, 3, 3) finite on valid frames, got shape {cov.shape}")
+            self.covariance = np.where(self.valid[:, None, None], cov, np.nan)
         if self.frame_seconds is not None:
             t = np.asarray(self.frame_seconds, dtype=float)
             if t.shape != (len(f),) or np.any(~np.isfinite(t)) or np.any(t < 0):
@@ -124,6 +132,7 @@ class Method:
     deflection = "3D"
     description = ""
     uses_ground_truth = False     # True for diagnostic bounds fed with true shape/tension (not estimators)
+    own = False                   # True for this toolkit's own methods (labelled so in the tables)
     views = None                  # None: the run's segmentation and depth; a compare.views.ViewSpec otherwise
 
     def __init__(self, config: RunConfig):

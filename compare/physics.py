@@ -187,6 +187,7 @@ class SharedCalibration:
     contact_probability: float
     frames: dict            # kind -> list of (tensions (n,), force (3,), points, tip_observed, contact)
     record: dict = field(default_factory=dict)
+    frame_ids: dict = field(default_factory=dict)   # kind -> [(sequence name, frame)] of the frames used
 
 
 @dataclass
@@ -288,7 +289,9 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
     for kind, pairs in (("calibration", cal_pairs), ("check", [p for p in pick_check if p in observed])):
         groups[kind] = [(tau_all[i][k], observed[(i, k)][2] if observed[(i, k)][3] else np.zeros(3),
                          observed[(i, k)][0], observed[(i, k)][1], observed[(i, k)][3]) for i, k in pairs]
-    shared = SharedCalibration(rig, robot_c, tmap, prior, pc, groups, record)
+    ids = {kind: [(str(train[i].name), int(k)) for i, k in pairs]
+           for kind, pairs in (("calibration", pick_free + pick_touch), ("check", pick_check))}
+    shared = SharedCalibration(rig, robot_c, tmap, prior, pc, groups, record, ids)
     config.records.setdefault("calibration", {})[label] = record
     cache[label] = shared
     return shared
@@ -376,7 +379,8 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
 # --- along a sequence ----------------------------------------------------------------------------------
 def estimate_along(estimator, shared: SharedCalibration, model: ModelCalibration, tensions: np.ndarray,
                    points: list, tip_observed: np.ndarray, desc: str = "", progress: bool = True):
-    """Warm-started estimates over one sequence -> (forces (T,3), std (T,3), valid (T,), seconds (T,), info, shapes).
+    """Warm-started estimates over one sequence -> (forces (T,3), std (T,3), valid (T,), seconds (T,), info, shapes,
+    covariances (T,3,3) N^2).
 
     ``estimator(robot, tau, pts, warm_start, **statistics)`` is a tip-force estimator (Cosserat, PCC, PRB), fed
     the calibrated robot, priors, plate and error model. Each frame starts from the last converged estimate
@@ -385,6 +389,7 @@ def estimate_along(estimator, shared: SharedCalibration, model: ModelCalibration
     """
     T = len(points)
     forces, stds = np.full((T, 3), np.nan), np.full((T, 3), np.nan)
+    covs = np.full((T, 3, 3), np.nan)
     valid, seconds = np.zeros(T, bool), np.zeros(T)
     p_contact = np.full(T, np.nan)
     prev, messages, shapes = None, {}, {}
@@ -406,6 +411,7 @@ def estimate_along(estimator, shared: SharedCalibration, model: ModelCalibration
         seconds[k] = time.perf_counter() - t0
         if est.converged and np.all(np.isfinite(est.force)):
             forces[k], stds[k], valid[k], prev = est.force, est.std, True, est
+            covs[k] = est.covariance
             p_contact[k] = est.contact_probability
             shapes[k] = est.shape.positions
         else:
@@ -414,4 +420,4 @@ def estimate_along(estimator, shared: SharedCalibration, model: ModelCalibration
     info = {"not_converged": int(T - valid.sum()), "messages": {str(k): v for k, v in list(messages.items())[:10]}}
     if shared.rig.plate is not None and valid.any():
         info["mean_contact_probability"] = float(np.nanmean(p_contact))
-    return forces, stds, valid, seconds, info, shapes
+    return forces, stds, valid, seconds, info, shapes, covs

@@ -75,7 +75,7 @@ def _checkpoints(items: list, names: list) -> dict:
             raise ValueError(f"--checkpoint file not found: {path}")
         from learned import load_checkpoint     # verified now (digest, finite weights, name, spec), before any compute
         try:
-            load_checkpoint(path, expected_name=name)
+            load_checkpoint(path, expected_name=getattr(method_class(name), "model_name", "") or name)
         except ValueError as e:
             raise ValueError(f"--checkpoint {name}={path}: {e}") from None
         out[name] = str(Path(path).resolve())

@@ -17,6 +17,14 @@ def _gt(method) -> bool:
     return bool(getattr(method, "uses_ground_truth", False))
 
 
+OWN = "this toolkit's own method"
+
+
+def _own(method) -> str:
+    """'; this toolkit's own method' for the toolkit's own estimators (the hybrids), else ''."""
+    return f"; {OWN}" if getattr(method, "own", False) else ""
+
+
 def _tex(text: str) -> str:
     """Escape LaTeX special characters of a plain string."""
     rep = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
@@ -49,7 +57,7 @@ def ablation_rows(metrics: list[dict], methods: dict, dataset_label: str) -> lis
                      "inputs": (inputs.multi_inputs, inputs.pwm_info, inputs.time_series) if inputs else
                      (None, None, None),
                      "rmse": tuple(m[f"rmse_{a}"] for a in AXES), "mre": tuple(m[f"mre_{a}"] for a in AXES),
-                     "source": f"measured on {dataset_label}", "n_frames": m["n_frames"], "measured": True,
+                     "source": f"measured on {dataset_label}{_own(meth)}", "n_frames": m["n_frames"], "measured": True,
                      "coverage": m.get("coverage_2sigma")})
     for c in cited.TABLE_I:
         rows.append({"label": c["label"], "name": "", "gt": False, "inputs": c["inputs"], "rmse": c["rmse"], "mre": c["mre"],
@@ -105,7 +113,7 @@ def table_ablation(metrics: list[dict], methods: dict, dataset_label: str) -> tu
         if prev_measured and not r["measured"]:
             tex.append(r"\midrule")
         prev_measured = r["measured"]
-        src = "measured" if r["measured"] else "cited"
+        src = ("measured, own" if OWN in r["source"] else "measured") if r["measured"] else "cited"
         cells = ([_tex(r["label"])] + [_flag(v, True) for v in r["inputs"]] + _ablation_cells(r, best, True)
                  + [_num(r["coverage"], 2).replace("–", "--"), src])
         tex.append(" & ".join(cells) + r" \\")
@@ -125,11 +133,12 @@ def related_rows(metrics: list[dict], runtime: list[dict], methods: dict, datase
         meth = methods.get(m["method"])
         ms = times.get(m["method"], float("nan"))
         gt = " †" if _gt(meth) else ""
-        rows.append({"group": "(c)", "contributors": f"This toolkit: {getattr(meth, 'label', m['method'])}{gt}",
+        who = "This toolkit (own method)" if getattr(meth, "own", False) else "This toolkit"
+        rows.append({"group": "(c)", "contributors": f"{who}: {getattr(meth, 'label', m['method'])}{gt}",
                      "cite": None, "method": getattr(meth, "approach", "–"), "sensor": getattr(meth, "sensor", "–"),
                      "deflection": getattr(meth, "deflection", "3D"), "mre": m["mre_fc"],
                      "mre_text": _num(m["mre_fc"], 2) + "%", "time_text": f"{ms:.1f} ms" if not math.isnan(ms)
-                     else "–", "source": f"measured on {dataset_label}"})
+                     else "–", "source": f"measured on {dataset_label}{_own(meth)}"})
     return rows
 
 
@@ -159,7 +168,7 @@ def table_related_work(metrics: list[dict], runtime: list[dict], methods: dict, 
         if prev is not None and r["group"] != prev:
             tex.append(r"\midrule")
         contrib = _tex(r["contributors"]) + (rf"~\cite{{{r['cite']}}}" if r["cite"] else "")
-        src = "cited" if r["source"].startswith("cited") else "measured"
+        src = "cited" if r["source"].startswith("cited") else ("measured, own" if OWN in r["source"] else "measured")
         tex.append(" & ".join([r["group"] if r["group"] != prev else "", contrib, _tex(r["method"]),
                                _tex(r["sensor"]), r["deflection"], _tex(r["mre_text"]).replace("–", "--"),
                                _tex(r["time_text"]).replace("–", "--"), src]) + r" \\")

@@ -298,18 +298,20 @@ def test_estimate_along_never_uses_failures_and_warm_starts_from_the_last_good_f
         starts.append(warm)
         f, ok = next(answers)
         return SimpleNamespace(force=np.array(f), converged=ok, residual=1e-4, std=np.full(3, 0.01),
-                               contact_probability=0.5, message="" if ok else "diverged",
+                               covariance=np.eye(3) * 1e-4, contact_probability=0.5, message="" if ok else "diverged",
                                shape=SimpleNamespace(positions=np.zeros((3, 3))))
 
     shared = SimpleNamespace(robot=None, prior=None, contact_probability=0.5, rig=SimpleNamespace(plate=None))
     pts = np.zeros((5, 3))
-    forces, std, valid, _, info, shapes = estimate_along(fake, shared, ModelCalibration(None, None, 1.0),
-                                                         np.zeros((4, 4)), [pts, pts, None, pts],
-                                                         np.ones(4, bool), progress=False)
+    forces, std, valid, _, info, shapes, cov = estimate_along(fake, shared, ModelCalibration(None, None, 1.0),
+                                                              np.zeros((4, 4)), [pts, pts, None, pts],
+                                                              np.ones(4, bool), progress=False)
     np.testing.assert_allclose(forces[0], [0.1, 0.0, -0.5])
     assert np.all(np.isnan(forces[1])) and not valid[1] and np.all(np.isnan(std[1]))   # not converged: unused
     assert np.all(np.isnan(forces[2])) and info["messages"]["2"] == "no reconstruction"
     assert valid[[0, 3]].all() and sorted(shapes) == [0, 3]
+    np.testing.assert_allclose(cov[0], np.eye(3) * 1e-4)
+    assert np.all(np.isnan(cov[1]))
     assert starts[0] is None and starts[1] is not None and starts[2] is None   # never warm from a failure
 
 

@@ -8,6 +8,7 @@ diagnostic bounds, marked † in the tables.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -87,7 +88,17 @@ class PhysicsMethod(Method):
                               "tendon_offset_m": self.robot.tendon_offset})
 
     def predict(self, sequence) -> Prediction:
-        """Reconstruct (or read the true centreline), map PWM to tensions, estimate frame by frame (warm start)."""
+        """Reconstruct (or read the true centreline), map PWM to tensions, estimate frame by frame (warm start);
+        computed once per run, views and sequence (config.cache.estimates: the hybrid methods reuse it)."""
+        key = (self.name, self.label_views, sequence.name)
+        cache = self.config.cache.estimates
+        if key not in cache:
+            cache[key] = self._estimate(sequence)
+        p = cache[key]
+        return Prediction(p.forces, p.valid, p.frame_seconds, copy.deepcopy(p.info), std=p.std,
+                          covariance=p.covariance)
+
+    def _estimate(self, sequence) -> Prediction:
         T = len(sequence)
         if self.shape_source == "truth":
             points = list(np.asarray(sequence["centreline"], float))
@@ -101,13 +112,13 @@ class PhysicsMethod(Method):
             tau = self.shared.tension_map.tensions(np.asarray(sequence["pwm"], float),
                                                    np.asarray(sequence["time"], float))
         shared = self.shared if self.robot_source == "calibrated" else _with_robot(self.shared, self.robot)
-        forces, std, valid, seconds, info, shapes = physics.estimate_along(
+        forces, std, valid, seconds, info, shapes, cov = physics.estimate_along(
             self.estimator, shared, self.errors, tau, points, observed, desc=f"{self.name} {sequence.name}",
             progress=self.config.progress)
         self.config.cache.fitted_shapes[(self.name, sequence.name)] = shapes
         info["reconstruction_failed"] = len(failed)
         info["stage_seconds"] = {"reconstruction": rec_s, "inverse": seconds}
-        return Prediction(forces, valid, seconds + rec_s, info, std=std)
+        return Prediction(forces, valid, seconds + rec_s, info, std=std, covariance=cov)
 
 
 def _true_frames(train, config) -> dict:
