@@ -13,8 +13,9 @@ from .model import (HYBRID_SPECS, MODEL_NAMES, N_PHYSICS, TABLE_I, ForceNet, Mod
                     build_pwm_net, pack_physics)
 from .predict import Predictor, load_predictor
 from .training import train_model
+from .hybrid import train_hybrid
 
 __all__ = ["AlexNetEncoder", "CONFIGS", "NetConfig", "get_config", "MODEL_NAMES", "TABLE_I", "TableIModel", "ForceNet",
            "ModelSpec", "build_model", "build_pwm_net", "train_model", "load_predictor",
            "Predictor", "load_checkpoint", "CheckpointError", "force_metrics", "HYBRID_SPECS", "N_PHYSICS",
-           "pack_physics"]
+           "pack_physics", "train_hybrid"]

@@ -334,18 +334,27 @@ class ForceNet(nn.Module):
     def fuse(self, frames: Mapping[str, torch.Tensor], pwm: torch.Tensor,
              physics: torch.Tensor | None = None) -> torch.Tensor:
         """Raw views (N, C, H, W), pwm (N, 4) and, for a hybrid, physics (N, 13) -> (N, fused_dim) features."""
-        feats = self.view_features(frames)
+        query = None
+        if self.spec.fusion == "cross_attention" and self.cfg.pwm_query != "elevated":
+            with torch.no_grad():
+                query = self.pwm_net.pwm_feature(frames)
+        return self.fuse_features(self.view_features(frames), pwm, physics, query)
+
+    def fuse_features(self, feats: list, pwm: torch.Tensor, physics: torch.Tensor | None = None,
+                      query: torch.Tensor | None = None) -> torch.Tensor:
+        """Encoder features (a list of (N, feature_dim), one per view), pwm (N, 4) [, physics (N, 13)] and,
+        for an image-based Feature-pwm, its query (N, feature_dim) -> (N, fused_dim) fused features."""
         pwm_n = (pwm.float() - self.pwm_mean) / self.pwm_std
         token = self._physics_token(physics, pwm.shape[0], feats[0]) if self.spec.physics == "token" else None
         if self.spec.fusion == "concat":
             return torch.cat(feats + ([token] if token is not None else []), dim=1)
         if self.spec.fusion == "concat_pwm":
             return torch.cat(feats + [pwm_n] + ([token] if token is not None else []), dim=1)
-        with torch.no_grad():
-            if self.cfg.pwm_query == "elevated":
+        if query is None:
+            if self.cfg.pwm_query != "elevated":
+                raise ValueError(f"pwm_query {self.cfg.pwm_query!r} needs the images' Feature-pwm (query=)")
+            with torch.no_grad():
                 query = self.pwm_net.elevate(pwm)
-            else:
-                query = self.pwm_net.pwm_feature(frames)
         if self.pwm_embed is not None:
             query = query + self.pwm_embed(pwm_n)
         n = query.shape[0]
@@ -395,6 +404,16 @@ class ForceNet(nn.Module):
         physics = self._drop_physics(physics)
         flat = None if physics is None else physics.reshape(b * t, N_PHYSICS)
         fused = self.fuse(frames, pwm.reshape(b * t, N_PWM), flat)
+        return self.head(self.decode(fused.view(b, t, -1)), physics)
+
+    def forward_features(self, feats: torch.Tensor, pwm: torch.Tensor, physics: torch.Tensor | None = None
+                         ) -> torch.Tensor:
+        """Encoder features (B,T,V,feature_dim), pwm (B,T,4) [, physics (B,T,13)] -> the standardised output of
+        forward_normalised (the hybrids' heads train on a frozen encoder's features this way)."""
+        b, t, v, d = feats.shape
+        physics = self._drop_physics(physics)
+        flat = None if physics is None else physics.reshape(b * t, N_PHYSICS)
+        fused = self.fuse_features(list(feats.reshape(b * t, v, d).unbind(1)), pwm.reshape(b * t, N_PWM), flat)
         return self.head(self.decode(fused.view(b, t, -1)), physics)
 
     def forward(self, rgb, depth, mask, pwm, physics=None, normalised: bool = False) -> torch.Tensor:

@@ -33,6 +33,10 @@ from .networks import NetworkMethod
 from .physics import CosseratMethod
 
 
+#: epochs of the hybrid heads on the frozen encoder (default run, --quick); --epochs overrides both
+HEAD_EPOCHS = {False: 40, True: 3}
+
+
 class _HybridPhysics(CosseratMethod):
     """The `cosserat` method as a hybrid's physics stage: its calibration and estimates are the run's shared
     ones (RunCache); what it records goes under the hybrid's manifest entry."""
@@ -72,6 +76,7 @@ class HybridMethod(NetworkMethod):
     approach = "Hybrid (physics + learned)"
     sensor = "Monocular-vision (RGB + depth + mask) + PWM"
     design = "token"
+    base_name = "tmcalexpwmnet"
 
     def fit(self, train, meta):
         """Calibrate the physics (shared), estimate every training frame, train the network, calibrate its variance."""
@@ -90,11 +95,17 @@ class HybridMethod(NetworkMethod):
         self._calibrate_variance(train)
 
     def _train(self, train, out):
-        """learned.train_model of this design's network with the physics inputs and loss weights."""
-        physics = {n: physics_input(p) for n, p in self.estimates.items()} if self.design == "token" else None
-        return learned.train_model(self.model_name, list(train), config="small", out_dir=out,
+        """The base network (TMCAlexPWMNet, trained as its own row is: shared file), then this design's heads on
+        its frozen encoder (learned.train_hybrid) with the physics inputs and loss weights -> checkpoint path."""
+        base = learned.train_model(self.base_name, list(train), config="small", out_dir=out,
                                    seed=int(self.config.seed), device="cpu", progress=self.config.progress,
-                                   physics=physics, loss_weight=self.weights, **self._epochs())
+                                   **self._epochs())
+        physics = {n: physics_input(p) for n, p in self.estimates.items()} if self.design == "token" else None
+        epochs = int(self.config.epochs) if self.config.epochs is not None else HEAD_EPOCHS[bool(self.config.quick)]
+        self.record("base_checkpoint", str(base))
+        return learned.train_hybrid(self.model_name, list(train), base, out, physics=physics,
+                                    loss_weight=self.weights, epochs=epochs, seed=int(self.config.seed),
+                                    progress=self.config.progress)
 
     def _gaussian(self, seq, phys: Prediction) -> tuple[np.ndarray, np.ndarray]:
         """The network's mean (T,3) N and (calibrated) variance (T,3) N^2 on one sequence."""
