@@ -150,6 +150,27 @@ def train_hybrid(name: str, sequences: list, base_checkpoint: str | Path, out_di
                             physics=physics, loss_weight=loss_weight)
         stores.append(_feature_store(images, encoder_features(model, images)))
     store, val_store = stores
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)            # the heads' small ops: more threads only spin (measured 18x slower with 2)
+    try:
+        history, best = _train_heads(model, store, val_store, cfg, epochs, seed, lr, name, progress)
+    finally:
+        torch.set_num_threads(threads)
+    save_checkpoint(path, {"name": name, "spec": dataclasses.asdict(spec), "config": cfg.to_dict(),
+                           "state": {k: v.cpu() for k, v in model.state_dict().items()},
+                           "epoch": int(np.argmin([h.get("val_loss", h["train_loss"]) for h in history])) + 1,
+                           "seed": int(seed), "normalisation": model.normalisation(), "history": history,
+                           "best_val": float(best), "train_names": store.names,
+                           "val_names": val_store.names if val_store is not None else [],
+                           "hybrid": tag, "base_checkpoint": str(base_checkpoint), "initialised_fresh": fresh})
+    return path
+
+
+def _train_heads(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg, epochs: int, seed: int,
+                 lr: float, name: str, progress: bool) -> tuple[list, float]:
+    """The training loop of train_hybrid on feature stores; leaves the best validation epoch's weights in
+    ``model`` -> (history, best validation loss)."""
+    spec = model.spec
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=lr, weight_decay=cfg.weight_decay)
     length = cfg.seq_len if spec.temporal else 1
@@ -190,11 +211,4 @@ def train_hybrid(name: str, sequences: list, base_checkpoint: str | Path, out_di
             tqdm.write(f"{name} head epoch {epoch + 1}/{epochs}: train {record['train_loss']:.4f}"
                        + (f" val {record['val_loss']:.4f}" if "val_loss" in record else ""))
     model.load_state_dict(best_state)
-    save_checkpoint(path, {"name": name, "spec": dataclasses.asdict(spec), "config": cfg.to_dict(),
-                           "state": {k: v.cpu() for k, v in model.state_dict().items()},
-                           "epoch": int(np.argmin([h.get("val_loss", h["train_loss"]) for h in history])) + 1,
-                           "seed": int(seed), "normalisation": model.normalisation(), "history": history,
-                           "best_val": float(best), "train_names": store.names,
-                           "val_names": val_store.names if val_store is not None else [],
-                           "hybrid": tag, "base_checkpoint": str(base_checkpoint), "initialised_fresh": fresh})
-    return path
+    return history, best
