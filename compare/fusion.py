@@ -32,11 +32,13 @@ def fuse_gaussian(force_p: np.ndarray, cov_p: np.ndarray, valid_p: np.ndarray, m
     force, cov = fn.copy(), np.zeros((len(fn), 3, 3))
     cov[:, [0, 1, 2], [0, 1, 2]] = vn
     if use.any():
-        prec_p = np.linalg.inv(cp[use])                                   # (n, 3, 3)
-        prec = prec_p + np.einsum("ni,ij->nij", 1.0 / vn[use], np.eye(3))
-        cov_f = np.linalg.inv(prec)
-        info = np.einsum("nij,nj->ni", prec_p, fp[use]) + fn[use] / vn[use]
-        force[use] = np.einsum("nij,nj->ni", cov_f, info)
+        # the same fusion in its update form, which needs no inverse of Sigma_p (singular where the physics
+        # pins a direction, e.g. on the plate): K = Sigma_p (Sigma_p + Sigma_n)^-1, F = F_p + K (F_n - F_p),
+        # Sigma = (I - K) Sigma_p; Sigma_p + Sigma_n is positive definite since Sigma_n is
+        p, n = cp[use], cov[use]
+        K = np.swapaxes(np.linalg.solve(p + n, np.swapaxes(p, 1, 2)), 1, 2)
+        force[use] = fp[use] + np.einsum("nij,nj->ni", K, fn[use] - fp[use])
+        cov_f = p - K @ p
         cov[use] = 0.5 * (cov_f + np.swapaxes(cov_f, 1, 2))
     return force, cov
 

@@ -47,6 +47,14 @@ def test_the_fused_covariance_is_the_inverse_of_the_summed_precisions():
                                    rtol=1e-10, atol=1e-12)
 
 
+def test_a_singular_physics_covariance_is_fused_too():
+    cov_p = np.diag([0.01, 0.01, 0.0])[None]                        # the physics pins Fz exactly
+    force, cov = fusion.fuse_gaussian(np.array([[0.1, 0.2, 0.3]]), cov_p, [True], np.zeros((1, 3)),
+                                      np.full((1, 3), 0.01))
+    np.testing.assert_allclose(force[0], [0.05, 0.1, 0.3], atol=1e-12)
+    np.testing.assert_allclose(cov[0], np.diag([0.005, 0.005, 0.0]), atol=1e-12)
+
+
 def test_untrusted_physics_frames_get_the_network_alone():
     fp = np.array([[1.0, 1.0, 1.0], [np.nan, np.nan, np.nan], [2.0, 2.0, 2.0]])
     cov_p = np.stack([np.eye(3) * 0.01, np.full((3, 3), np.nan), np.eye(3) * 0.01])
