@@ -43,7 +43,7 @@ class ModelSpec:
     fusion: str            # "concat" | "concat_pwm" | "cross_attention"
     temporal: bool
     out_dim: int = 3       # 3 for (Fx, Fy, Fz); 4 for the PWM pre-training network
-    # hybrid networks (docs/learned.md, "Hybrid"); the Table I networks keep the defaults
+    # hybrid networks (docs/hybrid.md); the Table I networks keep the defaults
     physics: str = "none"          # "none" | "token": the physics estimate as an extra input token
     head: str = "point"            # "point" (MSE) | "gaussian" (mean and log-variance per axis, Gaussian NLL)
     residual: bool = False         # the output is the physics force plus a learned correction
