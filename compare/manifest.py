@@ -72,10 +72,11 @@ def _jsonable(x):
     return x
 
 
-def build_manifest(args: dict, dataset: dict, methods: dict, timings: dict, records: dict, seed: int) -> dict:
-    """The manifest dict of one run (JSON-serialisable)."""
+def build_manifest(args: dict, dataset: dict, methods: dict, timings: dict, records: dict, seed: int,
+                   prog: str = "compare.run") -> dict:
+    """The manifest dict of one run of module ``prog`` (JSON-serialisable)."""
     return _jsonable({
-        "command": " ".join([Path(sys.executable).name, "-m", "compare.run"] + sys.argv[1:]),
+        "command": " ".join([Path(sys.executable).name, "-m", prog] + sys.argv[1:]),
         "arguments": args, "seeds": {"run": seed, "torch": seed, "calibration_subsample": seed},
         "dataset": dataset, "git": git_state(), "packages": package_versions(),
         "python": sys.version.split()[0], "platform": platform.platform(), "cpu_count": _cpus(),

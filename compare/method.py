@@ -59,6 +59,7 @@ class RunConfig:
     views: object = None                 # the run's compare.views.ViewSpec (None: auto, auto)
     fcn_weights: str | None = None       # a trained shape.fcn file for --segmentation fcn
     dpt_weights: str | None = None       # a local DPT folder for --depth dpt
+    calibration_frames: dict | None = None   # physics calibration frames {"free", "contact", "check"} (None: mode's)
 
     def __post_init__(self):
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -66,6 +67,13 @@ class RunConfig:
         if self.epochs is not None and (isinstance(self.epochs, bool) or int(self.epochs) != self.epochs
                                         or self.epochs < 1):
             raise ValueError(f"epochs must be a positive integer or None, got {self.epochs!r}")
+        if self.calibration_frames is not None:
+            cf = dict(self.calibration_frames)
+            if set(cf) != {"free", "contact", "check"} or any(isinstance(v, bool) or int(v) != v or v < 0
+                                                               for v in cf.values()):
+                raise ValueError("calibration_frames must map free, contact and check to counts >= 0, got "
+                                 f"{self.calibration_frames!r}")
+            self.calibration_frames = {k: int(v) for k, v in cf.items()}
         self.workdir = Path(self.workdir)
 
 

@@ -210,7 +210,7 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
     t0 = time.perf_counter()
     rig = Rig.from_meta(meta)
     robot = rig.robot
-    counts = CALIBRATION_FRAMES[bool(config.quick)]
+    counts = getattr(config, "calibration_frames", None) or CALIBRATION_FRAMES[bool(config.quick)]
     rng = np.random.default_rng(config.seed)
     free, touch = [], []
     for i, seq in enumerate(train):

@@ -3,7 +3,8 @@
 Cache folder, first that applies: the ``root`` argument, ``$SOFTFORCE_CACHE``, ``~/.cache/softforce``
 (if writable), else ``./data`` in the current directory. The dataset lives in
 ``<cache>/testbed-v<GENERATOR_VERSION>-default-<hash>`` (50 sequences x 35 frames, 160x120, seed 0) or
-``...-quick-<hash>`` (10 x 20), where <hash> digests every rig and generation parameter, so a changed
+``...-quick-<hash>`` (10 x 20) or ``...-paper-<hash>`` (the larger profile for users with hours: 250 x 35,
+see docs/studies.md for its measured generation rate), where <hash> digests every rig and generation parameter, so a changed
 default rig never returns stale data. A lock file serialises concurrent first uses; an interrupted
 generation resumes.
 """
@@ -18,10 +19,13 @@ from pathlib import Path
 from .version import GENERATOR_VERSION
 from .storage import read_json
 
-__all__ = ["default_dataset", "cache_root", "DEFAULT_CONFIG", "QUICK_CONFIG"]
+__all__ = ["default_dataset", "cache_root", "DEFAULT_CONFIG", "QUICK_CONFIG", "PAPER_CONFIG", "PROFILES"]
 
 DEFAULT_CONFIG = {"n_sequences": 50, "n_frames": 35, "seed": 0}
 QUICK_CONFIG = {"n_sequences": 10, "n_frames": 20, "seed": 0}
+PAPER_CONFIG = {"n_sequences": 250, "n_frames": 35, "seed": 0}
+#: dataset profiles by name: quick (CI), default (make run), paper (>= 200 sequences, hours of compute)
+PROFILES = {"quick": QUICK_CONFIG, "default": DEFAULT_CONFIG, "paper": PAPER_CONFIG}
 
 
 def _writable(path: Path) -> bool:
@@ -53,18 +57,23 @@ def cache_root(root=None) -> Path:
     return home if _writable(home) else Path.cwd() / "data"
 
 
-def default_dataset(quick: bool = False, root=None, progress: bool = True) -> Path:
-    """Path of the default dataset (quick: the small CI variant), generating it on first use.
+def default_dataset(quick: bool = False, root=None, progress: bool = True, profile: str | None = None) -> Path:
+    """Path of the default dataset (quick: the small CI variant; ``profile`` one of PROFILES, overriding
+    quick), generating it on first use.
 
     Example
     -------
     >>> import testbed
     >>> ds = testbed.load_dataset(testbed.default_dataset(quick=True))    # doctest: +SKIP
     """
-    cfg = QUICK_CONFIG if quick else DEFAULT_CONFIG
+    if profile is None:
+        profile = "quick" if quick else "default"
+    if profile not in PROFILES:
+        raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got {profile!r}")
+    cfg = PROFILES[profile]
     base = cache_root(root)
     base.mkdir(parents=True, exist_ok=True)
-    path = base / f"testbed-v{GENERATOR_VERSION}-{'quick' if quick else 'default'}-{_config_hash(cfg)}"
+    path = base / f"testbed-v{GENERATOR_VERSION}-{profile}-{_config_hash(cfg)}"
     meta = path / "meta.json"
     if meta.exists() and read_json(meta).get("complete"):
         return path

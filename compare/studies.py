@@ -1,0 +1,239 @@
+"""The three studies' plans (which cells) and their aggregation (cell predictions -> study rows).
+
+Every number comes from a cell's predictions through compare's metric functions (Predictions.metrics, i.e.
+force_metrics and coverage_2sigma) or from compare.intervals (bootstrap over test sequences).
+"""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from . import intervals, perturb
+from .cells import cell_key, load_cell
+from .registry import method_class
+
+__all__ = ["STUDIES", "base_spec", "plan_robustness", "plan_seeds", "plan_data_size", "robustness_rows",
+           "seed_summary", "data_size_rows", "crossing_point", "family_of"]
+
+STUDIES = ("robustness", "seeds", "data-size")
+DEFAULT_METHODS = {
+    "robustness": "cosserat,pcc,prbm,scalexnet,tmcalexpwmnet",
+    "seeds": "cosserat,pcc,prbm,scalexnet,mcalexnet,mcalexnet-pwm,mcalexpwmnet,tmcalexpwmnet",
+    "data-size": "cosserat,pcc,prbm,scalexnet,tmcalexpwmnet",
+}
+DEFAULT_SIZES = {False: "5,10,20,40,all", True: "2,4,all"}
+#: physics calibration frames (free + contact, split evenly; the check frames stay at the mode's count)
+DEFAULT_CALIBRATION = {False: "10,20,50,100", True: "8,16,48"}
+METRICS = ("mre_fx", "mre_fy", "mre_fz", "mre_fc", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "coverage_2sigma")
+
+
+def family_of(name: str) -> str:
+    """"physics" or "learned": the family of a registered method."""
+    return getattr(method_class(name), "family", "physics")
+
+
+def base_spec(study: str, args) -> dict:
+    """The spec fields every cell of a study shares (mode, epochs, views)."""
+    return {"study": study, "quick": bool(args.quick), "epochs": args.epochs, "segmentation": args.segmentation,
+            "depth": args.depth, "perturbation": perturb.BASELINE, "magnitude": None, "input": False,
+            "seed": 0, "n_train": None, "calibration_frames": None, "max_test_frames": args.max_test_frames}
+
+
+def _split(methods: list) -> tuple[list, list]:
+    phys = [m for m in methods if family_of(m) == "physics"]
+    return phys, [m for m in methods if m not in phys]
+
+
+# --- plans -----------------------------------------------------------------------------------------------
+def plan_robustness(methods: list, base: dict, perturbations: list, root_train, digest: str) -> tuple[list, list]:
+    """(phase 1, phase 2) cell specs: physics cells of every (perturbation, magnitude) and the baseline,
+    the networks' baseline cell (which trains them) first; then the networks' input-perturbation cells,
+    fed the checkpoints the baseline cell trained."""
+    phys, nets = _split(methods)
+    quick = base["quick"]
+    first, second = [], []
+    if phys:
+        first.append(dict(base, methods=phys))
+    train_key = None
+    if nets:
+        train_spec = dict(base, methods=nets)
+        train_key = cell_key(train_spec, digest)[:16]
+        workdir = str(root_train / f"robustness-{train_key}")
+        first.append(dict(train_spec, runtime={"workdir": workdir}))
+    for p in perturbations:
+        for m in p.magnitudes_for(quick):
+            cell = dict(base, perturbation=p.name, magnitude=m, input=p.kind == "input")
+            if phys:
+                first.append(dict(cell, methods=phys))
+            if nets and "learned" in p.families:
+                ck = {n: f"{root_train}/robustness-{train_key}/learned/{n}.pt" for n in nets}
+                second.append(dict(cell, methods=nets, trained_by=train_key, runtime={"checkpoints": ck}))
+    return first, second
+
+
+def plan_seeds(methods: list, base: dict, seeds: list, root_train, digest: str) -> list:
+    """Cell specs: the physics methods per seed (the calibration subsample's seed) and each network per seed
+    (its training seed), each network cell training in its own folder."""
+    phys, nets = _split(methods)
+    out = []
+    for s in seeds:
+        if phys:
+            out.append(dict(base, methods=phys, seed=s))
+        for n in nets:
+            spec = dict(base, methods=[n], seed=s)
+            spec["runtime"] = {"workdir": str(root_train / f"seeds-{cell_key(spec, digest)[:16]}")}
+            out.append(spec)
+    return out
+
+
+def plan_data_size(methods: list, base: dict, sizes: list, calibration: list, n_train: int, root_train,
+                   digest: str) -> list:
+    """Cell specs: every method at each number of training sequences (networks train on them, physics
+    calibrates on them), and the physics methods at each number of calibration frames (all sequences)."""
+    phys, nets = _split(methods)
+    out = []
+    for n in sizes:
+        nn = None if n >= n_train else n
+        if phys:
+            out.append(dict(base, methods=phys, n_train=nn))
+        for m in nets:
+            spec = dict(base, methods=[m], n_train=nn)
+            spec["runtime"] = {"workdir": str(root_train / f"size-{cell_key(spec, digest)[:16]}")}
+            out.append(spec)
+    if phys:
+        check = 80 if not base["quick"] else 40
+        for k in calibration:
+            out.append(dict(base, methods=phys, calibration_frames={"free": k // 2, "contact": k - k // 2,
+                                                                    "check": check}))
+    return out
+
+
+# --- aggregation -----------------------------------------------------------------------------------------
+def _metrics_of(preds) -> dict:
+    return {m["method"]: m for m in preds.metrics()} if preds.rows else {}
+
+
+def robustness_rows(specs: list, digest: str, root) -> list[dict]:
+    """One row per (perturbation, magnitude, method): |Fc| MRE, RMSE, coverage, frames, change of |Fc| MRE
+    against the unperturbed baseline, and the calibrated modulus and gain of the physics cells."""
+    rows = []
+    for spec in specs:
+        preds, cell = load_cell(root, cell_key(spec, digest))
+        cal = next(iter(cell.get("calibration", {}).values()), {}) if cell.get("calibration") else {}
+        for name, m in _metrics_of(preds).items():
+            p = None if spec["perturbation"] == perturb.BASELINE else perturb.perturbation(spec["perturbation"])
+            rows.append({"perturbation": spec["perturbation"], "magnitude": spec["magnitude"],
+                         "unit": "" if p is None else p.unit, "method": name, "family": family_of(name),
+                         **{k: m.get(k, float("nan")) for k in METRICS}, "n_frames": m["n_frames"],
+                         "calibrated_modulus_Pa": cal.get("youngs_modulus_Pa") if family_of(name) == "physics"
+                         else None,
+                         "calibrated_gain_mean": (float(np.mean(cal["gain"])) if cal.get("gain") and
+                                                  family_of(name) == "physics" else None)})
+    base = {r["method"]: r for r in rows if r["perturbation"] == perturb.BASELINE}
+    for r in rows:
+        b = base.get(r["method"])
+        r["delta_mre_fc"] = r["mre_fc"] - b["mre_fc"] if b else float("nan")
+    return rows
+
+
+def robustness_headline(rows: list) -> list[dict]:
+    """Per method: the perturbation (and magnitude) that raised its |Fc| MRE most, and by how much."""
+    out = []
+    for method in dict.fromkeys(r["method"] for r in rows):
+        mine = [r for r in rows if r["method"] == method and r["perturbation"] != perturb.BASELINE
+                and np.isfinite(r["delta_mre_fc"])]
+        if mine:
+            w = max(mine, key=lambda r: r["delta_mre_fc"])
+            out.append({"method": method, "perturbation": w["perturbation"], "magnitude": w["magnitude"],
+                        "unit": w["unit"], "delta_mre_fc": w["delta_mre_fc"], "mre_fc": w["mre_fc"]})
+    return out
+
+
+def _frames(preds, method: str):
+    seq, frame, t, p = preds.arrays(method)
+    return seq, frame, t, p, preds.stds(method)
+
+
+def seed_summary(specs: list, digest: str, root, n_boot: int = intervals.N_BOOT, boot_seed: int = 0) -> dict:
+    """Seeds study -> {"per_seed": rows (method, seed, metrics), "summary": rows (method, metric mean, std over
+    seeds, bootstrap CI over test sequences of the seed mean), "ranking": pairwise paired-bootstrap rows of
+    |Fc| MRE, "order": methods by mean |Fc| MRE}."""
+    per_seed, terms, groups, fmax = [], {}, None, None
+    for spec in specs:
+        preds, _ = load_cell(root, cell_key(spec, digest))
+        if not preds.rows:
+            continue
+        f = preds.fmax()
+        fmax = f if fmax is None else fmax
+        for name, m in _metrics_of(preds).items():
+            per_seed.append({"method": name, "seed": spec["seed"], **{k: m.get(k, float("nan")) for k in METRICS},
+                             "n_frames": m["n_frames"]})
+            seq, frame, t, p, sd = _frames(preds, name)
+            order = np.lexsort((frame, seq.astype(str)))
+            ft = intervals.frame_terms(t[order], p[order], fmax, sd[order] if np.isfinite(sd).any() else None)
+            terms.setdefault(name, []).append(ft)
+            groups = seq[order].astype(str)
+    summary = []
+    mean_terms = {}
+    for name, runs in terms.items():
+        keys = [k for k in METRICS if k in runs[0]]
+        mean_terms[name] = {k: np.nanmean(np.stack([r[k] for r in runs]), axis=0) if np.isfinite(
+            np.stack([r[k] for r in runs])).any() else np.full(len(groups), np.nan) for k in keys}
+        row = {"method": name, "family": family_of(name), "n_seeds": len(runs)}
+        vals = [r for r in per_seed if r["method"] == name]
+        for k in METRICS:
+            v = np.array([r[k] for r in vals], float)
+            row[f"{k}_mean"] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+            row[f"{k}_std"] = float(np.nanstd(v, ddof=1)) if np.isfinite(v).sum() > 1 else float("nan")
+            if k in mean_terms[name]:
+                ci = intervals.bootstrap_mean_ci(mean_terms[name][k], groups, k, n_boot, seed=boot_seed)
+                row[f"{k}_lo"], row[f"{k}_hi"] = ci["lo"], ci["hi"]
+            else:
+                row[f"{k}_lo"] = row[f"{k}_hi"] = float("nan")
+        summary.append(row)
+    order = sorted(mean_terms, key=lambda n: next(r["mre_fc_mean"] for r in summary if r["method"] == n))
+    ranking = []
+    for a, b in itertools.combinations(order, 2):
+        d = intervals.paired_bootstrap(mean_terms[a]["mre_fc"], mean_terms[b]["mre_fc"], groups, n_boot,
+                                       seed=boot_seed)
+        ranking.append({"better": a, "worse": b, **d})
+    return {"per_seed": per_seed, "summary": sorted(summary, key=lambda r: order.index(r["method"])),
+            "ranking": ranking, "order": order, "fmax": fmax,
+            "n_test_sequences": 0 if groups is None else len(set(groups))}
+
+
+def data_size_rows(specs: list, digest: str, root) -> list[dict]:
+    """One row per (axis, size, method): axis "train_sequences" or "calibration_frames", |Fc| MRE etc."""
+    rows = []
+    for spec in specs:
+        preds, cell = load_cell(root, cell_key(spec, digest))
+        if spec.get("calibration_frames"):
+            axis, n = "calibration_frames", spec["calibration_frames"]["free"] + spec["calibration_frames"]["contact"]
+        else:
+            axis, n = "train_sequences", cell["n_train"]
+        for name, m in _metrics_of(preds).items():
+            rows.append({"axis": axis, "size": int(n), "method": name, "family": family_of(name),
+                         **{k: m.get(k, float("nan")) for k in METRICS}, "n_frames": m["n_frames"]})
+    return rows
+
+
+def crossing_point(rows: list) -> dict | None:
+    """Along the training-sequence axis: the size where the best network's |Fc| MRE crosses the best physics
+    method's (linear interpolation between measured sizes), or None when the curves do not cross."""
+    ax = [r for r in rows if r["axis"] == "train_sequences"]
+    sizes = sorted({r["size"] for r in ax})
+    best = {}
+    for fam in ("physics", "learned"):
+        v = []
+        for n in sizes:
+            x = [r["mre_fc"] for r in ax if r["size"] == n and r["family"] == fam and np.isfinite(r["mre_fc"])]
+            v.append(min(x) if x else np.nan)
+        best[fam] = np.array(v)
+    d = best["learned"] - best["physics"]
+    for i in range(len(sizes) - 1):
+        if np.isfinite(d[i]) and np.isfinite(d[i + 1]) and np.sign(d[i]) != np.sign(d[i + 1]) and d[i] != 0:
+            n = sizes[i] + (sizes[i + 1] - sizes[i]) * d[i] / (d[i] - d[i + 1])
+            return {"size": float(n), "between": [sizes[i], sizes[i + 1]],
+                    "networks_better_above": bool(d[i + 1] < 0)}
+    return None
