@@ -223,7 +223,9 @@ def compute_cell(spec: dict, data: str, digest: str, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     result.predictions.write_csv(out / "predictions.csv")
     write_metrics_csv(result.predictions.metrics() if result.predictions.rows else [], out / "metrics.csv")
-    rows = [{k: v for k, v in r.items() if k not in ("info",)} for r in result.runtime]
+    rows = [dict(r, info={seq: {k: v for k, v in i.items() if k != "messages"} | {
+        "messages": dict(list((i.get("messages") or {}).items())[:3])} for seq, i in r["info"].items()})
+        for r in result.runtime]
     return {"seconds": time.perf_counter() - t0, "skipped": result.skipped, "runtime": rows,
             "n_train": len(train), "n_test_frames": sum(len(s) for s in test), **_summary(config.records)}
 

@@ -21,6 +21,7 @@ __all__ = ["frame_terms", "sequence_weights", "bootstrap_mean_ci", "paired_boots
 
 N_BOOT = 2000        # bootstrap resamples
 LEVEL = 0.95         # confidence level of every interval
+MIN_SEQUENCES = 2    # fewer test sequences than this: no interval (NaN), never "significant"
 #: metrics whose per-frame term is averaged directly (MRE, %) or as a square before a root (RMSE, N)
 MRE_KEYS = ("mre_fx", "mre_fy", "mre_fz", "mre_fc")
 RMSE_KEYS = ("rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc")
@@ -81,6 +82,8 @@ def _resampled_means(values, groups, n_boot: int, seed: int) -> tuple[float, np.
     if not ok.any():
         return float("nan"), np.full(int(n_boot), np.nan)
     labels, index, counts = sequence_weights(np.asarray(groups)[ok], n_boot, seed)
+    if len(labels) < MIN_SEQUENCES:          # one sequence: every resample is the sample itself
+        return float(v[ok].mean()), np.full(int(n_boot), np.nan)
     sums = np.bincount(index, weights=v[ok], minlength=len(labels))          # per sequence
     sizes = np.bincount(index, minlength=len(labels)).astype(float)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -96,7 +99,8 @@ def bootstrap_mean_ci(values, groups, key: str = "mre_fc", n_boot: int = N_BOOT,
         raise ValueError(f"level must lie strictly between 0 and 1, got {level!r}")
     mean, reps = _resampled_means(values, groups, n_boot, seed)
     a = (1 - level) / 2
-    lo, hi = (np.nanquantile(reps, [a, 1 - a]) if np.isfinite(reps).any() else (np.nan, np.nan))
+    fin = reps[np.isfinite(reps)]
+    lo, hi = np.quantile(fin, [a, 1 - a]) if len(fin) else (np.nan, np.nan)
     return {"value": float(finish(key, mean)), "lo": float(finish(key, lo)), "hi": float(finish(key, hi))}
 
 

@@ -126,6 +126,7 @@ def robustness_rows(specs: list, digest: str, root) -> list[dict]:
             rows.append({"perturbation": spec["perturbation"], "magnitude": spec["magnitude"],
                          "unit": "" if p is None else p.unit, "method": name, "family": family_of(name),
                          **{k: m.get(k, float("nan")) for k in METRICS}, "n_frames": m["n_frames"],
+                         "n_test_frames": cell["n_test_frames"],
                          "calibrated_modulus_Pa": cal.get("youngs_modulus_Pa") if family_of(name) == "physics"
                          else None,
                          "calibrated_gain_mean": (float(np.mean(cal["gain"])) if cal.get("gain") and
@@ -155,6 +156,13 @@ def _frames(preds, method: str):
     return seq, frame, t, p, preds.stds(method)
 
 
+def _seed_mean(terms: np.ndarray) -> np.ndarray:
+    """(n_seeds, N) per-frame terms -> (N,) their mean over the seeds that gave the frame an estimate (NaN: none)."""
+    n = np.isfinite(terms).sum(axis=0)
+    total = np.where(np.isfinite(terms), terms, 0.0).sum(axis=0)
+    return np.where(n > 0, total / np.maximum(n, 1), np.nan)
+
+
 def seed_summary(specs: list, digest: str, root, n_boot: int = intervals.N_BOOT, boot_seed: int = 0) -> dict:
     """Seeds study -> {"per_seed": rows (method, seed, metrics), "summary": rows (method, metric mean, std over
     seeds, bootstrap CI over test sequences of the seed mean), "ranking": pairwise paired-bootstrap rows of
@@ -178,8 +186,7 @@ def seed_summary(specs: list, digest: str, root, n_boot: int = intervals.N_BOOT,
     mean_terms = {}
     for name, runs in terms.items():
         keys = [k for k in METRICS if k in runs[0]]
-        mean_terms[name] = {k: np.nanmean(np.stack([r[k] for r in runs]), axis=0) if np.isfinite(
-            np.stack([r[k] for r in runs])).any() else np.full(len(groups), np.nan) for k in keys}
+        mean_terms[name] = {k: _seed_mean(np.stack([r[k] for r in runs])) for k in keys}
         row = {"method": name, "family": family_of(name), "n_seeds": len(runs)}
         vals = [r for r in per_seed if r["method"] == name]
         for k in METRICS:

@@ -22,7 +22,7 @@ from .registry import parse_method_list
 
 ROBUSTNESS_COLUMNS = ["perturbation", "magnitude", "unit", "method", "family", "mre_fc", "delta_mre_fc", "rmse_fc",
                       "mre_fx", "mre_fy", "mre_fz", "rmse_fx", "rmse_fy", "rmse_fz", "coverage_2sigma", "n_frames",
-                      "calibrated_modulus_Pa", "calibrated_gain_mean"]
+                      "n_test_frames", "calibrated_modulus_Pa", "calibrated_gain_mean"]
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -42,8 +42,11 @@ def write_rows(rows: list, path, columns: list | None = None) -> Path:
 
 
 def _markdown(header: list, body: list) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in body]
+    def cell(c):
+        return str(c).replace("|", "\\|")
+    lines = ["| " + " | ".join(map(cell, header)) + " |",
+             "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
+    lines += ["| " + " | ".join(map(cell, r)) + " |" for r in body]
     return "\n".join(lines) + "\n"
 
 
@@ -92,6 +95,8 @@ def robustness_table(rows: list, out, label: str) -> None:
             r = cells.get((p, m, meth))
             if r is None:
                 row.append("n/a")
+            elif not math.isfinite(r["mre_fc"]):
+                row.append(f"no estimate (0/{r['n_test_frames']})")
             elif p == perturb.BASELINE:
                 row.append(_fmt(r["mre_fc"]))
             else:
@@ -100,7 +105,8 @@ def robustness_table(rows: list, out, label: str) -> None:
     write_table(out, "table_robustness", ["perturbation", "magnitude"] + [_label(m) for m in methods], body,
                 f"|Fc| MRE (%) under perturbations of what the pipeline is told, measured on {label}; in brackets "
                 "the change against the baseline.",
-                "n/a: the perturbation does not reach the method's inputs (networks never read the declared rig).")
+                "n/a: the perturbation does not reach the method's inputs (networks never read the declared rig). "
+                "No estimate: no test frame gave a converged (trusted) estimate.")
 
 
 def robustness_figures(rows: list, out) -> list[Path]:
@@ -225,8 +231,9 @@ def data_size_table(rows: list, out, label: str) -> None:
         for n in sorted({r["size"] for r in mine}):
             for r in [r for r in mine if r["size"] == n]:
                 body.append([title, str(n), _label(r["method"]), _fmt(r["mre_fc"]), _fmt(r["rmse_fc"], 3),
-                             _fmt(r.get("coverage_2sigma"))])
-    write_table(out, "table_data_size", ["axis", "size", "method", "MRE |Fc|", "RMSE |Fc| (N)", "2σ cov."], body,
+                             _fmt(r.get("coverage_2sigma")), str(r["n_frames"])])
+    write_table(out, "table_data_size", ["axis", "size", "method", "MRE |Fc|", "RMSE |Fc| (N)", "2σ cov.",
+                                         "frames used"], body,
                 f"|Fc| MRE (%) against the amount of training data, measured on {label}.",
                 "Training sequences: networks train on them, physics calibrates on them; calibration frames: "
                 "free + contact frames of the physics calibration (all training sequences).")
