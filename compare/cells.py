@@ -10,7 +10,10 @@ leaves only a ``.tmp-*`` folder, removed and redone on the next run.
 
 Cells are independent: :func:`run_cells` runs the unfinished ones in a process pool (default), on Ray
 (``backend="ray"``, a local instance unless one is running) or one after the other (``"serial"``), with a
-progress bar over cells. Within one worker process, cells whose reconstruction inputs are identical (same
+progress bar over cells. Cells that only change the **test** inputs (``spec["input"]``: depth noise, an image shift) reuse the
+rig and error-model calibration of their unperturbed cell (``runtime["calibration_from"]``), which saved it
+(``spec["share_calibration"]``) with its SHA-256 in cell.json: the training split they calibrate on is the
+same, so the calibration is too. Within one worker process, cells whose reconstruction inputs are identical (same
 camera, rod length and radius, tip cap, plate, views, test inputs and training subset: e.g. cells that only
 change the declared modulus, tendon offset or PWM gain) share the views (segmentation, aligned depth) and
 the test split's reconstructions; calibrations are never shared.
@@ -219,15 +222,46 @@ def compute_cell(spec: dict, data: str, digest: str, out: Path) -> dict:
         else:
             wrap = _input_sequence_class()
             test = [wrap(s, p.apply, spec["magnitude"], spec["seed"]) for s in test]
+    if runtime.get("calibration_from"):
+        _load_calibration(config.cache, runtime["calibration_from"])
     result = run_comparison(_Split(meta, train, test), list(spec["methods"]), config, progress=False)
     out.mkdir(parents=True, exist_ok=True)
+    calibration_sha = _save_calibration(config.cache, out) if spec.get("share_calibration") else None
     result.predictions.write_csv(out / "predictions.csv")
     write_metrics_csv(result.predictions.metrics() if result.predictions.rows else [], out / "metrics.csv")
     rows = [dict(r, info={seq: {k: v for k, v in i.items() if k != "messages"} | {
         "messages": dict(list((i.get("messages") or {}).items())[:3])} for seq, i in r["info"].items()})
         for r in result.runtime]
     return {"seconds": time.perf_counter() - t0, "skipped": result.skipped, "runtime": rows,
+            "calibration_sha256": calibration_sha, "calibration_from": runtime.get("calibration_from"),
             "n_train": len(train), "n_test_frames": sum(len(s) for s in test), **_summary(config.records)}
+
+
+CALIBRATION_FILE = "calibration.pkl"
+
+
+def _save_calibration(cache, out: Path) -> str:
+    """Write the run's rig and rod-model calibrations (RunCache.calibration, .model_calibration) to
+    out/calibration.pkl -> its SHA-256 (kept in cell.json and checked before the file is read)."""
+    import pickle
+    data = pickle.dumps({"calibration": cache.calibration, "model_calibration": cache.model_calibration})
+    (out / CALIBRATION_FILE).write_bytes(data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def _load_calibration(cache, cell_folder) -> None:
+    """Put the calibrations a finished cell saved into ``cache``: only this study's own file, whose SHA-256
+    matches the one its cell.json recorded (ValueError otherwise)."""
+    import pickle
+    folder = Path(cell_folder)
+    want = json.loads((folder / "cell.json").read_text()).get("calibration_sha256")
+    data = (folder / CALIBRATION_FILE).read_bytes()
+    if not want or hashlib.sha256(data).hexdigest() != want:
+        raise ValueError(f"{folder / CALIBRATION_FILE}: SHA-256 does not match its cell.json; delete the cell "
+                         "folder to recompute it")
+    saved = pickle.loads(data)           # noqa: S301 - written by this study, digest checked above
+    cache.calibration.update(saved["calibration"])
+    cache.model_calibration.update(saved["model_calibration"])
 
 
 def _cap_frames(test: list, n: int) -> list:

@@ -10,7 +10,7 @@ import itertools
 import numpy as np
 
 from . import intervals, perturb
-from .cells import cell_key, load_cell
+from .cells import cell_dir, cell_key, load_cell
 from .registry import method_class
 
 __all__ = ["STUDIES", "base_spec", "plan_robustness", "plan_seeds", "plan_data_size", "robustness_rows",
@@ -46,15 +46,19 @@ def _split(methods: list) -> tuple[list, list]:
 
 
 # --- plans -----------------------------------------------------------------------------------------------
-def plan_robustness(methods: list, base: dict, perturbations: list, root_train, digest: str) -> tuple[list, list]:
-    """(phase 1, phase 2) cell specs: physics cells of every (perturbation, magnitude) and the baseline,
-    the networks' baseline cell (which trains them) first; then the networks' input-perturbation cells,
-    fed the checkpoints the baseline cell trained."""
+def plan_robustness(methods: list, base: dict, perturbations: list, root_train, digest: str,
+                    root_cells) -> tuple[list, list]:
+    """(phase 1, phase 2) cell specs: the physics baseline (which saves its calibration), the physics cells of
+    every declared-rig perturbation and the networks' baseline cell (which trains them) first; then the
+    test-input perturbation cells: physics with the baseline's calibration, networks with its checkpoints."""
     phys, nets = _split(methods)
     quick = base["quick"]
     first, second = [], []
+    calibrated = None
     if phys:
-        first.append(dict(base, methods=phys))
+        phys_base = dict(base, methods=phys, share_calibration=True)
+        first.append(phys_base)
+        calibrated = str(cell_dir(root_cells, cell_key(phys_base, digest)))
     train_key = None
     if nets:
         train_spec = dict(base, methods=nets)
@@ -64,7 +68,10 @@ def plan_robustness(methods: list, base: dict, perturbations: list, root_train, 
     for p in perturbations:
         for m in p.magnitudes_for(quick):
             cell = dict(base, perturbation=p.name, magnitude=m, input=p.kind == "input")
-            if phys:
+            if phys and p.kind == "input":       # the training split is unchanged: so is the calibration
+                second.append(dict(cell, methods=phys, calibrated_by=calibrated[-16:],
+                                   runtime={"calibration_from": calibrated}))
+            elif phys:
                 first.append(dict(cell, methods=phys))
             if nets and "learned" in p.families:
                 ck = {n: f"{root_train}/robustness-{train_key}/learned/{n}.pt" for n in nets}

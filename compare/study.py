@@ -133,7 +133,7 @@ def main(argv=None) -> int:
     test = ds.split("test")
     label = f"{Path(data).resolve().name} ({len(test)} test seq.)"
     if a.kind == "robustness":
-        phases = list(studies.plan_robustness(names, base, perts, root_train, digest))
+        phases = list(studies.plan_robustness(names, base, perts, root_train, digest, root))
     elif a.kind == "seeds":
         phases = [studies.plan_seeds(names, base, seeds, root_train, digest)]
     else:

@@ -160,6 +160,16 @@ def test_robustness_study_cells_cache_resume_and_outputs(tiny, tmp_path):
     noisy = by[("depth_noise", "cosserat")]
     assert float(noisy["delta_mre_fc"]) == pytest.approx(float(noisy["mre_fc"]) - float(base["mre_fc"]))
     assert float(base["calibrated_modulus_Pa"]) > 0 and by[("baseline", "scalexnet")]["calibrated_modulus_Pa"] == ""
+    # the test-input cell reused the baseline's calibration (same training split), checked by its digest
+    cells = _cells(out)
+    noise_cell = next(c for c in cells if c["spec"]["perturbation"] == "depth_noise"
+                      and c["spec"]["methods"] == ["cosserat"])
+    base_cell = next(c for c in cells if c["spec"]["perturbation"] == "baseline"
+                     and c["spec"]["methods"] == ["cosserat"])
+    noise_json = json.loads((out / "cells" / noise_cell["key"][:16] / "cell.json").read_text())
+    base_json = json.loads((out / "cells" / base_cell["key"][:16] / "cell.json").read_text())
+    assert noise_json["calibration_from"].endswith(base_cell["key"][:16]) and base_json["calibration_sha256"]
+    assert noise_json["error_model"] == base_json["error_model"]
     md = (out / "table_robustness.md").read_text()
     assert "tip cap" in md and "depth noise" in md and "n/a" in md
     cells = _cells(out)
