@@ -6,6 +6,8 @@ force_metrics and coverage_2sigma) or from compare.intervals (bootstrap over tes
 from __future__ import annotations
 
 import itertools
+import json
+from pathlib import Path
 
 import numpy as np
 
@@ -127,6 +129,9 @@ def robustness_rows(specs: list, digest: str, root) -> list[dict]:
     rows = []
     for spec in specs:
         preds, cell = load_cell(root, cell_key(spec, digest))
+        if not cell.get("calibration") and cell.get("calibration_from"):      # reused: the source's calibration
+            cell = dict(cell, calibration=json.loads((Path(cell["calibration_from"]) / "cell.json").read_text())
+                        .get("calibration"))
         cal = next(iter(cell.get("calibration", {}).values()), {}) if cell.get("calibration") else {}
         for name, m in _metrics_of(preds).items():
             p = None if spec["perturbation"] == perturb.BASELINE else perturb.perturbation(spec["perturbation"])

@@ -1,4 +1,4 @@
-"""Command line: ``python -m compare.study KIND [--data DIR] [--methods ...] [--quick] [--out DIR] [--backend process|ray]``.
+"""Command line: ``python -m compare.study KIND [--data DIR] [--methods ...] [--quick] [--out DIR] [--backend B]``.
 
 KIND is ``robustness`` (every method rerun with one perturbation of what it is told about the rig, or of
 its test inputs, at a time), ``seeds`` (every method over several seeds: mean ± std, bootstrap intervals
@@ -19,6 +19,7 @@ from . import perturb, studies, study_outputs, views
 from .cells import BACKENDS, run_cells
 from .manifest import build_manifest, dataset_hash, write_manifest
 from .registry import parse_method_list
+from .run import _OutLock
 
 ROBUSTNESS_COLUMNS = ["perturbation", "magnitude", "unit", "method", "family", "mre_fc", "delta_mre_fc", "rmse_fc",
                       "mre_fx", "mre_fy", "mre_fz", "rmse_fx", "rmse_fy", "rmse_fz", "coverage_2sigma", "n_frames",
@@ -114,10 +115,24 @@ def main(argv=None) -> int:
             raise ValueError("--profile chooses the embedded dataset: give it or --data, not both")
     except ValueError as e:
         parser.error(str(e))
+    out = Path(a.out) if a.out else Path("results") / f"study-{a.kind}{'-quick' if a.quick else ''}"
+    if a.data and (out.resolve() == Path(a.data).resolve() or Path(a.data).resolve() in out.resolve().parents):
+        parser.error(f"--out {out} lies inside --data {a.data}: results never go into the dataset folder")
+    try:
+        lock = _OutLock(out)            # a folder, writable, not in use by another run
+    except ValueError as e:
+        parser.error(str(e))
+    try:
+        return _run(a, parser, out, names, workers, seeds, sizes, cal, perts, t_start, started)
+    finally:
+        lock.release()
+
+
+def _run(a, parser, out: Path, names: list, workers: int, seeds: list, sizes: list, cal: list, perts: list,
+         t_start: float, started: str) -> int:
+    """The study proper, with --out claimed: dataset, cells, outputs, manifest; returns the exit status."""
     import testbed
     progress = not a.no_progress
-    out = Path(a.out) if a.out else Path("results") / f"study-{a.kind}{'-quick' if a.quick else ''}"
-    out.mkdir(parents=True, exist_ok=True)
     timings = {"started": started}
     t0 = time.perf_counter()
     data = Path(a.data) if a.data else testbed.default_dataset(quick=a.quick, progress=progress, profile=a.profile)

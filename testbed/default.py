@@ -4,8 +4,8 @@ Cache folder, first that applies: the ``root`` argument, ``$SOFTFORCE_CACHE``, `
 (if writable), else ``./data`` in the current directory. The dataset lives in
 ``<cache>/testbed-v<GENERATOR_VERSION>-default-<hash>`` (50 sequences x 35 frames, 160x120, seed 0) or
 ``...-quick-<hash>`` (10 x 20) or ``...-paper-<hash>`` (the larger profile for users with hours: 250 x 35,
-see docs/studies.md for its measured generation rate), where <hash> digests every rig and generation parameter, so a changed
-default rig never returns stale data. A lock file serialises concurrent first uses; an interrupted
+docs/studies.md), where <hash> digests every rig and generation parameter, so a changed default rig never
+returns stale data. A lock file serialises concurrent first uses; an interrupted
 generation resumes.
 """
 from __future__ import annotations
