@@ -10,13 +10,14 @@ leaves only a ``.tmp-*`` folder, removed and redone on the next run.
 
 Cells are independent: :func:`run_cells` runs the unfinished ones in a process pool (default), on Ray
 (``backend="ray"``, a local instance unless one is running) or one after the other (``"serial"``), with a
-progress bar over cells. Cells that only change the **test** inputs (``spec["input"]``: depth noise, an image shift) reuse the
-rig and error-model calibration of their unperturbed cell (``runtime["calibration_from"]``), which saved it
-(``spec["share_calibration"]``) with its SHA-256 in cell.json: the training split they calibrate on is
-the same, so the calibration is too. Within one worker process, cells whose reconstruction inputs are identical (same
-camera, rod length and radius, tip cap, plate, views, test inputs and training subset: e.g. cells that only
-change the declared modulus, tendon offset or PWM gain) share the views (segmentation, aligned depth) and
-the test split's reconstructions; calibrations are never shared.
+progress bar over cells. Cells that only change the **test** inputs (``spec["input"]``: depth noise, an
+image shift) reuse the rig and error-model calibration of their unperturbed cell
+(``runtime["calibration_from"]``), which saved it (``spec["share_calibration"]``) with its SHA-256 in
+cell.json: the training split they calibrate on is the same, so the calibration is too. Within one worker
+process, cells whose reconstruction inputs are identical (same camera, rod length and radius, tip cap,
+plate, views, test inputs and training subset: e.g. cells that only change the declared modulus, tendon
+offset or PWM gain) share the views (segmentation, aligned depth) and the test split's reconstructions; other
+calibrations are never shared.
 """
 from __future__ import annotations
 

@@ -128,9 +128,10 @@ def robustness_figures(rows: list, out) -> list[Path]:
         fig, axes = plt.subplots(nrow, ncol, figsize=(4.0 * ncol, 3.0 * nrow), squeeze=False)
         for ax, p in zip(axes.flat, names):
             pert = perturb.perturbation(p)
+            missing = []
             for meth in methods:
                 mine = [r for r in rows if r["perturbation"] == p and r["method"] == meth]
-                if not mine or not np.isfinite([r[key] for r in mine]).any():
+                if not mine or (key == "coverage_2sigma" and not np.isfinite([r[key] for r in mine]).any()):
                     continue
                 if pert.name == "tip_cap":
                     xs, lab = [0.0, 1.0], ["declared", "swapped"]
@@ -142,8 +143,18 @@ def robustness_figures(rows: list, out) -> list[Path]:
                     xs, ys = [a for a, _ in pts], [b for _, b in pts]
                 style = "-" if method_class(meth).family == "physics" else "--"
                 ax.plot(xs, ys, style, marker="o", ms=3, color=colours[meth], label=_label(meth))
+                missing += [(x, colours[meth]) for x, y in zip(xs, ys) if not np.isfinite(y)]
+            ax.ticklabel_format(axis="y", useOffset=False)
             if key == "coverage_2sigma":
                 ax.axhline(0.95, color="0.6", lw=0.8, ls=":")
+                ax.set_ylim(0, 1.05)
+            else:
+                ax.set_ylim(bottom=0)
+            top = ax.get_ylim()[1]
+            for x, c in missing:           # no trusted estimate on any test frame: an x at the top
+                ax.plot([x], [top * 0.97], "x", color=c, ms=7, mew=2)
+            if missing:
+                ax.text(0.02, 0.9, "x: no estimate", transform=ax.transAxes, fontsize=7, color="0.3")
             ax.set_title(pert.label, fontsize=10)
             ax.set_xlabel(pert.unit or "")
             ax.set_ylabel(ylabel)
