@@ -313,9 +313,9 @@ def _label(spec: dict) -> str:
 
 
 def run_cells(specs: list, data, digest: str, root, backend: str = "process", workers: int = 2,
-              threads: int = 1, progress: bool = True) -> list:
+              threads: int = 1, progress: bool = True, compute: bool = True) -> list:
     """Compute every unfinished cell of ``specs`` (finished ones are skipped: resume) -> one record per spec
-    in order: {key, status "cached" | "computed" | "failed", seconds, error?}."""
+    in order: {key, status "cached" | "computed" | "failed" | "missing" (compute=False), seconds, error?}."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -332,6 +332,10 @@ def run_cells(specs: list, data, digest: str, root, backend: str = "process", wo
         if k not in records and k not in seen:
             seen.add(k)
             todo.append((s, str(data), digest, str(root), k))
+    if not compute:
+        for job in todo:
+            records[job[4]] = {"key": job[4], "status": "missing", "seconds": 0.0, "error": "not computed"}
+        todo = []
     bar = tqdm(total=len(todo), desc=f"{specs[0]['study'] if specs else 'study'}: cells", unit="cell",
                disable=not progress or not todo, dynamic_ncols=True)
     if progress and len(records):

@@ -56,6 +56,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION, help="as compare.run")
     p.add_argument("--depth", default="auto", choices=views.DEPTH, help="as compare.run")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples (default 2000)")
+    p.add_argument("--report-only", action="store_true", help="compute nothing: write the outputs from the cells "
+                   "already finished (e.g. of an interrupted study) and list the missing ones in the manifest")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -158,11 +160,16 @@ def _run(a, parser, out: Path, names: list, workers: int, seeds: list, sizes: li
     t0 = time.perf_counter()
     for phase in phases:
         if phase:
-            records += run_cells(phase, data, digest, root, a.backend, workers, a.threads, progress)
+            records += run_cells(phase, data, digest, root, a.backend, workers, a.threads, progress,
+                                 compute=not a.report_only)
             specs += phase
     timings["cells_s"] = time.perf_counter() - t0
     failed = [r for r in records if r["status"] == "failed"]
-    ok_specs = [s for s, r in zip(specs, records) if r["status"] != "failed"]
+    missing = [r for r in records if r["status"] == "missing"]
+    ok_specs = [s for s, r in zip(specs, records) if r["status"] in ("cached", "computed")]
+    if missing:
+        print(f"compare.study: --report-only: {len(missing)} of {len(records)} cells not finished; the outputs "
+              "hold the finished ones", file=sys.stderr)
     for r in failed:
         print(f"compare.study: cell {r['key'][:16]} failed: {r['error']}", file=sys.stderr)
     results = _write_outputs(a.kind, ok_specs, digest, root, out, label, a, seeds)
@@ -176,8 +183,9 @@ def _run(a, parser, out: Path, names: list, workers: int, seeds: list, sizes: li
                               prog="compare.study")
     write_manifest(out / "manifest.json", manifest)
     n_new = sum(r["status"] == "computed" for r in records)
-    print(f"compare.study {a.kind}: {len(records)} cells ({n_new} computed, {len(records) - n_new - len(failed)} "
-          f"cached, {len(failed)} failed); wrote {out} in {timings['total_s']:.0f} s")
+    n_cached = sum(r["status"] == "cached" for r in records)
+    print(f"compare.study {a.kind}: {len(records)} cells ({n_new} computed, {n_cached} cached, {len(failed)} "
+          f"failed{f', {len(missing)} missing' if missing else ''}); wrote {out} in {timings['total_s']:.0f} s")
     return 1 if failed else 0
 
 

@@ -181,6 +181,11 @@ def test_robustness_study_cells_cache_resume_and_outputs(tiny, tmp_path):
     victim = next(c for c in cells if c["spec"]["perturbation"] == "tip_cap")
     shutil.rmtree(out / "cells" / victim["key"][:16])
     (out / "cells" / f".tmp-{victim['key'][:16]}-999").mkdir()
+    assert main(argv + ["--report-only"]) == 0            # outputs from what is finished, nothing computed
+    status = {c["key"]: c["status"] for c in _cells(out)}
+    assert status[victim["key"]] == "missing" and "computed" not in status.values()
+    assert ("tip_cap", "swapped", "cosserat") not in {(r["perturbation"], r["magnitude"], r["method"])
+                                                      for r in _read(out / "robustness.csv")}
     assert main(argv) == 0
     status = {c["key"]: c["status"] for c in _cells(out)}
     assert status[victim["key"]] == "computed" and sum(s == "computed" for s in status.values()) == 1
