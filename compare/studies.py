@@ -111,10 +111,15 @@ def plan_data_size(methods: list, base: dict, sizes: list, calibration: list, n_
             spec["runtime"] = {"workdir": str(root_train / f"size-{cell_key(spec, digest)[:16]}")}
             out.append(spec)
     if phys:
-        check = 80 if not base["quick"] else 40
+        from .physics import CALIBRATION_FRAMES
+        mode = CALIBRATION_FRAMES[bool(base["quick"])]
         for k in calibration:
+            if k == mode["free"] + mode["contact"] and mode["free"] == k // 2:
+                # the mode's own counts: the same cell as the whole split's (computed once)
+                out.append(dict(base, methods=phys, runtime={"as_calibration_frames": k}))
+                continue
             out.append(dict(base, methods=phys, calibration_frames={"free": k // 2, "contact": k - k // 2,
-                                                                    "check": check}))
+                                                                    "check": mode["check"]}))
     return out
 
 
@@ -229,6 +234,8 @@ def data_size_rows(specs: list, digest: str, root) -> list[dict]:
         preds, cell = load_cell(root, cell_key(spec, digest))
         if spec.get("calibration_frames"):
             axis, n = "calibration_frames", spec["calibration_frames"]["free"] + spec["calibration_frames"]["contact"]
+        elif spec.get("runtime", {}).get("as_calibration_frames"):
+            axis, n = "calibration_frames", spec["runtime"]["as_calibration_frames"]
         else:
             axis, n = "train_sequences", cell["n_train"]
         for name, m in _metrics_of(preds).items():
