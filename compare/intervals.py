@@ -8,8 +8,14 @@ of the terms over a set of frames is exactly the metric of that set (MRE; RMSE i
 of its squared terms). Fmax stays that of the whole evaluated split in every resample (CONVENTIONS.md: one
 scalar per split), so a resample changes which errors are averaged, never the normaliser.
 
-All functions are seeded and vectorised: a bootstrap draws (n_boot, n_sequences) sequence counts once and
-forms every resampled mean as one weighted sum.
+Terms may carry several seeds ((n_seeds, N): one row per training / calibration seed); the bootstrap is then
+two-stage: each replicate resamples the test sequences and, independently for each method, its seeds, so an
+interval covers both what another recording and what another training run would change. With fewer than
+MIN_SEQUENCES test sequences no interval is given (a percentile bootstrap over two clusters has three
+possible outcomes) and nothing is called significant.
+
+All functions are seeded and vectorised: a bootstrap draws (n_boot, n_sequences) sequence counts and
+(n_boot, n_seeds) seed counts once and forms every resampled mean as one weighted sum.
 """
 from __future__ import annotations
 
@@ -21,7 +27,7 @@ __all__ = ["frame_terms", "sequence_weights", "bootstrap_mean_ci", "paired_boots
 
 N_BOOT = 2000        # bootstrap resamples
 LEVEL = 0.95         # confidence level of every interval
-MIN_SEQUENCES = 2    # fewer test sequences than this: no interval (NaN), never "significant"
+MIN_SEQUENCES = 5    # fewer test sequences than this: no interval (NaN), never "significant"
 #: metrics whose per-frame term is averaged directly (MRE, %) or as a square before a root (RMSE, N)
 MRE_KEYS = ("mre_fx", "mre_fy", "mre_fz", "mre_fc")
 RMSE_KEYS = ("rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc")
@@ -75,51 +81,97 @@ def sequence_weights(groups, n_boot: int = N_BOOT, seed: int = 0):
     return labels, index, counts
 
 
-def _resampled_means(values, groups, n_boot: int, seed: int) -> tuple[float, np.ndarray]:
-    """Mean of finite values (N,) and its bootstrap replicates (n_boot,) resampling the sequences ``groups``."""
+def _as_runs(values) -> np.ndarray:
+    """Terms (N,) or (n_seeds, N) -> (n_seeds, N) float."""
     v = np.asarray(values, float)
+    if v.ndim == 1:
+        v = v[None]
+    if v.ndim != 2:
+        raise ValueError(f"terms must have shape (N,) or (n_seeds, N), got {v.shape}")
+    return v
+
+
+def _sums(v: np.ndarray, index: np.ndarray, n_seq: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n_seeds, N) terms, frame -> sequence index -> (sums, counts) of the finite terms, each (n_seeds, S)."""
     ok = np.isfinite(v)
-    if not ok.any():
-        return float("nan"), np.full(int(n_boot), np.nan)
-    labels, index, counts = sequence_weights(np.asarray(groups)[ok], n_boot, seed)
-    if len(labels) < MIN_SEQUENCES:          # one sequence: every resample is the sample itself
-        return float(v[ok].mean()), np.full(int(n_boot), np.nan)
-    sums = np.bincount(index, weights=v[ok], minlength=len(labels))          # per sequence
-    sizes = np.bincount(index, minlength=len(labels)).astype(float)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        reps = (counts @ sums) / (counts @ sizes)
-    return float(v[ok].mean()), reps
+    sums = np.stack([np.bincount(index, weights=np.where(o, r, 0.0), minlength=n_seq) for r, o in zip(v, ok)])
+    counts = np.stack([np.bincount(index, weights=o.astype(float), minlength=n_seq) for o in ok])
+    return sums, counts
+
+
+def _seed_counts(n_seeds: int, n_boot: int, rng) -> np.ndarray:
+    """(n_boot, n_seeds) multiplicities of the seeds in each resample (all ones for a single seed)."""
+    if n_seeds == 1:
+        return np.ones((n_boot, 1))
+    draws = rng.integers(0, n_seeds, size=(n_boot, n_seeds))
+    w = np.zeros((n_boot, n_seeds))
+    np.add.at(w, (np.arange(n_boot)[:, None], draws), 1.0)
+    return w
+
+
+def _replicates(runs: list, groups, n_boot: int, seed: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Two-stage bootstrap of the means of several methods' terms on the same frames.
+
+    ``runs``: one (n_seeds_m, N) array per method. Each replicate draws the test sequences with replacement
+    (the same draw for every method: paired) and, per method, its seeds with replacement. Returns the point
+    means (M,) (over all finite seed-frame terms), the replicates (n_boot, M) and the number of sequences.
+    """
+    groups = np.asarray(groups)
+    labels, index, seq_counts = sequence_weights(groups, n_boot, seed)
+    rng = np.random.default_rng([seed, 1])
+    means, reps = [], []
+    for v in runs:
+        sums, counts = _sums(v, index, len(labels))
+        total = counts.sum()
+        means.append(sums.sum() / total if total else np.nan)
+        w = _seed_counts(len(v), int(n_boot), rng)
+        num = np.einsum("bs,sq,bq->b", w, sums, seq_counts)
+        den = np.einsum("bs,sq,bq->b", w, counts, seq_counts)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            reps.append(np.where(den > 0, num / den, np.nan))
+    return np.array(means, float), np.stack(reps, axis=1), len(labels)
 
 
 def bootstrap_mean_ci(values, groups, key: str = "mre_fc", n_boot: int = N_BOOT, level: float = LEVEL,
                       seed: int = 0) -> dict:
-    """Per-frame terms (N,) with sequence labels (N,) -> {"value", "lo", "hi"}: the metric and its percentile
-    bootstrap interval at ``level`` over resampled test sequences (NaN terms left out)."""
+    """Per-frame terms (N,) or (n_seeds, N) with sequence labels (N,) -> {"value", "lo", "hi"}: the metric over
+    every finite term and its percentile bootstrap interval at ``level``, resampling test sequences (and seeds,
+    if several); NaN terms left out, no interval from fewer than MIN_SEQUENCES sequences."""
     if not 0 < level < 1:
         raise ValueError(f"level must lie strictly between 0 and 1, got {level!r}")
-    mean, reps = _resampled_means(values, groups, n_boot, seed)
+    v = _as_runs(values)
+    if v.shape[1] != len(np.asarray(groups)):
+        raise ValueError(f"values hold {v.shape[1]} frames, groups {len(np.asarray(groups))}")
+    if not np.isfinite(v).any():
+        return {"value": float("nan"), "lo": float("nan"), "hi": float("nan")}
+    means, reps, n_seq = _replicates([v], groups, n_boot, seed)
+    fin = reps[:, 0][np.isfinite(reps[:, 0])]
     a = (1 - level) / 2
-    fin = reps[np.isfinite(reps)]
-    lo, hi = np.quantile(fin, [a, 1 - a]) if len(fin) else (np.nan, np.nan)
-    return {"value": float(finish(key, mean)), "lo": float(finish(key, lo)), "hi": float(finish(key, hi))}
+    lo, hi = np.quantile(fin, [a, 1 - a]) if len(fin) and n_seq >= MIN_SEQUENCES else (np.nan, np.nan)
+    return {"value": float(finish(key, means[0])), "lo": float(finish(key, lo)), "hi": float(finish(key, hi))}
 
 
 def paired_bootstrap(a, b, groups, n_boot: int = N_BOOT, level: float = LEVEL, seed: int = 0) -> dict:
-    """Per-frame terms of two methods a, b (N,) on the same frames, sequence labels (N,) -> the difference of
-    their means (a − b) with its bootstrap interval over resampled sequences, the two-sided bootstrap p-value
-    and ``significant`` (the interval excludes 0). Frames where either term is NaN are left out of both."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    if a.shape != b.shape:
-        raise ValueError(f"a and b must hold the same frames, got shapes {a.shape} and {b.shape}")
-    ok = np.isfinite(a) & np.isfinite(b)
-    d = np.where(ok, a - b, np.nan)
-    mean, reps = _resampled_means(d, groups, n_boot, seed)
+    """Per-frame terms of two methods, (N,) or (n_seeds, N) each, on the same frames with sequence labels (N,)
+    -> the difference of their means (a − b) with its bootstrap interval (the same resampled sequences for both,
+    each method's seeds resampled on their own), the two-sided bootstrap p-value and ``significant`` (the
+    interval excludes 0). Only frames where both methods have a finite term in some seed count, for both."""
+    a, b = _as_runs(a), _as_runs(b)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"a and b must hold the same frames, got {a.shape[1]} and {b.shape[1]}")
+    ok = np.isfinite(a).any(axis=0) & np.isfinite(b).any(axis=0)
+    a, b = np.where(ok, a, np.nan), np.where(ok, b, np.nan)
+    out = {"diff": float("nan"), "lo": float("nan"), "hi": float("nan"), "p": float("nan"),
+           "significant": False, "n_frames": int(ok.sum())}
+    if not ok.any():
+        return out
+    means, reps, n_seq = _replicates([a, b], groups, n_boot, seed)
+    out["diff"] = float(means[0] - means[1])
+    d = reps[:, 0] - reps[:, 1]
+    fin = d[np.isfinite(d)]
+    if not len(fin) or n_seq < MIN_SEQUENCES:
+        return out
     alpha = (1 - level) / 2
-    fin = reps[np.isfinite(reps)]
-    if not len(fin):
-        return {"diff": mean, "lo": np.nan, "hi": np.nan, "p": np.nan, "significant": False,
-                "n_frames": int(ok.sum())}
     lo, hi = np.quantile(fin, [alpha, 1 - alpha])
     p = float(min(1.0, 2 * min(np.mean(fin <= 0), np.mean(fin >= 0))))
-    return {"diff": mean, "lo": float(lo), "hi": float(hi), "p": p,
-            "significant": bool(lo > 0 or hi < 0), "n_frames": int(ok.sum())}
+    return dict(out, lo=float(lo), hi=float(hi), p=p, significant=bool(lo > 0 or hi < 0))

@@ -173,17 +173,10 @@ def _frames(preds, method: str):
     return seq, frame, t, p, preds.stds(method)
 
 
-def _seed_mean(terms: np.ndarray) -> np.ndarray:
-    """(n_seeds, N) per-frame terms -> (N,) their mean over the seeds that gave the frame an estimate (NaN: none)."""
-    n = np.isfinite(terms).sum(axis=0)
-    total = np.where(np.isfinite(terms), terms, 0.0).sum(axis=0)
-    return np.where(n > 0, total / np.maximum(n, 1), np.nan)
-
-
 def seed_summary(specs: list, digest: str, root, n_boot: int = intervals.N_BOOT, boot_seed: int = 0) -> dict:
-    """Seeds study -> {"per_seed": rows (method, seed, metrics), "summary": rows (method, metric mean, std over
-    seeds, bootstrap CI over test sequences of the seed mean), "ranking": pairwise paired-bootstrap rows of
-    |Fc| MRE, "order": methods by mean |Fc| MRE}."""
+    """Seeds study -> {"per_seed": rows (method, seed, metrics), "summary": rows (method, metric mean and std
+    over seeds, two-stage bootstrap CI over test sequences and seeds), "ranking": pairwise paired-bootstrap rows
+    of |Fc| MRE, "order": methods by mean |Fc| MRE}."""
     per_seed, terms, groups, fmax = [], {}, None, None
     for spec in specs:
         preds, _ = load_cell(root, cell_key(spec, digest))
@@ -203,7 +196,7 @@ def seed_summary(specs: list, digest: str, root, n_boot: int = intervals.N_BOOT,
     mean_terms = {}
     for name, runs in terms.items():
         keys = [k for k in METRICS if k in runs[0]]
-        mean_terms[name] = {k: _seed_mean(np.stack([r[k] for r in runs])) for k in keys}
+        mean_terms[name] = {k: np.stack([r[k] for r in runs]) for k in keys}      # (n_seeds, N)
         row = {"method": name, "family": family_of(name), "n_seeds": len(runs)}
         vals = [r for r in per_seed if r["method"] == name]
         for k in METRICS:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from . import perturb
+from .intervals import MIN_SEQUENCES
 from .registry import method_class
 from .tables import _tex
 
@@ -193,9 +194,10 @@ def seeds_table(summary: list, out, label: str, n_seeds: int, n_seq: int) -> Non
     write_table(out, "table_seeds", ["method", "MRE Fx", "MRE Fy", "MRE Fz", "MRE |Fc|", "95 % CI |Fc|",
                                      "RMSE |Fc| (N)", "2σ cov."], body,
                 f"Table I over {n_seeds} seeds, measured on {label}: MRE (%) mean ± std over seeds; 95 % bootstrap "
-                f"interval of the seed-mean |Fc| MRE over the {n_seq} test sequences.",
+                f"interval of |Fc| MRE resampling the {n_seq} test sequences and the seeds.",
                 "Physics seeds change the calibration frames drawn; network seeds the training (initialisation, "
-                "batches, validation split).")
+                "batches, validation split). No interval (–) from fewer than "
+                f"{MIN_SEQUENCES} test sequences.")
 
 
 def ranking_table(ranking: list, out) -> None:
@@ -203,8 +205,10 @@ def ranking_table(ranking: list, out) -> None:
     body = [[_label(r["better"]), _label(r["worse"]), f"{r['diff']:+.2f}", f"[{_fmt(r['lo'])}, {_fmt(r['hi'])}]",
              _fmt(r["p"], 3), "yes" if r["significant"] else "no"] for r in ranking]
     write_table(out, "table_ranking", ["method A", "method B", "Δ MRE |Fc| (A − B)", "95 % CI", "p", "significant"],
-                body, "Paired bootstrap over the same test frames (sequences resampled) of the seed-mean |Fc| MRE.",
-                "Significant: the 95 % interval of the difference excludes 0.")
+                body, "Paired bootstrap of the |Fc| MRE difference over the same test frames: test sequences "
+                "resampled (the same draw for both methods), each method's seeds resampled on their own.",
+                "Significant: the 95 % interval of the difference excludes 0 (never from fewer than "
+                f"{MIN_SEQUENCES} test sequences).")
 
 
 def seeds_figure(summary: list, per_seed: list, out) -> list[Path]:
@@ -222,7 +226,7 @@ def seeds_figure(summary: list, per_seed: list, out) -> list[Path]:
         ax.plot(np.full(len(v), i + 0.18), v, "x", color="0.4", ms=4)
     ax.set_xticks(range(len(summary)), [_label(r["method"]) for r in summary], rotation=35, ha="right", fontsize=8)
     ax.set_ylabel("|Fc| MRE (%)")
-    ax.set_title("seed mean, 95 % bootstrap CI (sequences); x: single seeds", fontsize=9)
+    ax.set_title("seed mean, 95 % bootstrap CI (sequences and seeds); x: single seeds", fontsize=9)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     paths = []

@@ -78,6 +78,20 @@ def test_constant_offset_is_significant_and_identical_methods_are_not():
     assert not intervals.paired_bootstrap(flip, a, groups, n_boot=500)["significant"]
 
 
+def test_seed_spread_enters_the_paired_interval():
+    groups, t, p = _synthetic()
+    fmax = float(np.linalg.norm(t, axis=1).max())
+    a = intervals.frame_terms(t, p, fmax)["mre_fx"]
+    runs_a = np.stack([a, a, a])
+    for spread, significant in ((0.01, True), (1.0, False)):
+        # B is 0.2 points worse on average; its three training seeds differ by +-spread everywhere
+        runs_b = np.stack([a + 0.2 - spread, a + 0.2, a + 0.2 + spread])
+        d = intervals.paired_bootstrap(runs_b, runs_a, groups, n_boot=1000)
+        assert d["diff"] == pytest.approx(0.2) and d["significant"] is significant, spread
+    ci = intervals.bootstrap_mean_ci(np.stack([a - 1, a + 1]), groups, n_boot=1000)
+    assert ci["value"] == pytest.approx(np.mean(a)) and ci["hi"] - ci["lo"] > 1.0
+
+
 def test_bootstrap_resamples_sequences_seeded():
     groups, t, p = _synthetic()
     # all the spread between sequences, none within: every replicate is a mean of whole-sequence values
@@ -86,9 +100,10 @@ def test_bootstrap_resamples_sequences_seeded():
     b = intervals.bootstrap_mean_ci(v, groups, n_boot=400, seed=3)
     assert a == b and a["lo"] < 3.5 < a["hi"]
     assert a["hi"] - a["lo"] > 1.0                 # frame resampling would give about a third of it
-    one = intervals.bootstrap_mean_ci(np.ones(5), ["s"] * 5)
-    assert one["value"] == 1.0 and np.isnan(one["lo"])     # one sequence: no interval
-    assert not intervals.paired_bootstrap(np.ones(5), np.zeros(5), ["s"] * 5)["significant"]
+    few = np.repeat([f"s{i}" for i in range(intervals.MIN_SEQUENCES - 1)], 3)
+    one = intervals.bootstrap_mean_ci(np.ones(len(few)), few)
+    assert one["value"] == 1.0 and np.isnan(one["lo"])     # too few sequences: no interval
+    assert not intervals.paired_bootstrap(np.ones(len(few)), np.zeros(len(few)), few)["significant"]
 
 
 # --- perturbations ---------------------------------------------------------------------------------------
