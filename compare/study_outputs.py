@@ -203,7 +203,8 @@ def seeds_table(summary: list, out, label: str, n_seeds: int, n_seq: int) -> Non
 def ranking_table(ranking: list, out) -> None:
     """table_ranking.md/.tex: each pair of methods, the paired-bootstrap |Fc| MRE difference and significance."""
     body = [[_label(r["better"]), _label(r["worse"]), f"{r['diff']:+.2f}", f"[{_fmt(r['lo'])}, {_fmt(r['hi'])}]",
-             _fmt(r["p"], 3), "yes" if r["significant"] else "no"] for r in ranking]
+             _fmt(r["p"], 3), "yes" if r["significant"] else "no" if math.isfinite(r["lo"]) else "–"]
+            for r in ranking]
     write_table(out, "table_ranking", ["method A", "method B", "Δ MRE |Fc| (A − B)", "95 % CI", "p", "significant"],
                 body, "Paired bootstrap of the |Fc| MRE difference over the same test frames: test sequences "
                 "resampled (the same draw for both methods), each method's seeds resampled on their own.",
