@@ -217,7 +217,7 @@ def seeds_figure(summary: list, per_seed: list, out) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(1.0 + 0.8 * max(len(summary), 1), 3.4))
+    fig, ax = plt.subplots(figsize=(max(4.5, 1.0 + 0.8 * len(summary)), 3.4))
     for i, r in enumerate(summary):
         c = "C0" if r["family"] == "physics" else "C1"
         lo, hi = r["mre_fc_lo"], r["mre_fc_hi"]
@@ -227,7 +227,7 @@ def seeds_figure(summary: list, per_seed: list, out) -> list[Path]:
         ax.plot(np.full(len(v), i + 0.18), v, "x", color="0.4", ms=4)
     ax.set_xticks(range(len(summary)), [_label(r["method"]) for r in summary], rotation=35, ha="right", fontsize=8)
     ax.set_ylabel("|Fc| MRE (%)")
-    ax.set_title("seed mean, 95 % bootstrap CI (sequences and seeds); x: single seeds", fontsize=9)
+    ax.set_title("seed mean, 95 % CI (sequences + seeds); x: each seed", fontsize=9)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     paths = []
@@ -270,6 +270,11 @@ def data_size_figure(rows: list, out, crossing: dict | None) -> list[Path]:
                 style = "-" if method_class(m).family == "physics" else "--"
                 ax.plot(*zip(*pts), style, marker="o", ms=3, color=f"C{i}", label=_label(m))
         ax.set_xscale("log")
+        sizes = sorted({r["size"] for r in rows if r["axis"] == axis})
+        if sizes:
+            from matplotlib.ticker import NullFormatter
+            ax.set_xticks(sizes, [str(n) for n in sizes])
+            ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(xlabel)
         ax.set_ylabel("|Fc| MRE (%)")
         ax.grid(alpha=0.3, which="both")
