@@ -26,7 +26,7 @@ DEFAULT_METHODS = {
 }
 DEFAULT_SIZES = {False: "5,10,20,40,all", True: "2,4,all"}
 #: physics calibration frames (free + contact, split evenly; the check frames stay at the mode's count)
-DEFAULT_CALIBRATION = {False: "10,20,50,100", True: "8,16,48"}
+DEFAULT_CALIBRATION = {False: "10,20,50,100", True: "16,48"}
 METRICS = ("mre_fx", "mre_fy", "mre_fz", "mre_fc", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "coverage_2sigma")
 
 

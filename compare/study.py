@@ -47,7 +47,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--sizes", default=None, help="data-size study: training-sequence counts, 'all' for the whole "
                    "split (default 5,10,20,40,all; quick 2,4,all)")
     p.add_argument("--calibration-frames", default=None, help="data-size study: physics calibration frame counts "
-                   "(free + contact; default 10,20,50,100; quick 8,16,48)")
+                   "(free + contact; default 10,20,50,100; quick 16,48)")
     p.add_argument("--perturbations", default="all", help="robustness study: comma-separated perturbation names "
                    f"or 'all' ({', '.join(p.name for p in perturb.PERTURBATIONS)})")
     p.add_argument("--max-test-frames", type=int, default=None, help="evaluate on the first test sequences up to "
