@@ -128,10 +128,18 @@ def _metrics_of(preds) -> dict:
     return {m["method"]: m for m in preds.metrics()} if preds.rows else {}
 
 
-def robustness_rows(specs: list, digest: str, root) -> list[dict]:
+def _sorted_terms(preds, method: str, fmax: float) -> tuple[np.ndarray, np.ndarray]:
+    """(|Fc| MRE per-frame terms (N,), sequence labels (N,)) of one method, frames sorted by (sequence, frame)."""
+    seq, frame, t, p = preds.arrays(method)
+    order = np.lexsort((frame, seq.astype(str)))
+    return intervals.frame_terms(t[order], p[order], fmax)["mre_fc"], seq[order].astype(str)
+
+
+def robustness_rows(specs: list, digest: str, root, n_boot: int = intervals.N_BOOT) -> list[dict]:
     """One row per (perturbation, magnitude, method): |Fc| MRE, RMSE, coverage, frames, change of |Fc| MRE
-    against the unperturbed baseline, and the calibrated modulus and gain of the physics cells."""
-    rows = []
+    against the unperturbed baseline with its paired-bootstrap interval over test sequences (and whether it is
+    significant), and the calibrated modulus and gain of the physics cells."""
+    rows, terms = [], {}
     for spec in specs:
         preds, cell = load_cell(root, cell_key(spec, digest))
         if not cell.get("calibration") and cell.get("calibration_from"):      # reused: the source's calibration
@@ -139,6 +147,7 @@ def robustness_rows(specs: list, digest: str, root) -> list[dict]:
                         .get("calibration"))
         cal = next(iter(cell.get("calibration", {}).values()), {}) if cell.get("calibration") else {}
         for name, m in _metrics_of(preds).items():
+            terms[(spec["perturbation"], str(spec["magnitude"]), name)] = _sorted_terms(preds, name, m["fmax"])
             p = None if spec["perturbation"] == perturb.BASELINE else perturb.perturbation(spec["perturbation"])
             rows.append({"perturbation": spec["perturbation"], "magnitude": spec["magnitude"],
                          "unit": "" if p is None else p.unit, "method": name, "family": family_of(name),
@@ -152,6 +161,14 @@ def robustness_rows(specs: list, digest: str, root) -> list[dict]:
     for r in rows:
         b = base.get(r["method"])
         r["delta_mre_fc"] = r["mre_fc"] - b["mre_fc"] if b else float("nan")
+        r["delta_lo"] = r["delta_hi"] = float("nan")
+        r["delta_significant"] = False
+        if b is not None and r["perturbation"] != perturb.BASELINE:
+            mine, groups = terms[(r["perturbation"], str(r["magnitude"]), r["method"])]
+            ref, ref_groups = terms[(perturb.BASELINE, "None", r["method"])]
+            if len(mine) == len(ref) and np.array_equal(groups, ref_groups):
+                d = intervals.paired_bootstrap(mine, ref, groups, n_boot)
+                r["delta_lo"], r["delta_hi"], r["delta_significant"] = d["lo"], d["hi"], d["significant"]
     return rows
 
 
@@ -164,7 +181,9 @@ def robustness_headline(rows: list) -> list[dict]:
         if mine:
             w = max(mine, key=lambda r: r["delta_mre_fc"])
             out.append({"method": method, "perturbation": w["perturbation"], "magnitude": w["magnitude"],
-                        "unit": w["unit"], "delta_mre_fc": w["delta_mre_fc"], "mre_fc": w["mre_fc"]})
+                        "unit": w["unit"], "delta_mre_fc": w["delta_mre_fc"], "mre_fc": w["mre_fc"],
+                        "delta_lo": w.get("delta_lo"), "delta_hi": w.get("delta_hi"),
+                        "significant": bool(w.get("delta_significant"))})
     return out
 
 

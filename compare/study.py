@@ -15,13 +15,16 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from . import perturb, studies, study_outputs, views
 from .cells import BACKENDS, run_cells
 from .manifest import build_manifest, dataset_hash, write_manifest
 from .registry import parse_method_list
 from .run import _OutLock
 
-ROBUSTNESS_COLUMNS = ["perturbation", "magnitude", "unit", "method", "family", "mre_fc", "delta_mre_fc", "rmse_fc",
+ROBUSTNESS_COLUMNS = ["perturbation", "magnitude", "unit", "method", "family", "mre_fc", "delta_mre_fc", "delta_lo",
+                      "delta_hi", "delta_significant", "rmse_fc",
                       "mre_fx", "mre_fy", "mre_fz", "rmse_fx", "rmse_fy", "rmse_fz", "coverage_2sigma", "n_frames",
                       "n_test_frames", "calibrated_modulus_Pa", "calibrated_gain_mean"]
 
@@ -192,14 +195,16 @@ def _run(a, parser, out: Path, names: list, workers: int, seeds: list, sizes: li
 def _write_outputs(kind: str, specs: list, digest: str, root, out: Path, label: str, a, seeds: list) -> dict:
     """Aggregate the finished cells and write the study's CSV, tables and figures; returns the headline."""
     if kind == "robustness":
-        rows = studies.robustness_rows(specs, digest, root)
+        rows = studies.robustness_rows(specs, digest, root, n_boot=a.bootstrap)
         study_outputs.write_rows(rows, out / "robustness.csv", ROBUSTNESS_COLUMNS)
         study_outputs.robustness_table(rows, out, label)
         study_outputs.robustness_figures(rows, out)
         head = studies.robustness_headline(rows)
         for h in head:
+            sig = ("significant" if h["significant"] else "not significant") if np.isfinite(h["delta_lo"]) else \
+                "untested"
             print(f"  {h['method']}: worst {h['perturbation']} {h['magnitude']} {h['unit']}: |Fc| MRE "
-                  f"{h['delta_mre_fc']:+.2f} points (to {h['mre_fc']:.2f} %)")
+                  f"{h['delta_mre_fc']:+.2f} points (to {h['mre_fc']:.2f} %; {sig})")
         return {"worst_per_method": head}
     if kind == "seeds":
         res = studies.seed_summary(specs, digest, root, n_boot=a.bootstrap)

@@ -111,11 +111,13 @@ def robustness_table(rows: list, out, label: str) -> None:
             elif p == perturb.BASELINE:
                 row.append(_fmt(r["mre_fc"]))
             else:
-                row.append(f"{_fmt(r['mre_fc'])} ({r['delta_mre_fc']:+.2f})")
+                star = "*" if r.get("delta_significant") else ""
+                row.append(f"{_fmt(r['mre_fc'])} ({r['delta_mre_fc']:+.2f}{star})")
         body.append(row)
     write_table(out, "table_robustness", ["perturbation", "magnitude"] + [_label(m) for m in methods], body,
                 f"|Fc| MRE (%) under perturbations of what the pipeline is told, measured on {label}; in brackets "
-                "the change against the baseline.",
+                "the change against the baseline (*: significant, its paired-bootstrap 95 % interval over test "
+                "sequences excludes 0).",
                 "n/a: the perturbation does not reach the method's inputs (networks never read the declared rig). "
                 "No estimate: no test frame gave a converged (trusted) estimate.")
 
