@@ -4,7 +4,7 @@
 ``testbed.second_source`` (independent renderer, rod off its datasheet, loads hung on a free tip; 15 x 20
 frames, seed 3, about a minute) unless ``--data`` names one, calibrates the rig model and its error model on
 the training split exactly as ``compare.run`` does, estimates every test frame warm-started along its
-sequence, and prints the force error split at the true tip tangent: the perpendicular part as % of Fmax
+sequence (``compare.physics.estimate_along``), and prints the force error split at the true tip tangent: the perpendicular part as % of Fmax
 (issue #11's target: 5 %) and how often the tangential part lies within its reported 2σ (full covariance).
 ``--true-tensions`` feeds the recorded tensions instead of the calibrated PWM map.
 """
@@ -62,20 +62,12 @@ def main(argv=None) -> int:
             rec = physics.reconstruct_sequence(seq, shared.rig, config, views.label)
             tau = (np.asarray(seq["tension"], float) if a.true_tensions
                    else shared.tension_map.tensions(np.asarray(seq["pwm"], float), np.asarray(seq["time"], float)))
-            prev = None
-            for k in range(len(seq)):
-                if rec.points[k] is None:
-                    prev = None
-                    continue
-                est = est_fn(shared.robot, tau[k], rec.points[k], prev, noise=mc.noise, prior=mc.prior,
-                             plate=mc.plate, contact_probability=shared.contact_probability,
-                             tip_observed=bool(rec.tip_observed[k]))
-                prev = est if est.converged else None
-                if not est.converged:
-                    continue
+            forces, _, valid, _, _, _, covs = physics.estimate_along(est_fn, shared, mc, tau, rec.points,
+                                                                     rec.tip_observed, progress=False)
+            for k in np.flatnonzero(valid):
                 c = np.asarray(seq["centreline"][k], float)
                 t = c[-1] - c[-3]
-                p, et, st = split_errors(est.force, est.covariance, seq["force"][k], t / np.linalg.norm(t))
+                p, et, st = split_errors(forces[k], covs[k], seq["force"][k], t / np.linalg.norm(t))
                 perp.append(p)
                 tang.append(abs(et))
                 ok.append(abs(et) <= 2.0 * st)
