@@ -277,8 +277,8 @@ def calibrate(train: list, meta: dict, config, label: str) -> SharedCalibration:
         record.update(converged=False, message=f"calibration failed, nominal model used: {e}")
     # priors from the training split: contact forces (mean, covariance) and how often the tip touches
     # (with a plate, the prior is the contact hypothesis's: contact frames; without one, every frame's load)
-    loaded = (lambda s: contact_of(s)) if rig.plate is not None else (lambda s: np.ones(len(s), bool))
-    F = np.concatenate([np.asarray(s["force"], float)[loaded(s)] for s in train] + [np.zeros((0, 3))])
+    F = np.concatenate([np.asarray(s["force"], float)[contact_of(s) if rig.plate is not None else slice(None)]
+                        for s in train] + [np.zeros((0, 3))])
     if len(F) >= 5:
         prior = cosserat.ForcePrior(tuple(F.mean(0)), tuple(map(tuple, (np.cov(F.T) + 1e-6 * np.eye(3)).tolist())))
     else:
