@@ -20,10 +20,12 @@ AXIS_LABELS = ("$F_x$", "$F_y$", "$F_z$", "$|F_c|$")
 RMSE_FLOOR, MRE_FLOOR = 1e-4, 1e-2      # log-scale floors of the error figure (N, %)
 
 
-def _save(fig, out: Path, stem: str) -> list[Path]:
-    paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
+def save_figure(fig, out, stem: str, dpi: int = 150, crop: bool = True) -> list[Path]:
+    """Save a matplotlib figure as OUT/STEM.png and .pdf (cropped to its content unless crop=False), close it,
+    and return the two paths."""
+    paths = [Path(out) / f"{stem}.png", Path(out) / f"{stem}.pdf"]
     for p in paths:
-        fig.savefig(p, dpi=150, bbox_inches="tight")
+        fig.savefig(p, dpi=dpi, bbox_inches="tight" if crop else None)
     plt.close(fig)
     return paths
 
@@ -52,7 +54,7 @@ def fig_errors(out: Path, metrics: list[dict], methods: dict) -> list[Path]:
                 transform=axs[0].transAxes, fontsize=6, color="0.4")
     axs[1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.suptitle("Force estimation error per axis (test split)")
-    return _save(fig, out, "fig_errors")
+    return save_figure(fig, out, "fig_errors")
 
 
 def _transitions(contact: np.ndarray) -> tuple[int, int]:
@@ -105,7 +107,7 @@ def fig_timeseries(out: Path, predictions, test: list, methods: dict) -> list[Pa
             ax.plot(t, p4[:, j], style, lw=1, ms=3, label=_label(methods, name))
     axs[-1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.suptitle(f"Sequence {seq.name}: true vs predicted tip force (grey: contact with the plate)")
-    return _save(fig, out, "fig_timeseries")
+    return save_figure(fig, out, "fig_timeseries")
 
 
 def _overlay_frame(seq) -> int:
@@ -154,7 +156,7 @@ def fig_overlay(out: Path, test: list, meta: dict, config) -> list[Path]:
     ax3.set_aspect("equal", adjustable="datalim")
     ax3.grid(True, alpha=0.3)
     ax3.set_title("centrelines in the base frame (x-z)")
-    return _save(fig, out, "fig_overlay")
+    return save_figure(fig, out, "fig_overlay")
 
 
 def fig_time_per_frame(out: Path, runtime: list[dict]) -> list[Path]:
@@ -175,7 +177,7 @@ def fig_time_per_frame(out: Path, runtime: list[dict]) -> list[Path]:
         ax.set_xlim(0.5 * min(finite), 4 * max(finite))
     ax.set_xlabel("time per frame (ms), this machine (blue: physics, orange: networks)")
     ax.grid(True, axis="x", which="both", alpha=0.3)
-    return _save(fig, out, "fig_time_per_frame")
+    return save_figure(fig, out, "fig_time_per_frame")
 
 
 def write_figures(out: Path, result, test: list, meta: dict, config, metrics: list[dict]) -> list[Path]:

@@ -125,9 +125,7 @@ def robustness_table(rows: list, out, label: str) -> None:
 def robustness_figures(rows: list, out) -> list[Path]:
     """fig_robustness.png/.pdf (|Fc| MRE) and fig_robustness_coverage.png/.pdf (2σ coverage): one panel per
     perturbation, magnitude on x (0 = baseline), one line per method."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .figures import plt, save_figure      # matplotlib on the Agg backend, imported on first use
     names = [p for p in dict.fromkeys(r["perturbation"] for r in rows) if p != perturb.BASELINE]
     methods = list(dict.fromkeys(r["method"] for r in rows))
     base = {r["method"]: r for r in rows if r["perturbation"] == perturb.BASELINE}
@@ -183,11 +181,7 @@ def robustness_figures(rows: list, out) -> list[Path]:
         if handles:
             fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8, frameon=False)
         fig.tight_layout(rect=(0, 0.06, 1, 1))
-        for ext in ("png", "pdf"):
-            path = Path(out) / f"{stem}.{ext}"
-            fig.savefig(path, dpi=130)
-            written.append(path)
-        plt.close(fig)
+        written.extend(save_figure(fig, out, stem, dpi=130, crop=False))
     return written
 
 
@@ -226,9 +220,7 @@ def ranking_table(ranking: list, out) -> None:
 
 def seeds_figure(summary: list, per_seed: list, out) -> list[Path]:
     """fig_seeds.png/.pdf: |Fc| MRE per method, seed mean with its bootstrap interval and each seed's value."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .figures import plt, save_figure      # matplotlib on the Agg backend, imported on first use
     fig, ax = plt.subplots(figsize=(max(4.5, 1.0 + 0.8 * len(summary)), 3.4))
     for i, r in enumerate(summary):
         c = "C0" if r["family"] == "physics" else "C1"
@@ -242,12 +234,7 @@ def seeds_figure(summary: list, per_seed: list, out) -> list[Path]:
     ax.set_title("seed mean, 95 % CI (sequences + seeds); x: each seed", fontsize=9)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
-    paths = []
-    for ext in ("png", "pdf"):
-        paths.append(Path(out) / f"fig_seeds.{ext}")
-        fig.savefig(paths[-1], dpi=130)
-    plt.close(fig)
-    return paths
+    return save_figure(fig, out, "fig_seeds", dpi=130, crop=False)
 
 
 # --- data size -------------------------------------------------------------------------------------------
@@ -269,9 +256,7 @@ def data_size_table(rows: list, out, label: str) -> None:
 
 def data_size_figure(rows: list, out, crossing: dict | None) -> list[Path]:
     """fig_data_size.png/.pdf: (a) |Fc| MRE vs training sequences, every method; (b) physics vs calibration frames."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .figures import plt, save_figure      # matplotlib on the Agg backend, imported on first use
     fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.6))
     methods = list(dict.fromkeys(r["method"] for r in rows))
     for ax, axis, xlabel in ((axes[0], "train_sequences", "training sequences"),
@@ -296,9 +281,4 @@ def data_size_figure(rows: list, out, crossing: dict | None) -> list[Path]:
     axes[1].set_title("(b) physics calibration frames", fontsize=9)
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    paths = []
-    for ext in ("png", "pdf"):
-        paths.append(Path(out) / f"fig_data_size.{ext}")
-        fig.savefig(paths[-1], dpi=130)
-    plt.close(fig)
-    return paths
+    return save_figure(fig, out, "fig_data_size", dpi=130, crop=False)
