@@ -81,19 +81,22 @@ def plan_robustness(methods: list, base: dict, perturbations: list, root_train, 
     return first, second
 
 
+def _variant_cells(base: dict, phys: list, nets: list, root_train, prefix: str, digest: str, **variant) -> list:
+    """One cell of every physics method and one per network (training in its own folder PREFIX-<key>), each
+    the base spec with ``variant`` applied."""
+    out = [dict(base, methods=phys, **variant)] if phys else []
+    for n in nets:
+        spec = dict(base, methods=[n], **variant)
+        spec["runtime"] = {"workdir": str(root_train / f"{prefix}-{cell_key(spec, digest)[:16]}")}
+        out.append(spec)
+    return out
+
+
 def plan_seeds(methods: list, base: dict, seeds: list, root_train, digest: str) -> list:
     """Cell specs: the physics methods per seed (the calibration subsample's seed) and each network per seed
     (its training seed), each network cell training in its own folder."""
     phys, nets = _split(methods)
-    out = []
-    for s in seeds:
-        if phys:
-            out.append(dict(base, methods=phys, seed=s))
-        for n in nets:
-            spec = dict(base, methods=[n], seed=s)
-            spec["runtime"] = {"workdir": str(root_train / f"seeds-{cell_key(spec, digest)[:16]}")}
-            out.append(spec)
-    return out
+    return [c for s in seeds for c in _variant_cells(base, phys, nets, root_train, "seeds", digest, seed=s)]
 
 
 def plan_data_size(methods: list, base: dict, sizes: list, calibration: list, n_train: int, root_train,
@@ -101,15 +104,8 @@ def plan_data_size(methods: list, base: dict, sizes: list, calibration: list, n_
     """Cell specs: every method at each number of training sequences (networks train on them, physics
     calibrates on them), and the physics methods at each number of calibration frames (all sequences)."""
     phys, nets = _split(methods)
-    out = []
-    for n in sizes:
-        nn = None if n >= n_train else n
-        if phys:
-            out.append(dict(base, methods=phys, n_train=nn))
-        for m in nets:
-            spec = dict(base, methods=[m], n_train=nn)
-            spec["runtime"] = {"workdir": str(root_train / f"size-{cell_key(spec, digest)[:16]}")}
-            out.append(spec)
+    out = [c for n in sizes for c in _variant_cells(base, phys, nets, root_train, "size", digest,
+                                                     n_train=None if n >= n_train else n)]
     if phys:
         from .physics import CALIBRATION_FRAMES
         mode = CALIBRATION_FRAMES[bool(base["quick"])]
