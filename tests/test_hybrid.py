@@ -157,12 +157,9 @@ def test_a_token_hybrid_trains_with_physics_and_weights_and_predicts_a_variance(
 
 # --------------------------------------------------------------------------- through the harness
 @pytest.fixture(scope="module")
-def hybrid_run(tmp_path_factory):
-    import testbed
+def hybrid_run(tiny_testbed, tmp_path_factory):
     from compare.run import main
-    data = tmp_path_factory.mktemp("hyb") / "tb"
-    testbed.generate_dataset(data, n_sequences=3, n_frames=6, seed=1, width=80, height=60, workers=1,
-                             progress=False)
+    data = tiny_testbed
     out = tmp_path_factory.mktemp("hyb-out")
     rc = main(["--methods", "hybrid-token,hybrid-fusion", "--data", str(data), "--quick", "--out", str(out),
                "--epochs", "1", "--no-progress", "--threads", "1"])

@@ -16,12 +16,8 @@ FIGS = lambda stem: [f"{stem}.png", f"{stem}.pdf"]      # noqa: E731
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    import testbed
-    path = tmp_path_factory.mktemp("tiny-study") / "tb"
-    testbed.generate_dataset(path, n_sequences=3, n_frames=6, seed=1, width=80, height=60, workers=1,
-                             progress=False)
-    return path
+def tiny(tiny_testbed):
+    return tiny_testbed
 
 
 def _read(path):
