@@ -45,7 +45,8 @@ MIN_DISTINCT_POINTS = 4        # fewer distinct observed points cannot determine
 MIN_EXTENT_FRACTION = 0.15     # observed points spanning less than this fraction of L do not either
 MAX_RESIDUAL_FRACTION = 0.02   # without a noise model: an RMS misfit above 2 % of L is points the model cannot explain
 MAX_CHI2_PER_ROW = 9.0         # with one: a whitened misfit above 3 sigma RMS is
-STEP_SIGMA = 0.05              # converged: the last step is below 5 % of every parameter's std
+STEP_SIGMA = 0.05              # converged: the undamped step from the iterate is below 5 % of every std,
+STALL_SIGMA = 0.2              # or below 20 % of it when the step just taken (damped) was below 5 %
 RETRY_CHI2 = 4.0               # a warm fit whose chi² per row exceeds 4x the last frame's (+1) is redone cold
 _IID_FLOOR = 1e-12             # m: floor of the residual-estimated iid noise scale
 
@@ -148,8 +149,8 @@ class ModelSide(Protocol):
     def linearise(self, x, force, tensions):
         """(c, dc, P, dP, T, dT) at x."""
 
-    def equilibrium(self, x0, force, tensions):
-        """(x, converged) with c(x) = 0, from x0."""
+    def equilibrium(self, x0, force, tensions, jacobian=None):
+        """(x, converged) with c(x) = 0, from x0; ``jacobian`` (ni, ni), dc/dx near x0, allows chord steps."""
 
     def shape(self, x, force, tensions, converged: bool, message: str, iterations: int) -> Shape:
         """The Shape at x."""
@@ -196,6 +197,8 @@ class HypothesisFit:
     noise_std: float = float("nan")     # the iid scale estimated from the residual (no noise model)
     tip: np.ndarray | None = None        # (3,) m tip centre of the fit
     tip_grad: np.ndarray | None = None   # (3, 3 + n) its derivative with respect to (F, τ)
+    dc_dx: np.ndarray | None = None      # (ni, ni) equilibrium Jacobian at x (the next frame's chord steps)
+    dx_dload: np.ndarray | None = None   # (ni, 3 + n) dx/d(F, τ) along the equilibrium (its predictor)
 
     @property
     def name(self) -> str:
@@ -265,6 +268,9 @@ class _Eval:
     S: np.ndarray | None = None        # dx/dθ = −S along the equilibrium manifold
     W: object = None                   # the whitening used
     tip_grad: np.ndarray | None = None  # (3, 3 + n) d tip / d(F, τ) along the equilibrium manifold
+    dc_dx: np.ndarray | None = None    # (ni, ni) equilibrium Jacobian at x
+    S_load: np.ndarray | None = None   # (ni, 3 + n): dx/d(F, τ) = −S_load
+    match: object = None               # the point matches (cosserat.matching.Match)
 
     @property
     def phi(self) -> float:
@@ -293,10 +299,11 @@ def _manifold(lin, ni: int):
 
 
 def _reduced(lin, layout: _Layout, ni: int):
-    """(P, dP/dθ, T, dT/dθ (K, 3, p), S (ni, p), d tip/d(F, τ) (3, 3 + n)) along the equilibrium manifold."""
+    """(P, dP/dθ, T, dT/dθ (K, 3, p), S (ni, p), d tip/d(F, τ) (3, 3 + n), S (ni, 3 + n)) along the
+    equilibrium manifold."""
     cols = np.vstack([layout.dF, layout.dT])
     S, dP, dT = _manifold(lin, ni)
-    return lin[2], dP @ cols, lin[4], dT @ cols, S @ cols, dP[-1]
+    return lin[2], dP @ cols, lin[4], dT @ cols, S @ cols, dP[-1], S
 
 
 def _plate_rows(frame: _Frame, hyp: Hypothesis, P, dP):
@@ -333,27 +340,32 @@ def _match_last_to_tip(match, s_nodes, P, T) -> None:
 
 
 def _evaluate(frame: _Frame, hyp: Hypothesis, layout: _Layout, theta, x, want_jac: bool, fixed_s=None,
-              sigma_iid=None, W=None) -> _Eval:
+              sigma_iid=None, W=None, match=None) -> _Eval:
     """Stack the whitened data, prior and plate residuals at (θ, x) (x already an equilibrium).
 
-    ``W`` reuses a whitening (a trial step is judged with the whitening of the point it starts from).
+    ``W`` reuses a whitening (a trial step is judged with the whitening of the point it starts from);
+    ``match`` the point matches of an evaluation at the same (θ, x).
     """
     model = frame.model
     F, tau = layout.loads(frame, theta)
-    S = tip_grad = None
+    S = tip_grad = dc_dx = S_load = None
     if want_jac:
-        P, dP, T, dT, S, tip_grad = _reduced(model.linearise(x, F, tau), layout, model.n_internal)
+        lin = model.linearise(x, F, tau)
+        dc_dx = lin[1][:, :model.n_internal]
+        P, dP, T, dT, S, tip_grad, S_load = _reduced(lin, layout, model.n_internal)
     else:
         _, P, T = model.evaluate(x, F, tau)
         dP = dT = None
     s_nodes = model.s_nodes
     pts = frame.points
-    if fixed_s is None:
+    if match is not None:
+        pass
+    elif fixed_s is None:
         match = closest_points(s_nodes, P, T, pts)
+        if frame.tip_observed:
+            _match_last_to_tip(match, s_nodes, P, T)       # the last point is the tip centre itself
     else:
         match = points_at(s_nodes, P, T, fixed_s)
-    if frame.tip_observed and fixed_s is None:
-        _match_last_to_tip(match, s_nodes, P, T)           # the last point is the tip centre itself
     e = pts - match.points
     Jc = matched_jacobian(match, s_nodes, dP, dT) if want_jac else None   # d curve point / dθ at fixed s
     # the first and last points always carry an along-rod row (so that every hypothesis describes the same
@@ -395,7 +407,7 @@ def _evaluate(frame: _Frame, hyp: Hypothesis, layout: _Layout, theta, x, want_ja
     A = np.vstack(jacs) if want_jac else None
     return _Eval(theta=np.array(theta, float), x=np.array(x, float), F=F, tau=tau, rho=rho, A=A,
                  n_data=len(rho_d), rms=rms, log_det_noise=W.log_det, P=P, dP=dP, sigma_iid=sig, S=S, W=W,
-                 tip_grad=tip_grad)
+                 tip_grad=tip_grad, dc_dx=dc_dx, S_load=S_load, match=match)
 
 
 def matched_residuals(model: ModelSide, x, force, tensions, points):
@@ -471,12 +483,14 @@ def _project_feasible(frame, hyp, layout, theta):
     return theta
 
 
-def _fit(frame: _Frame, hyp: Hypothesis, theta0, x0, max_iterations: int, cold: bool) -> HypothesisFit:
-    """MAP fit of one hypothesis from (θ0, x0); returns a HypothesisFit with its Laplace evidence."""
+def _fit(frame: _Frame, hyp: Hypothesis, theta0, x0, max_iterations: int, cold: bool,
+         dc_dx=None) -> HypothesisFit:
+    """MAP fit of one hypothesis from (θ0, x0) (``dc_dx``: the equilibrium Jacobian near x0, if known);
+    returns a HypothesisFit with its Laplace evidence."""
     model, layout = frame.model, _Layout(frame, hyp)
     theta = _project_feasible(frame, hyp, layout, theta0)
     F, tau = layout.loads(frame, theta)
-    x, ok = model.equilibrium(x0, F, tau)
+    x, ok = model.equilibrium(x0, F, tau, dc_dx)
     if not ok:
         x, ok = model.equilibrium(model.rest(F, tau), F, tau)
     if not ok:
@@ -513,21 +527,30 @@ def _iterate(frame, hyp, layout, theta, x, max_iterations, fixed_s, sigma, loose
     if layout.p == 0:
         return ev, 0, (True, "converged")
     lam = 1e-6
+    stalled = False
     for it in range(1, max_iterations + 1):
         A, rho = ev.A, ev.rho
         H = A.T @ A
         g = A.T @ rho
         D = np.diag(np.maximum(np.diag(H), 1e-12 * max(1.0, float(np.max(np.diag(H))))))
         G, h = _constraints(frame, hyp, layout, ev.theta)
+        # converged when the undamped (constrained) Gauss–Newton step from here is negligible: the optimum of
+        # the local model lies within STEP_SIGMA of every parameter's std. A small damped step says little
+        # about that, but where the objective stops yielding to its local model (matches sliding, a kink at
+        # the rod's ends) a small step taken and an undamped step within STALL_SIGMA end the fit too.
+        d_gn = _step(H + 1e-12 * D, g, G, h)
+        if d_gn is not None and not loose and (_step_small(H, d_gn, ev) or
+                                               (stalled and _step_small(H, d_gn, ev, STALL_SIGMA))):
+            return ev, it - 1, (True, "converged")
         accepted = False
-        for _ in range(25):
-            d = _step(H + lam * D, g, G, h)
+        for attempt in range(25):
+            d = d_gn if attempt == 0 and lam <= 1e-6 else _step(H + lam * D, g, G, h)
             if d is None or not np.all(np.isfinite(d)):
                 lam *= 10.0
                 continue
             th_new = _project_feasible(frame, hyp, layout, ev.theta + d)
             F_new, tau_new = layout.loads(frame, th_new)
-            x_new, ok = model.equilibrium(ev.x - ev.S @ (th_new - ev.theta), F_new, tau_new)
+            x_new, ok = model.equilibrium(ev.x - ev.S @ (th_new - ev.theta), F_new, tau_new, ev.dc_dx)
             if not ok:
                 x_new, ok = model.equilibrium(ev.x, F_new, tau_new)
             if not ok:
@@ -540,29 +563,36 @@ def _iterate(frame, hyp, layout, theta, x, max_iterations, fixed_s, sigma, loose
             lam *= 10.0
         if not accepted:
             # no damped step lowers the objective: a minimum if the undamped step is already negligible
-            d0 = _step(H + 1e-12 * D, g, G, h)
-            small = d0 is not None and _step_small(H, d0, ev)
+            small = d_gn is not None and _step_small(H, d_gn, ev)
             return ev, it, ((True, "converged") if small or loose else
                             (False, f"no descent step found (damping {lam:.1e})"))
         lam = max(lam / 3.0, 1e-12)
-        ev = _evaluate(frame, hyp, layout, th_new, x_new, True, fixed_s, sigma)
+        ev = _evaluate(frame, hyp, layout, th_new, x_new, True, fixed_s, sigma, match=trial.match)
         if sigma is not None:                  # no noise model: the scale follows the residual (IRLS)
             sigma = _sigma_iid(ev)
             ev = ev.rescaled(sigma)
-        if _step_small(ev.A.T @ ev.A, d, ev):
-            return ev, it, (True, "converged")
+        stalled = _step_small(ev.A.T @ ev.A, d, ev)
         if loose and it >= 3 and trial.phi > 0.98 * ev.phi:
             return ev, it, (True, "converged")
+    if loose:
+        return ev, max_iterations, (True, "converged")
+    G, h = _constraints(frame, hyp, layout, ev.theta)
+    H = ev.A.T @ ev.A
+    D = np.diag(np.maximum(np.diag(H), 1e-12 * max(1.0, float(np.max(np.diag(H))))))
+    d_gn = _step(H + 1e-12 * D, ev.A.T @ ev.rho, G, h)
+    if d_gn is not None and (_step_small(H, d_gn, ev) or (stalled and _step_small(H, d_gn, ev, STALL_SIGMA))):
+        return ev, max_iterations, (True, "converged")
     return ev, max_iterations, (False, f"iteration limit {max_iterations} reached")
 
 
-def _step_small(H, d, ev) -> bool:
+def _step_small(H, d, ev, fraction: float = STEP_SIGMA) -> bool:
+    """Whether every component of the step d is below ``fraction`` of its std under the Gauss–Newton H."""
     try:
         cov = np.linalg.inv(H)
     except np.linalg.LinAlgError:
         return False
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    floor = np.maximum(STEP_SIGMA * sd, 1e-12 * (1.0 + np.abs(ev.theta)))
+    floor = np.maximum(fraction * sd, 1e-12 * (1.0 + np.abs(ev.theta)))
     return bool(np.all(np.abs(d) <= floor))
 
 
@@ -590,7 +620,8 @@ def _finish(frame, hyp, layout, ev: _Eval, converged, message, iterations) -> Hy
     chi2 = float(ev.rho[: ev.n_data] @ ev.rho[: ev.n_data])
     return HypothesisFit(hyp, ev.F.copy(), cov_F, ev.tau.copy(), ev.theta.copy(), ev.x.copy(), float(log_ev),
                          bool(converged), message, int(iterations), ev.rms, chi2, ev.n_data,
-                         noise_std=ev.sigma_iid, tip=ev.P[-1].copy(), tip_grad=ev.tip_grad)
+                         noise_std=ev.sigma_iid, tip=ev.P[-1].copy(), tip_grad=ev.tip_grad, dc_dx=ev.dc_dx,
+                         dx_dload=None if ev.S_load is None else -ev.S_load)
 
 
 # --- prior normalisers of the plate terms -------------------------------------------------------------
@@ -655,7 +686,8 @@ def _warm_fits(warm_start) -> dict:
 
 
 def _start(frame: _Frame, hyp: Hypothesis, warm: HypothesisFit | None, warm_shape):
-    """(θ0, x0, cold) for a hypothesis: the previous frame's solution of the same kind, else the rest state."""
+    """(θ0, x0, cold, dc/dx near x0 or None) for a hypothesis: the previous frame's solution of the same kind
+    (x moved to first order by the change of the loads), else the rest state."""
     layout = _Layout(frame, hyp)
     theta0 = np.zeros(layout.p)
     model = frame.model
@@ -665,14 +697,18 @@ def _start(frame: _Frame, hyp: Hypothesis, warm: HypothesisFit | None, warm_shap
             theta0[:3] = F
         if layout.nt and len(tau) == len(frame.tau_hat):
             theta0[layout.nf:] = tau - frame.tau_hat
-        return theta0, warm.x.copy(), False
+        x0 = warm.x.copy()
+        F0, tau0 = layout.loads(frame, _project_feasible(frame, hyp, layout, theta0))
+        if warm.dx_dload is not None and len(tau0) == len(tau):
+            x0 = x0 + warm.dx_dload @ np.concatenate([F0 - F, tau0 - tau])
+        return theta0, x0, False, warm.dc_dx
     if warm_shape is not None and layout.nf and warm_shape.tip_force is not None:
         x = model.internal_from_shape(warm_shape) if hasattr(model, "internal_from_shape") else None
         if x is not None:
             theta0[:3] = warm_shape.tip_force
-            return theta0, x, False
+            return theta0, x, False, None
     F, tau = layout.loads(frame, theta0)
-    return theta0, model.rest(F, tau), True
+    return theta0, model.rest(F, tau), True, None
 
 
 def estimate(model: ModelSide, tensions, points, *, warm_start=None, noise: PointNoise | None = None,
@@ -715,12 +751,12 @@ def estimate(model: ModelSide, tensions, points, *, warm_start=None, noise: Poin
         raise ValueError(f"warm_start comes from the {warm_shape.model!r} model, not {model.name!r}")
     fits = []
     for hyp in hyps:
-        theta0, x0, cold = _start(frame, hyp, warm.get(hyp.name), warm_shape)
-        fit = _fit(frame, hyp, theta0, x0, int(max_iterations), cold)
+        theta0, x0, cold, dc_dx = _start(frame, hyp, warm.get(hyp.name), warm_shape)
+        fit = _fit(frame, hyp, theta0, x0, int(max_iterations), cold, dc_dx)
         prev = warm.get(hyp.name)
         if not cold and (not fit.converged or (prev is not None and prev.rows and fit.rows and
                                                fit.chi2 / fit.rows > RETRY_CHI2 * prev.chi2 / prev.rows + 1.0)):
-            theta0, x0, _ = _start(frame, hyp, None, None)
+            theta0, x0, _, _ = _start(frame, hyp, None, None)
             again = _fit(frame, hyp, theta0, x0, int(max_iterations), True)
             if again.converged and (not fit.converged or -again.log_evidence < -fit.log_evidence):
                 fit = again

@@ -48,18 +48,20 @@ class CosseratSide:
         K, n = len(self.s_nodes), Jr.shape[1]
         return r.ravel(), Jr, P.reshape(K, 3), JP.reshape(K, 3, n), T.reshape(K, 3), JT.reshape(K, 3, n)
 
-    def equilibrium(self, x0, force, tensions):
-        """(base loads x, converged) solving the shooting residual from x0 (damped Newton)."""
-        rep = self._solve(x0, force, tensions)
+    def equilibrium(self, x0, force, tensions, jacobian=None):
+        """(base loads x, converged) solving the shooting residual from x0 (damped Newton; chord steps first
+        with ``jacobian`` (6, 6), dc/dx near x0, when given)."""
+        rep = self._solve(x0, force, tensions, jacobian)
         return rep.x, rep.converged
 
-    def _solve(self, x0, force, tensions) -> SolveReport:
+    def _solve(self, x0, force, tensions, jacobian=None) -> SolveReport:
         jac, ev, zero = self.problem.residual_jacobian, self.problem.evaluate, self._zero
         return levenberg_marquardt(
             lambda x: np.asarray(ev(x, tensions, force, zero)[0]).ravel(),
             lambda x: tuple(np.asarray(a).ravel() if i == 0 else np.asarray(a)
                             for i, a in enumerate(jac(x, tensions, force, zero))),
-            np.asarray(x0, float), tol=FORWARD_TOL, max_iterations=EQUILIBRIUM_ITERATIONS)
+            np.asarray(x0, float), tol=FORWARD_TOL, max_iterations=EQUILIBRIUM_ITERATIONS,
+            chord_jacobian=jacobian)
 
     def shape(self, x, force, tensions, converged, message, iterations) -> Shape:
         """The Shape at base loads x, carrying the fit's report."""

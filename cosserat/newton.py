@@ -3,6 +3,11 @@
 Undamped Gauss–Newton from a cold start diverges on some rod problems, so every step is
 damped: Levenberg–Marquardt with Nielsen's update of the damping, and a step is only taken if it lowers
 the residual.
+
+Near a known solution (the estimator's predicted equilibrium after a small parameter step) a Jacobian from a
+nearby point is good enough: ``chord_jacobian`` makes the solver first take simplified-Newton (chord) steps
+with that fixed matrix, each a residual evaluation only, and fall back to the damped solver as soon as one
+fails to contract the residual.
 """
 from __future__ import annotations
 
@@ -23,16 +28,26 @@ class SolveReport:
     residual_norm: float
 
 
+CHORD_STEPS = 4          # simplified-Newton steps with a given Jacobian before the damped solver
+CHORD_CONTRACTION = 0.5  # each must shrink max|r| at least by this factor
+
+
 def levenberg_marquardt(residual: Callable, jacobian: Callable, x0: np.ndarray, tol: float = 1e-9,
-                        max_iterations: int = 60, step_tol: float = 1e-14) -> SolveReport:
+                        max_iterations: int = 60, step_tol: float = 1e-14,
+                        chord_jacobian: np.ndarray | None = None) -> SolveReport:
     """Solve residual(x) = 0 (square or over-determined) from x0.
 
     ``residual(x) -> r (m,)``; ``jacobian(x) -> (r (m,), J (m, n))``. Converged when max|r| <= tol.
+    ``chord_jacobian`` (m, n): dr/dx at a point near x0; chord steps with it come first (see the module).
     """
     x = np.array(x0, dtype=float)
     r = residual(x)
     if np.all(np.isfinite(r)) and np.max(np.abs(r)) <= tol:   # already balanced: no Jacobian needed
         return SolveReport(x, True, "converged", 0, float(np.max(np.abs(r))))
+    if chord_jacobian is not None and np.all(np.isfinite(r)):
+        x, r, done = _chord(residual, np.asarray(chord_jacobian, float), x, r, tol)
+        if done:
+            return SolveReport(x, True, "converged", 0, float(np.max(np.abs(r))))
     r, J = jacobian(x)
     if not np.all(np.isfinite(r)) or not np.all(np.isfinite(J)):
         return SolveReport(x, False, "residual or Jacobian not finite at the initial guess", 0, np.inf)
@@ -71,3 +86,30 @@ def levenberg_marquardt(residual: Callable, jacobian: Callable, x0: np.ndarray, 
     ok = bool(np.max(np.abs(r)) <= tol)
     return SolveReport(x, ok, "converged" if ok else f"iteration limit {max_iterations} reached; "
                        f"max|r| = {np.max(np.abs(r)):.3e}", max_iterations, float(np.max(np.abs(r))))
+
+
+def _chord(residual: Callable, J: np.ndarray, x: np.ndarray, r: np.ndarray, tol: float):
+    """Chord steps x <- x - J⁺ r(x) while each contracts max|r| by CHORD_CONTRACTION; (x, r, converged)
+    at the last accepted point (the start if none was)."""
+    try:
+        if J.shape[0] == J.shape[1]:
+            Jp = np.linalg.inv(J)
+        else:
+            Jp = np.linalg.pinv(J)
+    except np.linalg.LinAlgError:
+        return x, r, False
+    if not np.all(np.isfinite(Jp)):
+        return x, r, False
+    size = float(np.max(np.abs(r)))
+    for _ in range(CHORD_STEPS):
+        x_new = x - Jp @ r
+        r_new = residual(x_new)
+        if not np.all(np.isfinite(r_new)):
+            break
+        size_new = float(np.max(np.abs(r_new)))
+        if size_new > CHORD_CONTRACTION * size:
+            break
+        x, r, size = x_new, r_new, size_new
+        if size <= tol:
+            return x, r, True
+    return x, r, False

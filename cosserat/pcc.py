@@ -193,11 +193,12 @@ class PCCSide:
         K, n = len(self.s_nodes), Jc.shape[1]
         return c.ravel(), Jc, P.reshape(K, 3), JP.reshape(K, 3, n), T.reshape(K, 3), JT.reshape(K, 3, n)
 
-    def equilibrium(self, x0, force, tensions):
-        """(q, converged) balancing the virtual work from x0 (damped Newton)."""
+    def equilibrium(self, x0, force, tensions, jacobian=None):
+        """(q, converged) balancing the virtual work from x0 (damped Newton; chord steps first with
+        ``jacobian``, dc/dq near x0, when given)."""
         rep = levenberg_marquardt(lambda q: np.asarray(self.problem.evaluate(q, tensions, force)[0]).ravel(),
                                   lambda q: _residual_and_jacobian(self.problem, q, tensions, force),
-                                  np.asarray(x0, float), tol=1e-10, max_iterations=30)
+                                  np.asarray(x0, float), tol=1e-10, max_iterations=30, chord_jacobian=jacobian)
         return rep.x, rep.converged
 
     def shape(self, x, force, tensions, converged, message, iterations) -> Shape:

@@ -120,8 +120,9 @@ def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_m
     return _shape(chain, report.x, tau, F, M, report, report.residual_norm)
 
 
-def _newton(chain: PRBChain, tau, F, M, q0, tol, max_iterations):
-    """Levenberg–Marquardt on the joint-space balance c(q) = 0 from q0; a SolveReport."""
+def _newton(chain: PRBChain, tau, F, M, q0, tol, max_iterations, chord_jacobian=None):
+    """Levenberg–Marquardt on the joint-space balance c(q) = 0 from q0 (chord steps first with
+    ``chord_jacobian`` when given); a SolveReport."""
     def residual(q):
         return chain.statics(q, tau, F, M, derivatives=False).c
 
@@ -129,7 +130,8 @@ def _newton(chain: PRBChain, tau, F, M, q0, tol, max_iterations):
         st = chain.statics(q, tau, F, M)
         return st.c, st.dc_dq
 
-    return levenberg_marquardt(residual, jacobian, q0, tol=tol, max_iterations=max_iterations)
+    return levenberg_marquardt(residual, jacobian, q0, tol=tol, max_iterations=max_iterations,
+                               chord_jacobian=chord_jacobian)
 
 
 def _continuation(chain: PRBChain, tau, F, M, tol, max_iterations, failed, steps: int = 8):
@@ -184,10 +186,11 @@ class PRBSide:
         dT = np.concatenate([kin.tangent_jac, pad], axis=2)
         return st.c, dc, kin.positions, dP, kin.tangents, dT
 
-    def equilibrium(self, x0, force, tensions):
-        """(q, converged) balancing the joint-space statics from x0 (damped Newton, then load continuation)."""
+    def equilibrium(self, x0, force, tensions, jacobian=None):
+        """(q, converged) balancing the joint-space statics from x0 (damped Newton, then load continuation;
+        chord steps first with ``jacobian``, dc/dq near x0, when given)."""
         rep = _newton(self.chain, np.asarray(tensions, float), np.asarray(force, float), None,
-                      np.asarray(x0, float), FORWARD_TOL, 60)
+                      np.asarray(x0, float), FORWARD_TOL, 60, jacobian)
         if not rep.converged:
             rep = _continuation(self.chain, np.asarray(tensions, float), np.asarray(force, float), None,
                                 FORWARD_TOL, 60, rep)

@@ -169,3 +169,47 @@ def test_warm_start_from_a_previous_contact_estimate():
     warm = estimate_tip_force(ROBOT, [3.1, 0.0, 0.0, 0.3], observe(nxt.shape, rng), warm_start=e1, **kw)
     assert warm.converged and warm.iterations <= cold.iterations
     assert warm.contact_probability > 0.95
+
+
+def test_warm_and_cold_fits_of_the_same_points_agree_within_a_tenth_of_their_std():
+    """Convergence is judged by the undamped step from the optimum, so the path (warm or cold) cannot matter."""
+    rng = np.random.default_rng(21)
+    kw = dict(noise=NOISE, plate=PLATE, prior=cosserat.ForcePrior.isotropic(0.5))
+    tau = [3.0, 0.0, 0.0, 0.3]
+    prev = estimate_tip_force(ROBOT, tau, observe(contact_state(tau).shape, rng), **kw)
+    for step in (0.1, 0.2, 0.3):
+        tau = [3.0 + step, 0.0, 0.0, 0.3 - 0.5 * step]
+        pts = observe(contact_state(tau).shape, rng)
+        cold = estimate_tip_force(ROBOT, tau, pts, **kw)
+        warm = estimate_tip_force(ROBOT, tau, pts, warm_start=prev, **kw)
+        assert cold.converged and warm.converged
+        std = np.sqrt(np.diag(cold.covariance))
+        assert np.all(np.abs(warm.force - cold.force) <= 0.1 * std + 1e-6), (warm.force, cold.force, std)
+        prev = warm
+
+
+def test_chord_steps_reach_the_same_equilibrium_and_a_wrong_jacobian_only_costs_iterations():
+    from cosserat.newton import levenberg_marquardt
+
+    calls = []
+
+    def residual(x):
+        return np.array([x[0] ** 3 + x[1] - 1.0, x[1] ** 3 - x[0] + 1.0])
+
+    def jacobian(x):
+        calls.append(1)
+        return residual(x), np.array([[3 * x[0] ** 2, 1.0], [-1.0, 3 * x[1] ** 2]])
+
+    def solve(**kw):
+        calls.clear()
+        rep = levenberg_marquardt(residual, jacobian, x0, tol=1e-10, **kw)
+        return rep, len(calls)
+
+    x0 = np.array([1.01, 0.01])                              # a predicted equilibrium near the root (1, 0)
+    J_near = jacobian(x0 + 0.005)[1]
+    (plain, n_plain), (near, n_near), (wrong, n_wrong) = solve(), solve(chord_jacobian=J_near), \
+        solve(chord_jacobian=-J_near)
+    for rep in (plain, near, wrong):
+        assert rep.converged and np.allclose(rep.x, (1.0, 0.0), atol=1e-9)
+    assert n_near == 0 < n_plain                            # chord steps alone balanced it: no Jacobian evaluated
+    assert n_wrong >= n_plain                               # a useless matrix falls back to the damped solver
