@@ -434,9 +434,32 @@ def matched_residuals(model: ModelSide, x, force, tensions, points):
 # --- the step: a damped Gauss–Newton QP -----------------------------------------------------------------
 @lru_cache(maxsize=16)
 def _qp_solver(p: int, m: int):
+    """CasADi's DAQP for a dense QP of p unknowns and m constraints, called through the NumPy buffer
+    interface (a dict call converts every argument to a DM, 4x the cost of the solve)."""
     import casadi as ca
-    return ca.conic("softforce_step", "daqp", {"h": ca.Sparsity.dense(p, p), "a": ca.Sparsity.dense(m, p)},
-                    {"error_on_fail": False})
+    from .compiled import NumpyFunction
+    fn = ca.conic("softforce_step", "daqp", {"h": ca.Sparsity.dense(p, p), "a": ca.Sparsity.dense(m, p)},
+                  {"error_on_fail": False})
+    names = fn.name_in()
+    fixed = {"lba": np.full(m, -np.inf), "lbx": np.full(p, -np.inf), "ubx": np.full(p, np.inf)}
+    zeros = {n: np.zeros(fn.numel_in(i)) for i, n in enumerate(names)}
+    return NumpyFunction(fn), names, {**zeros, **fixed}
+
+
+def _solve_qp(H, g, G, h):
+    """argmin ½ δᵀHδ + gᵀδ subject to G δ <= h by DAQP, or None unless its KKT conditions certify the answer
+    (the buffer interface leaves the solver's own status unread)."""
+    qp, names, base = _qp_solver(*G.T.shape)
+    args = {**base, "h": H, "g": g, "a": G, "uba": h}
+    d, _, lam, _ = (np.asarray(o).ravel() for o in qp(*(args[n] for n in names)))
+    if not (np.all(np.isfinite(d)) and np.all(np.isfinite(lam))):
+        return None
+    scale = 1.0 + float(np.max(np.abs(g))) + float(np.max(np.abs(H @ d)))
+    slack = h - G @ d
+    tol = 1e-8 * (1.0 + np.abs(h))
+    ok = (np.max(np.abs(H @ d + g + G.T @ lam)) <= 1e-8 * scale and np.all(lam >= -1e-10 * scale)
+          and np.all(slack >= -tol) and np.all(np.abs(lam * slack) <= 1e-8 * scale * (1.0 + np.abs(h))))
+    return d if ok else None
 
 
 def _constraints(frame: _Frame, hyp: Hypothesis, layout: _Layout, theta):
@@ -462,12 +485,7 @@ def _step(H, g, G, h):
         return None
     if G is None or np.all(G @ d <= h + 1e-12 * (1 + np.abs(h))):
         return d
-    p, m = H.shape[0], G.shape[0]
-    S = _qp_solver(p, m)
-    r = S(h=H, g=g, a=G, lba=np.full(m, -np.inf), uba=h, lbx=np.full(p, -np.inf), ubx=np.full(p, np.inf))
-    if not S.stats().get("success", False):
-        return None
-    return np.asarray(r["x"]).ravel()
+    return _solve_qp(H, g, G, h)
 
 
 def _project_feasible(frame, hyp, layout, theta):

@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.linalg import lapack
 
 __all__ = ["PointNoise", "ResidualSample", "fit_point_noise", "whitening", "directions"]
 
@@ -133,7 +134,16 @@ def directions(points: np.ndarray, tangents: np.ndarray, camera_B) -> tuple[np.n
         alt = np.cross(t[bad], np.where(np.abs(t[bad, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
         d[bad], n[bad] = alt, np.linalg.norm(alt, axis=1, keepdims=True)
     d = d / n
-    return d, np.cross(t, d)
+    return d, _cross(t, d)
+
+
+def _cross(a, b):
+    """Row-wise cross product of (M, 3) arrays (np.cross's generality costs more than the product here)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 @dataclass
@@ -183,7 +193,8 @@ def whitening(noise: PointNoise, s: np.ndarray, points: np.ndarray, tangents: np
             log_det += 2.0 * M * np.log(w)
             continue
         C = np.linalg.cholesky(noise.covariance(which, s))
-        inv[which] = np.linalg.inv(C)        # (scipy's solve_triangular costs ms here; inv of 30x30 µs)
+        Ci, info = lapack.dtrtri(C, lower=1)     # the triangular inverse, LAPACK directly (µs for 30 x 30)
+        inv[which] = Ci if info == 0 else np.linalg.inv(C)
         log_det += 2.0 * float(np.sum(np.log(np.diag(C))))
     idx = np.flatnonzero(end)
     log_det += 2.0 * len(idx) * np.log(noise.end_std)
