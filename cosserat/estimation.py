@@ -678,9 +678,9 @@ def _plate_normalisers(frame: _Frame, free: HypothesisFit) -> dict:
 def check_points_informative(points: np.ndarray, length: float, radius: float) -> str:
     """'' if observed points (M, 3) m can determine a tip force, else the reason (too few, identical, too short)."""
     pts = np.asarray(points, float)
-    keep = [pts[0]]
-    for p in pts[1:]:
-        if np.linalg.norm(p - keep[-1]) > 0.1 * radius:
+    keep = [tuple(pts[0])]
+    for p in map(tuple, pts[1:]):
+        if math.dist(p, keep[-1]) > 0.1 * radius:
             keep.append(p)
     if len(keep) < MIN_DISTINCT_POINTS:
         return (f"the points do not determine a force: {len(keep)} distinct points (need at least "

@@ -39,34 +39,48 @@ def closest_points(s_nodes: np.ndarray, positions: np.ndarray, tangents: np.ndar
     coef, h = _segment_cubics(s_nodes, positions, tangents)
     lo, hi = s_nodes[0], s_nodes[-1]
     if s0 is not None:
-        s, steps = np.clip(np.asarray(s0, float), lo, hi), 3
+        s, steps = np.minimum(np.maximum(np.asarray(s0, float), lo), hi), 3
     else:
-        dense = np.vstack([np.matmul(_DENSE_POWERS, coef).reshape(-1, 3), positions[-1:]])
-        dense_s = np.append((s_nodes[:-1, None] + _DENSE_FRAC[None, :] * h[:, None]).ravel(), s_nodes[-1])
-        d2 = np.einsum("ij,ij->i", dense, dense)[None, :] - 2.0 * (points @ dense.T)   # |p - c|² - |p|²
-        s, steps = dense_s[np.argmin(d2, axis=1)], 2
+        dense = np.concatenate([np.matmul(_DENSE_POWERS, coef).reshape(-1, 3), positions[-1:]])
+        j = np.argmin(np.einsum("ij,ij->i", dense, dense) - 2.0 * (points @ dense.T), axis=1)  # |p - c|² - |p|²
+        k = np.minimum(j // _SAMPLES_PER_SEGMENT, len(h) - 1)
+        s = np.minimum(s_nodes[k] + (j - k * _SAMPLES_PER_SEGMENT) * (h[k] / _SAMPLES_PER_SEGMENT), hi)
+        steps = 2
+    inner = s_nodes[1:-1]
     for _ in range(steps):
-        k, hk, t = _segment_coordinates(s_nodes, h, s)
-        E = _cubic_derivatives(coef, k, hk, t, 2)
-        diff = E[:, 0] - points
-        grad = np.einsum("ij,ij->i", diff, E[:, 1])
-        curv = np.einsum("ij,ij->i", E[:, 1], E[:, 1]) + np.einsum("ij,ij->i", diff, E[:, 2])
-        step = np.where(curv > 1e-12, -grad / np.maximum(curv, 1e-12), 0.0)
+        k = np.searchsorted(inner, s, side="right")
+        a, hk = coef[k], h[k]
+        t = ((s - s_nodes[k]) / hk)[:, None]
+        c, d1, d2 = _cubic_at(a, t, 2)
+        diff = c - points
+        grad = np.einsum("ij,ij->i", diff, d1)
+        curv = np.einsum("ij,ij->i", d1, d1) + np.einsum("ij,ij->i", diff, d2)
+        step = np.where(curv > 1e-12 * hk * hk, -grad / np.maximum(curv, 1e-300), 0.0) * hk   # Newton in t
         s = np.minimum(np.maximum(s + step, lo), hi)
-    k, hk, t = _segment_coordinates(s_nodes, h, s)
-    E = _cubic_derivatives(coef, k, hk, t, 1)
-    t2, t3 = t * t, t * t * t
-    w = np.stack([2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2], axis=1)
-    dc = E[:, 1]
-    tan = dc / np.maximum(np.sqrt(np.einsum("ij,ij->i", dc, dc)), 1e-15)[:, None]
+    k = np.searchsorted(inner, s, side="right")
+    t1 = (s - s_nodes[k]) / h[k]
+    c, d1 = _cubic_at(coef[k], t1[:, None], 1)
+    t2, t3 = t1 * t1, t1 * t1 * t1
+    w = np.stack([2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t1, -2 * t3 + 3 * t2, t3 - t2], axis=1)
+    tan = d1 / np.maximum(np.sqrt(np.einsum("ij,ij->i", d1, d1)), 1e-300)[:, None]
     span = hi - lo
     interior = (s > lo + 1e-9 * span) & (s < hi - 1e-9 * span)
-    return Match(s=s, points=E[:, 0], tangents=tan, segment=k, weights=w, interior=interior)
+    return Match(s=s, points=c, tangents=tan, segment=k, weights=w, interior=interior)
+
+
+def _cubic_at(a, t, order):
+    """Curve point and its first ``order`` derivatives with respect to t (Horner) of per-point cubics a (M, 4, 3)
+    at local coordinates t (M, 1)."""
+    a1, a2, a3 = a[:, 1], a[:, 2], a[:, 3]
+    c = a[:, 0] + t * (a1 + t * (a2 + t * a3))
+    d1 = a1 + t * (2.0 * a2 + 3.0 * t * a3)
+    if order == 1:
+        return c, d1
+    return c, d1, 2.0 * a2 + 6.0 * t * a3
 
 
 _DENSE_FRAC = np.linspace(0.0, 1.0, _SAMPLES_PER_SEGMENT, endpoint=False)
 _DENSE_POWERS = _DENSE_FRAC[:, None] ** np.arange(4.0)[None, :]       # (samples, 4): 1, f, f², f³
-_POWERS = np.arange(4.0)
 
 
 def _segment_cubics(s_nodes, positions, tangents):
@@ -80,26 +94,6 @@ def _segment_cubics(s_nodes, positions, tangents):
     coef[:, 2] = 3.0 * d - 2.0 * m0 - m1
     coef[:, 3] = m0 + m1 - 2.0 * d
     return coef, h
-
-
-def _segment_coordinates(s_nodes, h, s):
-    """Segment index k, its length and the local coordinate t in [0, 1] of arc lengths s (inside the curve)."""
-    k = np.minimum(np.maximum(np.searchsorted(s_nodes, s, side="right") - 1, 0), len(h) - 1)
-    hk = h[k]
-    return k, hk, (s - s_nodes[k]) / hk
-
-
-def _cubic_derivatives(coef, k, hk, t, order):
-    """(M, order+1, 3): curve point and its first ``order`` arc-length derivatives at (k, t)."""
-    B = np.zeros((len(t), order + 1, 4))
-    tp = t[:, None] ** _POWERS
-    B[:, 0] = tp
-    ih = 1.0 / hk
-    B[:, 1, 1:] = tp[:, :3] * _POWERS[1:] * ih[:, None]
-    if order > 1:
-        B[:, 2, 2] = 2.0 * ih * ih
-        B[:, 2, 3] = 6.0 * t * ih * ih
-    return np.matmul(B, coef[k])
 
 
 def points_at(s_nodes: np.ndarray, positions: np.ndarray, tangents: np.ndarray, s: np.ndarray) -> Match:

@@ -15,29 +15,33 @@ def knot_vector(a: float, b: float, n_intervals: int) -> np.ndarray:
 def design(t: np.ndarray, knots: np.ndarray, k: int = _DEGREE) -> np.ndarray:
     """Return the dense (len(t), n_basis) B-spline design matrix of degree k at parameters t (clipped to the knots).
 
-    Vectorised Cox-de Boor recursion (The NURBS Book, A2.2) over all parameters at once.
+    Vectorised Cox-de Boor recursion (The NURBS Book, A2.2) over all parameters at once (basis-major arrays,
+    so each recursion step is a few contiguous row operations; it runs ~30 times per reconstructed frame).
     """
-    t = np.clip(np.asarray(t, dtype=float).reshape(-1), knots[0], knots[-1])
+    t = np.asarray(t, dtype=float).reshape(-1)
+    t = np.minimum(np.maximum(t, knots[0]), knots[-1])
     nb = len(knots) - k - 1
-    span = np.clip(np.searchsorted(knots, t, side="right") - 1, k, nb - 1)
-    N = np.zeros((len(t), k + 1))
-    N[:, 0] = 1.0
-    left = np.zeros((len(t), k + 1))
-    right = np.zeros((len(t), k + 1))
-    for j in range(1, k + 1):
-        left[:, j] = t - knots[span + 1 - j]
-        right[:, j] = knots[span + j] - t
-        saved = np.zeros(len(t))
-        for r in range(j):
-            denom = right[:, r + 1] + left[:, j - r]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                temp = np.where(denom > 0, N[:, r] / denom, 0.0)
-            N[:, r] = saved + right[:, r + 1] * temp
-            saved = left[:, j - r] * temp
-        N[:, j] = saved
-    out = np.zeros((len(t), nb))
+    span = np.minimum(np.maximum(np.searchsorted(knots, t, side="right") - 1, k), nb - 1)
+    n = len(t)
+    N = np.empty((k + 1, n))
+    N[0] = 1.0
+    left = np.empty((k + 1, n))
+    right = np.empty((k + 1, n))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for j in range(1, k + 1):
+            left[j] = t - knots[span + 1 - j]
+            right[j] = knots[span + j] - t
+            saved = 0.0
+            for r in range(j):
+                denom = right[r + 1] + left[j - r]
+                temp = N[r] / denom
+                temp[~(denom > 0)] = 0.0          # a repeated knot: that basis piece is empty
+                N[r] = saved + right[r + 1] * temp
+                saved = left[j - r] * temp
+            N[j] = saved
+    out = np.zeros((n, nb))
     cols = span[:, None] - k + np.arange(k + 1)[None, :]
-    np.put_along_axis(out, cols, N, axis=1)
+    np.put_along_axis(out, cols, N.T, axis=1)
     return out
 
 
