@@ -197,10 +197,7 @@ def _ransac_affine(x, y, rng, iters=200, tol=0.01, min_spread=0.03, x_all=None, 
     i = rng.integers(0, len(x), iters)
     j = rng.integers(0, len(x), iters)
     if uv is not None and len(x) > 10:
-        from scipy.spatial import cKDTree
-        span = float(np.ptp(uv, axis=0).max())
-        near = cKDTree(uv).query_ball_point(uv[i], r=max(0.08 * span, 5.0))   # only the drawn pixels
-        j = np.array([nb[rng.integers(0, len(nb))] if len(nb) > 1 else jj for nb, jj in zip(near, j)])
+        j = _same_cell(uv, i, j, max(0.08 * float(np.ptp(uv, axis=0).max()), 5.0), rng)
     dx = x[i] - x[j]
     ok = dx != 0
     a = np.where(ok, (y[i] - y[j]) / np.where(ok, dx, 1.0), 0.0)
@@ -224,6 +221,19 @@ def _ransac_affine(x, y, rng, iters=200, tol=0.01, min_spread=0.03, x_all=None, 
         if hi - lo >= min_spread * np.median(y[inl[k]]):
             return inl[k]
     return np.zeros(len(x), dtype=bool)
+
+
+def _same_cell(uv, i, j, cell, rng):
+    """Partners of the drawn samples i: a random other sample in the same square cell (side ``cell`` px) of
+    the pixel positions uv (N, 2), else the fallback j. Vectorised: samples sorted by cell, one draw each."""
+    c = np.floor((uv - uv.min(axis=0)) / cell).astype(np.int64)
+    cid = c[:, 0] * (int(c[:, 1].max()) + 1) + c[:, 1]
+    order = np.argsort(cid, kind="stable")
+    sorted_id = cid[order]
+    lo = np.searchsorted(sorted_id, cid[i], side="left")
+    count = np.searchsorted(sorted_id, cid[i], side="right") - lo
+    pick = order[lo + np.minimum((rng.random(len(i)) * count).astype(np.int64), count - 1)]
+    return np.where((count > 1) & (pick != i), pick, j)
 
 
 def _huber_lstsq(A, y, w, iters=6, k=1.345):
