@@ -156,15 +156,19 @@ def initial_tension_map(meta: dict, n: int, scan=None) -> tuple[cosserat.PWMTens
 
     The dataset's actuation datasheet (meta["actuation"]["tension_max"] / pwm_max) when it has one; otherwise
     the linear gain among 0.5 … 50 N at full PWM that best explains the contact-free frames ``scan``
-    (callable gain -> misfit), so that no rig constant is assumed.
+    (callable gain -> misfit), so that no rig constant is assumed. The map's ``hold`` (how the drive moved
+    between logged PWM samples) is the rig's declared meta["pwm_hold"], default "linear".
     """
     pwm_max = float(meta.get("pwm_max") or 0.0)
     if not pwm_max > 0:
         raise ValueError("meta['pwm_max'] must be a positive number (the PWM at full command)")
+    hold = meta.get("pwm_hold", "linear")
+    if hold not in cosserat.actuation.HOLDS:
+        raise ValueError(f"meta['pwm_hold'] must be one of {cosserat.actuation.HOLDS}, got {hold!r}")
     act = meta.get("actuation") or {}
     if "tension_max" in act:
-        return (replace(cosserat.PWMTensionMap.linear(n, float(act["tension_max"]) / pwm_max), pwm_scale=pwm_max),
-                "datasheet: actuation.tension_max / pwm_max")
+        return (replace(cosserat.PWMTensionMap.linear(n, float(act["tension_max"]) / pwm_max), pwm_scale=pwm_max,
+                        hold=hold), "datasheet: actuation.tension_max / pwm_max")
     if scan is None:
         raise ValueError("the dataset gives no actuation datasheet (meta['actuation']['tension_max']) and no frames "
                          "to scan the gain on")
@@ -173,7 +177,7 @@ def initial_tension_map(meta: dict, n: int, scan=None) -> tuple[cosserat.PWMTens
     if not np.any(np.isfinite(misfit)):
         raise ValueError("no training frame could be explained by any linear PWM map (0.5-50 N at full PWM)")
     g = float(gains[int(np.argmin(misfit))])
-    return (replace(cosserat.PWMTensionMap.linear(n, g), pwm_scale=pwm_max),
+    return (replace(cosserat.PWMTensionMap.linear(n, g), pwm_scale=pwm_max, hold=hold),
             f"scanned: {g * pwm_max:.2f} N at full PWM fits best")
 
 

@@ -23,13 +23,20 @@ import numpy as np
 
 
 
+HOLDS = ("linear", "previous", "current")   # how a PWM series drives the lag between its samples
+
+
 @dataclass(frozen=True)
 class PWMTensionMap:
     """Deadband (n,) PWM, gain (n,) N/PWM, saturation (n,) N, capstan friction h (-), lag time constant (s),
     the cables' pretension (N, all motors) and the drive's power-law exponent about a PWM scale.
 
     Static part: τ = min(pretension + g s (max(pwm − d, 0) / s)^p, saturation) with s = ``pwm_scale`` and
-    p = ``exponent`` (p = 1: linear above the deadband; s only matters when p != 1).
+    p = ``exponent`` (p = 1: linear above the deadband; s only matters when p != 1). ``hold`` says what the
+    drive did between two PWM samples, for the lag: "linear" (it varied continuously and was sampled at the
+    frame times: first-order hold, the default), "previous" (each command held from its sample to the next:
+    zero-order hold) or "current" (each sample is the command of the interval before it). At 5 Hz with a
+    lag of 0.15 s the choice moves a tension by a third of its change over the interval.
 
     Example
     -------
@@ -46,8 +53,11 @@ class PWMTensionMap:
     pretension: float = 0.0
     exponent: float = 1.0
     pwm_scale: float = 1.0
+    hold: str = "linear"
 
     def __post_init__(self):
+        if self.hold not in HOLDS:
+            raise ValueError(f"hold must be one of {HOLDS}, got {self.hold!r}")
         for name in ("deadband", "gain", "saturation"):
             value = getattr(self, name)
             try:
@@ -123,7 +133,7 @@ class PWMTensionMap:
             if np.any(np.diff(t) < 0):
                 k = int(np.flatnonzero(np.diff(t) < 0)[0]) + 1
                 raise ValueError(f"time must not decrease: frame {k} at {t[k]} s comes after {t[k - 1]} s")
-            tau = first_order_lag(tau, t, self.time_constant)
+            tau = first_order_lag(tau, t, self.time_constant, self.hold)
         if self.hysteresis > 0:
             tau = capstan_play(tau, self.hysteresis)
         return tau
@@ -142,11 +152,31 @@ def capstan_play(motor: np.ndarray, h: float) -> np.ndarray:
     return out
 
 
-def first_order_lag(x: np.ndarray, time: np.ndarray, tc: float) -> np.ndarray:
-    """First-order lag (T, n) of samples x (T, n) at times (T,) s with time constant tc (s), exact for held inputs."""
+def first_order_lag(x: np.ndarray, time: np.ndarray, tc: float, hold: str = "linear") -> np.ndarray:
+    """First-order lag (T, n) of samples x (T, n) at times (T,) s with time constant tc (s), exact for an input
+    that between samples follows ``hold`` (see PWMTensionMap): "linear" interpolation, "previous" or "current"
+    sample held.
+
+    For a ramp from x_{k-1} to x_k over Δt the exact response adds (a − (tc/Δt)(1 − a)) (x_k − x_{k-1}) to
+    the held-input update y_k = a y_{k-1} + (1 − a) x_k, with a = exp(−Δt/tc).
+
+    Example
+    -------
+    >>> t = np.array([0.0, 1.0]); x = np.array([[0.0], [1.0]])
+    >>> round(float(first_order_lag(x, t, 1.0)[1, 0]), 4), round(float(np.exp(-1.0)), 4)   # ramp: y(1) = e⁻¹
+    (0.3679, 0.3679)
+    """
+    if hold not in HOLDS:
+        raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
     y = np.empty_like(x)
     y[0] = x[0]
     for k in range(1, len(x)):
-        a = np.exp(-max(time[k] - time[k - 1], 0.0) / tc)
-        y[k] = a * y[k - 1] + (1 - a) * x[k]
+        dt = max(time[k] - time[k - 1], 0.0)
+        a = np.exp(-dt / tc)
+        if hold == "previous":
+            y[k] = a * y[k - 1] + (1 - a) * x[k - 1]
+        elif hold == "linear" and dt > 0:
+            y[k] = a * y[k - 1] + (1 - a) * x[k] + (a - (tc / dt) * (1 - a)) * (x[k] - x[k - 1])
+        else:
+            y[k] = a * y[k - 1] + (1 - a) * x[k]
     return y

@@ -76,7 +76,7 @@ class RigCalibration:
                 "youngs_modulus_Pa": self.robot.youngs_modulus, "tendon_offset_m": self.robot.tendon_offset,
                 "gain": m.gain.tolist(), "deadband": m.deadband.tolist(), "hysteresis": float(m.hysteresis),
                 "time_constant_s": float(m.time_constant), "pretension_N": float(m.pretension),
-                "exponent": float(m.exponent), "pwm_scale": float(m.pwm_scale),
+                "exponent": float(m.exponent), "pwm_scale": float(m.pwm_scale), "hold": m.hold,
                 "parameters": {k: [float(v[0]), float(v[1])] for k, v in self.parameters.items()},
                 "noise": None if self.noise is None else self.noise.as_dict(),
                 "tension_prior": None if self.tension_prior is None else

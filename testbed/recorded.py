@@ -5,6 +5,8 @@
     DATASET/
       calibration.json      {"K", "R_CB", "t_CB", "robot", "plane" (optional), "pwm_max" (optional),
                              "tip_cap": "flat" | "round" (optional, default "flat"),
+                             "pwm_hold": "linear" | "previous" | "current" (optional, default "linear":
+                             what the drive did between two logged PWM samples, cosserat.PWMTensionMap),
                              "true_robot" (optional: a generated rig's true values, diagnostics only)}
       split.json            {"train": [...], "test": [...]} (optional; otherwise 80/20 by sorted name)
       sequences/<name>/
@@ -168,6 +170,8 @@ def load_recorded(root, depth_backend: Callable | None = None, mask_backend: Cal
         meta["plane"] = dict(calib["plane"])
     if "true_robot" in calib:
         meta["true_robot"] = dict(calib["true_robot"])
+    if "pwm_hold" in calib:
+        meta["pwm_hold"] = str(calib["pwm_hold"])
     meta_to_numpy(meta)
     return Dataset(meta, names, lambda n: RecordedSequence(info.sequences[n], size, depth_backend, mask_backend),
                    root)
@@ -194,6 +198,8 @@ def write_recorded(ds: Dataset, out, names: list[str] | None = None, depth: str 
              "tip_cap": meta.get("tip_cap", "flat")}
     if "true_robot" in meta:
         calib["true_robot"] = meta["true_robot"]
+    if "pwm_hold" in meta:
+        calib["pwm_hold"] = meta["pwm_hold"]
     if "plane" in meta:
         pl = meta["plane"]
         calib["plane"] = {"point": np.asarray(pl["point"]).tolist(), "normal": np.asarray(pl["normal"]).tolist(),

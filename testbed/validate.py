@@ -76,6 +76,7 @@ CALIBRATION_SCHEMA = {
                   "additionalProperties": False},
         "pwm_max": {"type": ["number", "null"]},
         "tip_cap": {"enum": _TIP_CAPS},
+        "pwm_hold": {"enum": ["linear", "previous", "current"]},
         "notes": {},
     },
 }

@@ -28,11 +28,21 @@ def test_capstan_friction_is_a_play_operator():
     assert np.all(body >= pwm * lo - 1e-12) and np.all(body <= pwm * hi + 1e-12)
 
 
-def test_lag_is_exact_for_a_held_step():
-    y = first_order_lag(np.array([[0.0], [1.0], [1.0]]), np.array([0.0, 0.2, 0.4]), 0.2)
-    assert y[2, 0] == pytest.approx(1 - np.exp(-2.0))
+def test_lag_is_exact_for_the_input_its_hold_describes():
+    t, tc = np.array([0.0, 0.2, 0.4]), 0.2
+    # a step right after the first sample, logged at the samples after it ("current") or at its own ("previous")
+    step = first_order_lag(np.array([[0.0], [1.0], [1.0]]), t, tc, hold="current")
+    assert step[2, 0] == pytest.approx(1 - np.exp(-2.0))
+    late = first_order_lag(np.array([[0.0], [1.0], [1.0]]), t, tc, hold="previous")
+    assert late[1, 0] == 0.0 and late[2, 0] == pytest.approx(1 - np.exp(-1.0))
+    # a ramp u = s (a continuously varying drive sampled at the frames): y = s - tc (1 - exp(-s / tc))
+    s = np.linspace(0.0, 1.0, 6)
+    ramp = first_order_lag(s[:, None], s, tc)
+    assert np.allclose(ramp[:, 0], s - tc * (1 - np.exp(-s / tc)), atol=1e-12)
     with pytest.raises(ValueError, match="time"):
         PWMTensionMap(np.zeros(1), np.ones(1), np.ones(1), time_constant=0.1).tensions([[1.0]])
+    with pytest.raises(ValueError, match="hold"):
+        PWMTensionMap(np.zeros(1), np.ones(1), np.ones(1), hold="cubic")
 
 
 def test_calibration_recovers_gain_and_deadband_from_free_shapes():

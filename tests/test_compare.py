@@ -362,3 +362,12 @@ def test_loads_on_a_free_tip_reach_the_calibration(tmp_path):
     assert "log_modulus" in shared.record["parameters"]                                  # fitted to them
     loads = np.concatenate([np.asarray(s["force"], float) for s in train])
     np.testing.assert_allclose(shared.prior.mean, loads.mean(0), atol=1e-9)
+
+
+def test_the_tension_map_takes_the_rigs_declared_pwm_hold():
+    from compare.physics import initial_tension_map
+    meta = {"pwm_max": 1000.0, "actuation": {"tension_max": 10.0}}
+    assert initial_tension_map(meta, 4)[0].hold == "linear"             # a continuously driven motor, sampled
+    assert initial_tension_map(dict(meta, pwm_hold="previous"), 4)[0].hold == "previous"
+    with pytest.raises(ValueError, match="pwm_hold"):
+        initial_tension_map(dict(meta, pwm_hold="spline"), 4)
