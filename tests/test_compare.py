@@ -371,3 +371,23 @@ def test_the_tension_map_takes_the_rigs_declared_pwm_hold():
     assert initial_tension_map(dict(meta, pwm_hold="previous"), 4)[0].hold == "previous"
     with pytest.raises(ValueError, match="pwm_hold"):
         initial_tension_map(dict(meta, pwm_hold="spline"), 4)
+
+
+def test_the_runs_seed_reaches_the_depth_alignment(tiny_testbed, monkeypatch):
+    import shape
+    import testbed
+    from compare.views import ViewSpec, Views
+    ds = testbed.load_dataset(tiny_testbed)
+    train = ds.split("train")
+    seen = []
+    real = shape.align_relative_depth
+
+    def spy(*args, **kw):
+        seen.append(kw.get("seed"))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(shape, "align_relative_depth", spy)
+    views = Views(ViewSpec(segmentation="stored", depth="relative"), ds.meta, train, seed=3)
+    masks, depths = views.arrays(train[0])
+    assert seen and set(seen) == {3}
+    assert np.isfinite(depths[masks]).any()
