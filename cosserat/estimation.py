@@ -358,14 +358,12 @@ def _evaluate(frame: _Frame, hyp: Hypothesis, layout: _Layout, theta, x, want_ja
         dP = dT = None
     s_nodes = model.s_nodes
     pts = frame.points
-    if match is not None:
-        pass
-    elif fixed_s is None:
+    if match is None and fixed_s is not None:
+        match = points_at(s_nodes, P, T, fixed_s)
+    elif match is None:
         match = closest_points(s_nodes, P, T, pts)
         if frame.tip_observed:
             _match_last_to_tip(match, s_nodes, P, T)       # the last point is the tip centre itself
-    else:
-        match = points_at(s_nodes, P, T, fixed_s)
     e = pts - match.points
     Jc = matched_jacobian(match, s_nodes, dP, dT) if want_jac else None   # d curve point / dθ at fixed s
     # the first and last points always carry an along-rod row (so that every hypothesis describes the same
@@ -547,18 +545,8 @@ def _iterate(frame, hyp, layout, theta, x, max_iterations, fixed_s, sigma, loose
     lam = 1e-6
     stalled = False
     for it in range(1, max_iterations + 1):
-        A, rho = ev.A, ev.rho
-        H = A.T @ A
-        g = A.T @ rho
-        D = np.diag(np.maximum(np.diag(H), 1e-12 * max(1.0, float(np.max(np.diag(H))))))
-        G, h = _constraints(frame, hyp, layout, ev.theta)
-        # converged when the undamped (constrained) Gauss–Newton step from here is negligible: the optimum of
-        # the local model lies within STEP_SIGMA of every parameter's std. A small damped step says little
-        # about that, but where the objective stops yielding to its local model (matches sliding, a kink at
-        # the rod's ends) a small step taken and an undamped step within STALL_SIGMA end the fit too.
-        d_gn = _step(H + 1e-12 * D, g, G, h)
-        if d_gn is not None and not loose and (_step_small(H, d_gn, ev) or
-                                               (stalled and _step_small(H, d_gn, ev, STALL_SIGMA))):
+        H, g, D, G, h, d_gn = _local_model(frame, hyp, layout, ev)
+        if not loose and _at_optimum(H, d_gn, ev, stalled):
             return ev, it - 1, (True, "converged")
         accepted = False
         for attempt in range(25):
@@ -594,13 +582,28 @@ def _iterate(frame, hyp, layout, theta, x, max_iterations, fixed_s, sigma, loose
             return ev, it, (True, "converged")
     if loose:
         return ev, max_iterations, (True, "converged")
-    G, h = _constraints(frame, hyp, layout, ev.theta)
-    H = ev.A.T @ ev.A
-    D = np.diag(np.maximum(np.diag(H), 1e-12 * max(1.0, float(np.max(np.diag(H))))))
-    d_gn = _step(H + 1e-12 * D, ev.A.T @ ev.rho, G, h)
-    if d_gn is not None and (_step_small(H, d_gn, ev) or (stalled and _step_small(H, d_gn, ev, STALL_SIGMA))):
+    H, *_, d_gn = _local_model(frame, hyp, layout, ev)
+    if _at_optimum(H, d_gn, ev, stalled):
         return ev, max_iterations, (True, "converged")
     return ev, max_iterations, (False, f"iteration limit {max_iterations} reached")
+
+
+def _local_model(frame, hyp, layout, ev):
+    """The Gauss–Newton model at ev: (H, g, the damping scale D, constraints G δ <= h, the undamped step or
+    None)."""
+    H = ev.A.T @ ev.A
+    g = ev.A.T @ ev.rho
+    D = np.diag(np.maximum(np.diag(H), 1e-12 * max(1.0, float(np.max(np.diag(H))))))
+    G, h = _constraints(frame, hyp, layout, ev.theta)
+    return H, g, D, G, h, _step(H + 1e-12 * D, g, G, h)
+
+
+def _at_optimum(H, d_gn, ev, stalled: bool) -> bool:
+    """Converged: the undamped (constrained) step d_gn from ev is below STEP_SIGMA of every parameter's std,
+    so the local model's optimum is that close. A small damped step says little about that, but where the
+    objective stops yielding to its local model (matches sliding, a kink at the rod's ends) a small step
+    just taken (``stalled``) and an undamped step within STALL_SIGMA end the fit too."""
+    return d_gn is not None and (_step_small(H, d_gn, ev) or (stalled and _step_small(H, d_gn, ev, STALL_SIGMA)))
 
 
 def _step_small(H, d, ev, fraction: float = STEP_SIGMA) -> bool:

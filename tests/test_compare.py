@@ -371,6 +371,9 @@ def test_the_tension_map_takes_the_rigs_declared_pwm_hold():
     assert initial_tension_map(dict(meta, pwm_hold="previous"), 4)[0].hold == "previous"
     with pytest.raises(ValueError, match="pwm_hold"):
         initial_tension_map(dict(meta, pwm_hold="spline"), 4)
+    from cosserat.actuation import HOLDS
+    from testbed.validate import CALIBRATION_SCHEMA     # the recorded layout names the same holds
+    assert tuple(CALIBRATION_SCHEMA["properties"]["pwm_hold"]["enum"]) == HOLDS
 
 
 def test_the_runs_seed_reaches_the_depth_alignment(tiny_testbed, monkeypatch):
