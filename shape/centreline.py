@@ -10,7 +10,7 @@ from . import spline
 from ._checks import as_count, as_intrinsics, as_mask, as_positive, as_vector, check_depth
 from .camera import camera_to_base, pixel_rays
 from .skeleton import SkeletonPath, trace_skeleton
-from .tip import locate_tip
+from .tip import EndFace, fit_end_face, locate_tip
 
 _BAND = np.linspace(-0.6, 0.6, 7)   # lateral depth samples, in units of the silhouette half-width
 _CUT_IN = 0.5     # a cut edge's inside pixel lies within this many radii of the plane
@@ -20,6 +20,11 @@ _MIN_SIN = 0.3                      # cap of the 1/sin(view angle) radius correc
 # face's rim, whose chords lie off the axis when the face is seen obliquely under perspective. A round cap's
 # outline is a circle about the tip centre (symmetric chords): no guard. docs/shape.md has the measurements.
 _TIP_GUARD = {"flat": 1.0, "round": 0.0, "open": 0.0}
+# an end face turned less than this |cos| towards the camera is thin (b < a / 2) and a rim rounded by a pixel or two
+# (a real edge, lens blur, a splatting renderer) reads as a tilt: the cap model (locate_tip) places such tips
+FACE_MIN_COS = 0.5
+_FACE_MARGIN = 1.5  # px inside the end face's rim: pixels there see the face, not its edge or the tube
+_FACE_GAP = 1.0     # radii: a face centre hidden by the tube is measured only this close to the curve's cut
 _EDGE_PX = 0.25   # px from the farthest mask-pixel centre to the silhouette edge it stands for
 MAX_POINTS = 100_000                # centreline samples: far more than pixels along any rod
 MAX_DEPTH_M = 50.0                  # m: a rod seen farther away than this is a units error (millimetres)
@@ -39,6 +44,7 @@ class Reconstruction:
     tip_occluded: bool        # the far end is cut by the image border, an occluder or is shorter than rod_length
     base_occluded: bool       # the base end is cut by the image border or an occluder
     depth_rms: float          # robust RMS of the depth fit residual, m
+    end_face: EndFace | None = None   # the flat end face's fitted outline when it placed the tip centre
 
     @property
     def partial(self) -> bool:
@@ -109,7 +115,7 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
     # the silhouette overshoots the centreline ends (end face or cap): pull the visible ends back
     tq = np.linspace(curve.t0 + fit.ext[0], curve.t1, len(fit.tq))
     Pq = fit.points(tq)
-    on_plane = False
+    on_plane, face, tip, tip_seen = False, None, None, False
     if not tip_occ and r > 0:
         k = locate_tip(Pq, tq, _far_end(curve, path), curve.db, r, tip_cap, K,
                        plane if curve.cut_tail else None)
@@ -117,18 +123,27 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
         on_plane = plane is not None and curve.cut_tail
         if on_plane:                       # seen touching: the tip centre lies on the plane
             Pq, tq = _onto_plane(Pq, tq, plane, r)
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Pq, axis=0), axis=1))])
+        elif tip_cap == "flat":            # the end face's outline, where resolved, places the tip centre
+            Pq, tq, face, tip, tip_seen = _onto_end_face(Pq, tq, path, depth, K, r)
+    P_all = Pq if tip is None else np.vstack([Pq, tip])
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P_all, axis=0), axis=1))])
     end_len = float(cum[-1])
     s_out = np.linspace(0.0, end_len, n)
-    t_out = np.interp(s_out, cum, tq)
-    points = np.stack([np.interp(s_out, cum, Pq[:, i]) for i in range(3)], axis=1)
+    points = np.stack([np.interp(s_out, cum, P_all[:, i]) for i in range(3)], axis=1)
+    on_curve = s_out <= cum[len(Pq) - 1] + 1e-12      # not on the chord from the curve's cut to the face centre
+    t_out = np.interp(np.minimum(s_out, cum[len(Pq) - 1]), cum[:len(Pq)], tq)
+    valid = _supported(t_out, fit.t_used, 2.0 * curve.hw + 1.0) & on_curve
+    uv = curve(t_out)
+    if tip is not None:
+        valid[-1] = tip_seen               # the face centre's depth is measured, not extrapolated
+        uv[~on_curve] = points[~on_curve, :2] / points[~on_curve, 2:3] @ K[:2, :2].T + K[:2, 2]
     frac = float("nan")
     if rod_length is not None:
         frac = float(min(end_len / rod_length, 1.0))
         tip_occ = tip_occ or end_len < rod_length - max(2.0 * r, 0.05 * rod_length)
-    return Reconstruction(points=points, uv=curve(t_out), valid=_supported(t_out, fit.t_used, 2.0 * curve.hw + 1.0),
-                          length=end_len, visible_fraction=frac, tip_on_plane=bool(on_plane),
-                          tip_occluded=bool(tip_occ), base_occluded=bool(base_occ), depth_rms=fit.depth_rms)
+    return Reconstruction(points=points, uv=uv, valid=valid, length=end_len, visible_fraction=frac,
+                          tip_on_plane=bool(on_plane), tip_occluded=bool(tip_occ), base_occluded=bool(base_occ),
+                          depth_rms=fit.depth_rms, end_face=face)
 
 
 @dataclass(frozen=True)
@@ -356,6 +371,79 @@ def _far_end(curve: "_ImageCurve", path: SkeletonPath) -> np.ndarray:
     near = (along > -2.0 * curve.hw) & (lateral <= 1.25 * curve.hw + 1.0)
     reach = max(float(along[near].max()) + _EDGE_PX, curve.eb) if near.any() else curve.eb
     return curve.pb + reach * curve.db
+
+
+def _onto_end_face(Pq, tq, path: SkeletonPath, depth, K, r: float):
+    """Return (Pq, tq, face, tip, seen): the dense curve cut where it enters the flat end face's projected ellipse,
+    the fitted EndFace, the tip centre (3,) in C and whether its depth is measured; or the inputs, None, None,
+    False when no face outline fits.
+
+    The face centre's depth: where the rod points towards the camera the face itself is seen, a plane through
+    the centre, and its median depth near the centre is the centre's. Pointing away, the face's far rim is the
+    outline but the tube hides the centre (its surface there lies r / sin(phi) before the axis, too sensitive to
+    phi near head-on to use), and so does a face seen edge-on: there the curve's depth where it passes the centre.
+    """
+    uv = Pq[:, :2] / Pq[:, 2:3] @ K[:2, :2].T + K[:2, 2]
+    f = float(np.sqrt(K[0, 0] * K[1, 1]))
+    a = r * f / Pq[-1, 2]
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Pq, axis=0), axis=1))])
+    back = int(np.searchsorted(cum, cum[-1] - 2.0 * r))            # two radii of rod behind the tip
+    direction = uv[-1] - uv[min(back, len(uv) - 2)]
+    if np.linalg.norm(direction) < 1e-9:
+        return Pq, tq, None, None, False
+    face = fit_end_face(_edge_points(path, uv[-1], 2.0 * a), uv[-1], direction / np.linalg.norm(direction), a)
+    if face is None or face.cos_view < FACE_MIN_COS or np.linalg.norm(face.centre - uv[-1]) > a:
+        return Pq, tq, None, None, False
+    inside = face.inside(uv)
+    cut = int(np.argmax(inside)) if inside.any() else len(Pq)
+    if cut < 2 or cum[cut - 1] < 0.5 * cum[-1]:
+        return Pq, tq, None, None, False
+    ray = pixel_rays(face.centre, K)[0]
+    z = np.nan
+    if (Pq[-1] - Pq[min(back, len(Pq) - 2)]) @ Pq[-1] < 0.0:         # the rod ends towards the camera
+        z = _face_depth(face, depth, path)
+    seen = bool(np.isfinite(z))
+    if not seen:
+        z = float(Pq[int(np.argmin(np.linalg.norm(uv - face.centre, axis=1))), 2])
+    tip = z * ray
+    seen = seen or bool(np.linalg.norm(tip - Pq[cut - 1]) <= _FACE_GAP * r)
+    return Pq[:cut], tq[:cut], face, tip, seen
+
+
+def _edge_points(path: SkeletonPath, centre, radius: float) -> np.ndarray:
+    """Return (M, 2) px points on the kept component's edge (midway between 4-neighbour inside and outside pixel
+    centres) within radius px of centre (2,)."""
+    comp = path.component
+    r0, c0 = path.offset
+    cu, cv = float(centre[0]) - c0, float(centre[1]) - r0
+    rows = slice(max(int(cv - radius) - 1, 0), max(int(cv + radius) + 2, 0))
+    cols = slice(max(int(cu - radius) - 1, 0), max(int(cu + radius) + 2, 0))
+    win = np.pad(comp, 1)[rows.start:rows.stop + 2, cols.start:cols.stop + 2]     # outside beyond the crop
+    rr, cc = np.nonzero(win[:, 1:] != win[:, :-1])
+    horiz = np.stack([cc - 0.5, rr - 1.0], axis=1)
+    rr, cc = np.nonzero(win[1:, :] != win[:-1, :])
+    vert = np.stack([cc - 1.0, rr - 0.5], axis=1)
+    P = np.concatenate([horiz, vert]).astype(float) + (cols.start + c0, rows.start + r0)
+    return P[np.hypot(P[:, 0] - centre[0], P[:, 1] - centre[1]) <= radius]
+
+
+def _face_depth(face: EndFace, depth: np.ndarray, path: SkeletonPath) -> float:
+    """Return the median depth (m) of the rod's pixels at least _FACE_MARGIN px inside the face ellipse and within
+    0.3 semi-major of its minor axis (NaN when fewer than 5: a face seen nearly edge-on has no pixels of its own)."""
+    R = face.major
+    H, W = depth.shape
+    u0, u1 = max(int(face.centre[0] - R), 0), min(int(face.centre[0] + R) + 2, W)
+    v0, v1 = max(int(face.centre[1] - R), 0), min(int(face.centre[1] + R) + 2, H)
+    if u1 <= u0 or v1 <= v0:
+        return float("nan")
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    grid = np.stack([uu, vv], axis=-1).astype(float)
+    lateral = np.abs((grid - face.centre) @ np.array([-face.axis[1], face.axis[0]]))
+    sel = (face.inside(grid, _FACE_MARGIN) & (lateral <= 0.3 * face.major)
+           & path.inside(grid.reshape(-1, 2)).reshape(grid.shape[:2]))
+    vals = depth[v0:v1, u0:u1][sel]
+    vals = vals[np.isfinite(vals) & (vals > 0)]
+    return float(np.median(vals)) if len(vals) >= 5 else float("nan")
 
 
 def _march_to_edge(path: SkeletonPath, start, direction, max_len: float) -> float:

@@ -311,11 +311,7 @@ def test_shape_reconstruct_recovers_the_centreline_to_a_millimetre(reconstructio
         assert np.median(e[:, 0]) < 1.0, (name, e[:, 0])
 
 
-@pytest.mark.parametrize("name", [
-    "flat640", "round480", "free400",
-    pytest.param("flat320", marks=pytest.mark.xfail(strict=True, reason=(
-        "known: its stored masks leave out the dark end face of a tip pressed flat on the plate, so the "
-        "visible silhouette ends 3-5 mm short of the tip; see docs/second_source.md")))])
+@pytest.mark.parametrize("name", ["flat640", "round480", "free400", "flat320"])
 def test_shape_reconstruct_tip_within_a_millimetre_and_a_half(reconstruction_errors, name):
     e = reconstruction_errors[name]
     assert e[:, 1].mean() < 1.5, (name, e[:, 1])

@@ -192,3 +192,29 @@ def test_valid_flags_and_full_view(scenes):
     assert 0.95 < rec.visible_fraction <= 1.0
     assert rec.depth_rms < 1e-3
     assert np.allclose(shape.project(rec.points, sc["K"]), rec.uv, atol=0.05)
+
+
+@pytest.mark.parametrize("azimuth, curvature", [(-1.2, 8.0), (-1.4, 10.0), (-1.57, 8.0)])
+def test_a_flat_end_face_turned_to_the_camera_places_the_tip(azimuth, curvature):
+    # the rod bends towards the camera: its end face is seen nearly head-on (|cos| 0.8-0.97), the silhouette's
+    # skeleton runs through the disc (the cap model alone missed the tip by 4-7 mm here) and the face's outline
+    # and its own depth place the centre
+    sc = R.scene(curvature=curvature, azimuth=azimuth)
+    truth = sc["truth_C"]
+    rec = shape.reconstruct(sc["mask"], sc["depth"], sc["K"], sc["base_uv"], rod_radius=0.01, n_points=50,
+                            rod_length=0.15)
+    t = (truth[-1] - truth[-2]) / np.linalg.norm(truth[-1] - truth[-2])
+    assert rec.end_face is not None
+    assert abs(rec.end_face.cos_view - abs(t @ truth[-1]) / np.linalg.norm(truth[-1])) < 0.1
+    assert rec.valid[-1] and np.linalg.norm(rec.points[-1] - truth[-1]) < 1.5e-3
+
+
+def test_an_end_face_turned_away_leaves_the_tip_unmeasured():
+    # pointing away, the face's far rim is the outline but the tube hides its centre: the depth there would be an
+    # extrapolation along the curve (here 10-30 mm off), so the tip point is not reported as supported
+    sc = R.scene(curvature=10.0, azimuth=1.57)
+    rec = shape.reconstruct(sc["mask"], sc["depth"], sc["K"], sc["base_uv"], rod_radius=0.01, n_points=50,
+                            rod_length=0.15)
+    assert rec.end_face is not None and not rec.valid[-1]
+    uv_true = shape.project(sc["truth_C"][-1:], sc["K"])[0]
+    assert np.linalg.norm(rec.uv[-1] - uv_true) < 2.0         # where it is in the image is still read (face: 20 px)
