@@ -119,8 +119,10 @@ FACE_MIN_PX = 8.0          # px: a face of smaller projected radius is not fitte
 FACE_MAJOR_TOL = 0.15      # the semi-major may move this fraction from the rod radius projected at the tip's depth
 FACE_RMS_PX = 0.5          # px: a fit whose robust (MAD) RMS residual on the rim exceeds this does not describe it
 _FACE_SCALE = 0.5          # px: scale of the robust losses of the edge residuals (pixel quantisation ~0.3 px)
-_FACE_STARTS = [(k * np.pi / 4, q) for k in range(8) for q in (0.05, 0.3, 0.6, 0.95)]    # (axis turn rad, b / a)
+_FACE_STARTS = ([(k * np.pi / 4, q) for k in range(8) for q in (0.3, 0.8)]      # (axis turn rad, b / a)
+                + [(0.0, 0.05), (np.pi, 0.05)])                                 # a face seen edge-on
 _FACE_ITER = 30
+_FACE_RTOL = 1e-4    # a step that lowers the cost by less than this fraction ends the fit (sub-0.01 px moves)
 _FACE_PRUNE, _FACE_KEEP = 3, 3     # after this many steps only the best few starts go on
 _DIAG = np.arange(5)
 
@@ -190,7 +192,7 @@ def fit_end_face(edge_uv, centre_uv, direction_uv, major_px: float) -> EndFace |
 
     centre_uv (2,) px and direction_uv (2,) (image tangent at the tip) start the fit, major_px (the rod radius
     projected at the tip's depth) the semi-major axis, which may move within FACE_MAJOR_TOL of it (that depth is
-    uncertain); 24 starts over the axis angle and the face's tilt (a head-on face is nearly a circle whose axis
+    uncertain); 18 starts over the axis angle and the face's tilt (a head-on face is nearly a circle whose axis
     the curve's tangent may miss).
 
     >>> t = np.linspace(0, np.pi, 60); a, b = 10.0, 6.0                   # far half of a face tilted |cos| 0.6
@@ -210,25 +212,14 @@ def fit_end_face(edge_uv, centre_uv, direction_uv, major_px: float) -> EndFace |
     a_range = ((1.0 - FACE_MAJOR_TOL) * a0, (1.0 + FACE_MAJOR_TOL) * a0)
     cost = _face_cost(outline_distance(P, p))
     lam = np.full(len(p), 1e-2)
-    for it in range(_FACE_ITER):
-        if it == _FACE_PRUNE:                                   # keep the most promising starts only
-            keep = np.argsort(cost)[:_FACE_KEEP]
-            p, cost, lam = p[keep], cost[keep], lam[keep]
-        p, cost_new, lam = _face_step(P, p, cost, lam, a_range)
-        settled = (cost_new < cost) & (cost - cost_new <= 1e-6 * cost)      # an accepted step that gained nothing
-        cost = cost_new
-        if it >= _FACE_PRUNE and np.all(settled | (lam > 1e6)):
-            break
+    for _ in range(_FACE_PRUNE):
+        p, cost, lam = _face_step(P, p, cost, lam, a_range)
+    keep = np.argsort(cost)[:_FACE_KEEP]                        # the most promising starts go on
+    p, cost = _face_descend(P, p[keep], cost[keep], lam[keep], a_range, "huber")
     # the tube's outline is only straight behind a face seen obliquely: refine the best start under a redescending
     # (Cauchy) loss, which lets the face's rim, not a bent tube sticking out beside it, place the ellipse
-    p, lam = p[[int(np.argmin(cost))]], np.full(1, 1e-2)
-    cost = _face_cost(outline_distance(P, p), "cauchy")
-    for _ in range(_FACE_ITER):
-        p, cost_new, lam = _face_step(P, p, cost, lam, a_range, "cauchy")
-        settled = (cost_new < cost) & (cost - cost_new <= 1e-6 * cost)
-        cost = cost_new
-        if settled[0] or lam[0] > 1e6:
-            break
+    p = p[[int(np.argmin(cost))]]
+    p, _ = _face_descend(P, p, _face_cost(outline_distance(P, p), "cauchy"), np.full(1, 1e-2), a_range, "cauchy")
     best = p[0]
     axis = np.array([np.cos(best[2]), np.sin(best[2])])
     rim = (P - best[:2]) @ axis >= 0.0                  # the rim's far half; the tube beside it may be bent
@@ -238,6 +229,21 @@ def fit_end_face(edge_uv, centre_uv, direction_uv, major_px: float) -> EndFace |
     if rms > FACE_RMS_PX:
         return None
     return EndFace(centre=best[:2].copy(), axis=axis, minor=float(best[3]), major=float(best[4]), rms=rms)
+
+
+def _face_descend(P, p, cost, lam, a_range, loss: str):
+    """Run _face_step on every start until it settles (an accepted step gains less than _FACE_RTOL of the cost, or
+    the damping exceeds 1e6) or _FACE_ITER steps; return (p, cost)."""
+    active = np.ones(len(p), dtype=bool)
+    for _ in range(_FACE_ITER):
+        i = np.flatnonzero(active)
+        if i.size == 0:
+            break
+        p_new, c_new, lam[i] = _face_step(P, p[i], cost[i], lam[i], a_range, loss)
+        settled = ((c_new < cost[i]) & (cost[i] - c_new <= _FACE_RTOL * cost[i])) | (lam[i] > 1e6)
+        p[i], cost[i] = p_new, c_new
+        active[i[settled]] = False
+    return p, cost
 
 
 def _face_step(P, p, cost, lam, a_range, loss: str = "huber"):
