@@ -211,7 +211,7 @@ def test_a_flat_end_face_turned_to_the_camera_places_the_tip(azimuth, curvature)
 
 def test_an_end_face_turned_away_leaves_the_tip_unmeasured():
     # pointing away, the face's far rim is the outline but the tube hides its centre: the depth there would be an
-    # extrapolation along the curve (here 10-30 mm off), so the tip point is not reported as supported
+    # extrapolation along the curve (9-29 mm off on such tubes), so the tip point is not reported as supported
     sc = R.scene(curvature=10.0, azimuth=1.57)
     rec = shape.reconstruct(sc["mask"], sc["depth"], sc["K"], sc["base_uv"], rod_radius=0.01, n_points=50,
                             rod_length=0.15)
