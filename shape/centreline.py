@@ -8,7 +8,7 @@ import numpy as np
 
 from . import spline
 from ._checks import as_count, as_intrinsics, as_mask, as_positive, as_vector, check_depth
-from .camera import camera_to_base, pixel_rays
+from .camera import camera_to_base, pixel_rays, project
 from .skeleton import SkeletonPath, trace_skeleton
 from .tip import EndFace, fit_end_face, locate_tip
 
@@ -136,7 +136,7 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
     uv = curve(t_out)
     if tip is not None:
         valid[-1] = tip_seen               # the face centre's depth is measured, not extrapolated
-        uv[~on_curve] = points[~on_curve, :2] / points[~on_curve, 2:3] @ K[:2, :2].T + K[:2, 2]
+        uv[~on_curve] = project(points[~on_curve], K)
     frac = float("nan")
     if rod_length is not None:
         frac = float(min(end_len / rod_length, 1.0))
@@ -381,9 +381,10 @@ def _onto_end_face(Pq, tq, path: SkeletonPath, depth, K, r: float):
     The face centre's depth: where the rod points towards the camera the face itself is seen, a plane through
     the centre, and its median depth near the centre is the centre's. Pointing away, the face's far rim is the
     outline but the tube hides the centre (its surface there lies r / sin(phi) before the axis, too sensitive to
-    phi near head-on to use), and so does a face seen edge-on: there the curve's depth where it passes the centre.
+    phi near head-on to use), and so does a face seen edge-on: there the curve's depth where it passes the centre,
+    an extrapolation, taken as measured only within _FACE_GAP radii of the curve's cut.
     """
-    uv = Pq[:, :2] / Pq[:, 2:3] @ K[:2, :2].T + K[:2, 2]
+    uv = project(Pq, K)
     f = float(np.sqrt(K[0, 0] * K[1, 1]))
     a = r * f / Pq[-1, 2]
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Pq, axis=0), axis=1))])
