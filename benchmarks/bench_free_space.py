@@ -5,7 +5,8 @@
 frames, seed 3, about a minute) unless ``--data`` names one, calibrates the rig model and its error model on
 the training split exactly as ``compare.run`` does, estimates every test frame warm-started along its
 sequence (``compare.physics.estimate_along``), and prints the force error split at the true tip tangent: the perpendicular part as % of Fmax
-(issue #11's target: 5 %) and how often the tangential part lies within its reported 2σ (full covariance).
+(issue #11's target: 5 %), how often the tangential part lies within its reported 2σ (full covariance) and the
+reconstruction's time per frame (the end-face fit included).
 ``--true-tensions`` feeds the recorded tensions instead of the calibrated PWM map.
 """
 from __future__ import annotations
@@ -57,9 +58,10 @@ def main(argv=None) -> int:
         mc = physics.calibrate_model(shared, "cosserat", side(shared.robot), est_fn, config, views.label)
         print(f"calibration {time.perf_counter() - t0:.0f} s: modulus {shared.robot.youngs_modulus / 1e6:.3f} MPa "
               f"(declared {ds.meta['robot']['youngs_modulus'] / 1e6:.3f}), error model x{mc.inflation:g}")
-        perp, tang, ok, loads = [], [], [], []
+        perp, tang, ok, loads, rec_s = [], [], [], [], []
         for seq in (views.wrap(s) for s in test):
             rec = physics.reconstruct_sequence(seq, shared.rig, config, views.label)
+            rec_s.extend(rec.seconds)
             tau = (np.asarray(seq["tension"], float) if a.true_tensions
                    else shared.tension_map.tensions(np.asarray(seq["pwm"], float), np.asarray(seq["time"], float)))
             forces, _, valid, _, _, _, covs = physics.estimate_along(est_fn, shared, mc, tau, rec.points,
@@ -79,6 +81,8 @@ def main(argv=None) -> int:
           f"(p90 {100 * np.percentile(perp, 90) / fmax:.1f} %)")
     print(f"  along it: |error| {100 * np.mean(tang) / fmax:.1f} % of Fmax, within the reported 2 sigma "
           f"{np.mean(ok):.2f}")
+    print(f"  reconstruction (end-face fit included): {1e3 * np.median(rec_s):.1f} ms per frame median, "
+          f"{1e3 * np.mean(rec_s):.1f} mean")
     return 0
 
 
