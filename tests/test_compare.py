@@ -21,12 +21,8 @@ OUTPUTS = ["metrics.csv", "predictions.csv", "runtime.csv", "manifest.json", "ta
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    import testbed
-    path = tmp_path_factory.mktemp("tiny") / "tb"
-    testbed.generate_dataset(path, n_sequences=4, n_frames=9, seed=1, width=80, height=60, workers=1,
-                             progress=False)
-    return path
+def tiny(make_tiny_testbed):
+    return make_tiny_testbed(4, 9)      # 4 x 9: 3 x 7 frames left the 13-parameter PWM map undetermined
 
 
 @pytest.fixture(scope="module")
