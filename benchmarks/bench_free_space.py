@@ -19,10 +19,9 @@ from pathlib import Path
 import numpy as np
 
 import testbed
+from _calibrated import calibrated
 from compare import physics
 from compare.method import RunConfig
-from compare.methods.physics import MODELS
-from compare.views import ViewSpec, Views
 
 
 def split_errors(est_force, covariance, force, tangent) -> tuple[float, float, float]:
@@ -50,16 +49,12 @@ def main(argv=None) -> int:
             print(f"generated free400 (15 x 20 frames) in {time.perf_counter() - t0:.0f} s")
         ds = testbed.load_dataset(data)
         config = RunConfig(progress=False)
-        train, test = ds.split("train"), ds.split("test")
-        views = Views(ViewSpec(), ds.meta, train)
         t0 = time.perf_counter()
-        shared = physics.calibrate([views.wrap(s) for s in train], ds.meta, config, views.label)
-        est_fn, side = MODELS["cosserat"]
-        mc = physics.calibrate_model(shared, "cosserat", side(shared.robot), est_fn, config, views.label)
+        views, shared, est_fn, mc = calibrated(ds, config)
         print(f"calibration {time.perf_counter() - t0:.0f} s: modulus {shared.robot.youngs_modulus / 1e6:.3f} MPa "
               f"(declared {ds.meta['robot']['youngs_modulus'] / 1e6:.3f}), error model x{mc.inflation:g}")
         perp, tang, ok, loads, rec_s = [], [], [], [], []
-        for seq in (views.wrap(s) for s in test):
+        for seq in (views.wrap(s) for s in ds.split("test")):
             rec = physics.reconstruct_sequence(seq, shared.rig, config, views.label)
             rec_s.extend(rec.seconds)
             tau = (np.asarray(seq["tension"], float) if a.true_tensions

@@ -18,13 +18,12 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):   # 
 
 import numpy as np
 
-import cosserat
 import shape
 import testbed
+from _calibrated import calibrated
 from compare import physics
 from compare.method import RunConfig
-from compare.methods.physics import MODELS
-from compare.views import ViewSpec, Views, alignment_anchors
+from compare.views import alignment_anchors
 
 
 def _cpu(fun):
@@ -41,12 +40,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     ds = testbed.load_dataset(testbed.default_dataset(quick=a.quick, progress=False))
     config = RunConfig(quick=a.quick, progress=False)
-    train, test = ds.split("train"), ds.split("test")[: a.sequences]
-    views = Views(ViewSpec(), ds.meta, train)
+    test = ds.split("test")[: a.sequences]
     t0 = time.perf_counter()
-    shared = physics.calibrate([views.wrap(s) for s in train], ds.meta, config, views.label)
-    est_fn, side = MODELS["cosserat"]
-    model = physics.calibrate_model(shared, "cosserat", side(shared.robot), est_fn, config, views.label)
+    _, shared, est_fn, model = calibrated(ds, config)
     t_cal = time.perf_counter() - t0
     anchors = alignment_anchors(ds.meta)
     rig = shared.rig
