@@ -162,3 +162,16 @@ def read_metrics_csv(path) -> list[dict]:
 def metrics_from_predictions(path) -> list[dict]:
     """Recompute metrics.csv's rows from a predictions.csv file (same definitions, same Fmax)."""
     return Predictions.read_csv(path).metrics()
+
+
+def write_rows(rows: list, path, columns: list | None = None) -> Path:
+    """Write dict rows as CSV (columns: the given ones, else the first row's keys; floats at full precision)."""
+    path = Path(path)
+    columns = columns or (list(rows[0]) if rows else [])
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(columns)
+        for r in rows:
+            w.writerow(["" if r.get(c) is None else repr(float(r[c])) if isinstance(r.get(c), (float, np.floating))
+                        else r.get(c) for c in columns])
+    return path

@@ -16,7 +16,7 @@ from . import figures, tables, views
 from .harness import run_comparison
 from .manifest import build_manifest, dataset_hash, write_manifest
 from .method import RunConfig
-from .metrics import write_metrics_csv
+from .metrics import write_metrics_csv, write_rows
 from .registry import available_methods, method_class, parse_method_list
 
 MAX_THREADS = 256
@@ -118,15 +118,6 @@ class _OutLock:
             self.file.close()        # closing drops the lock
 
 
-def _write_runtime(path: Path, runtime: list) -> None:
-    import csv
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(RUNTIME_COLUMNS)
-        for r in runtime:
-            w.writerow([r[c] if not isinstance(r[c], float) else repr(r[c]) for c in RUNTIME_COLUMNS])
-
-
 def _method_descriptions(result) -> dict:
     out = {}
     for name, m in result.methods.items():
@@ -217,7 +208,7 @@ def _main(argv, locks: list) -> int:
     metrics = result.predictions.metrics()
     result.predictions.write_csv(out / "predictions.csv")
     write_metrics_csv(metrics, out / "metrics.csv")
-    _write_runtime(out / "runtime.csv", result.runtime)
+    write_rows(result.runtime, out / "runtime.csv", RUNTIME_COLUMNS)
     tables.write_tables(out, metrics, result.runtime, result.methods, label)
     t0 = time.perf_counter()
     figures.write_figures(out, result, test, ds.meta, config, metrics)

@@ -1,7 +1,6 @@
 """What the studies write: CSV rows, Markdown/LaTeX tables and PNG + PDF figures."""
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 
@@ -9,6 +8,7 @@ import numpy as np
 
 from . import perturb
 from .intervals import MIN_SEQUENCES
+from .metrics import write_rows
 from .registry import method_class
 from .tables import _tex
 
@@ -27,19 +27,6 @@ def _fmt(v, digits: int = 2) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
     return f"{v:.{digits}f}" if isinstance(v, (float, np.floating)) else str(v)
-
-
-def write_rows(rows: list, path, columns: list | None = None) -> Path:
-    """Write dict rows as CSV (columns: the given ones, else the first row's keys; floats at full precision)."""
-    path = Path(path)
-    columns = columns or (list(rows[0]) if rows else [])
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(columns)
-        for r in rows:
-            w.writerow(["" if r.get(c) is None else repr(float(r[c])) if isinstance(r.get(c), (float, np.floating))
-                        else r.get(c) for c in columns])
-    return path
 
 
 def _markdown(header: list, body: list) -> str:
