@@ -118,6 +118,20 @@ class _OutLock:
             self.file.close()        # closing drops the lock
 
 
+def open_dataset(a, parser, progress: bool, timings: dict, **default_kw):
+    """(path, dataset) of the CLI's --data, else of the default dataset (``default_kw`` to
+    testbed.default_dataset; generated on first use, its time in timings["dataset_s"]); an unreadable folder is
+    a usage error."""
+    import testbed
+    t0 = time.perf_counter()
+    data = Path(a.data) if a.data else testbed.default_dataset(quick=a.quick, progress=progress, **default_kw)
+    timings["dataset_s"] = time.perf_counter() - t0
+    try:
+        return data, testbed.load_dataset(data)
+    except (ValueError, OSError) as e:
+        parser.error(f"--data {data}: {e}")
+
+
 def _method_descriptions(result) -> dict:
     out = {}
     for name, m in result.methods.items():
@@ -166,17 +180,10 @@ def _main(argv, locks: list) -> int:
     except ValueError as e:               # UnknownMethodError included
         parser.error(str(e))
     import torch
-    import testbed
     torch.set_num_threads(a.threads)
     progress = not a.no_progress
     timings = {"started": started}
-    t0 = time.perf_counter()
-    data = Path(a.data) if a.data else testbed.default_dataset(quick=a.quick, progress=progress)
-    timings["dataset_s"] = time.perf_counter() - t0
-    try:
-        ds = testbed.load_dataset(data)
-    except (ValueError, OSError) as e:
-        parser.error(f"--data {data}: {e}")
+    data, ds = open_dataset(a, parser, progress, timings)
     t0 = time.perf_counter()
     digest = dataset_hash(data, progress=progress)
     timings["hash_s"] = time.perf_counter() - t0

@@ -21,7 +21,7 @@ from . import perturb, studies, study_outputs, views
 from .cells import BACKENDS, run_cells
 from .manifest import build_manifest, dataset_hash, write_manifest
 from .registry import parse_method_list
-from .run import _OutLock
+from .run import _OutLock, open_dataset
 
 ROBUSTNESS_COLUMNS = ["perturbation", "magnitude", "unit", "method", "family", "mre_fc", "delta_mre_fc", "delta_lo",
                       "delta_hi", "delta_significant", "rmse_fc",
@@ -136,16 +136,9 @@ def main(argv=None) -> int:
 def _run(a, parser, out: Path, names: list, workers: int, seeds: list, sizes: list, cal: list, perts: list,
          t_start: float, started: str) -> int:
     """The study proper, with --out claimed: dataset, cells, outputs, manifest; returns the exit status."""
-    import testbed
     progress = not a.no_progress
     timings = {"started": started}
-    t0 = time.perf_counter()
-    data = Path(a.data) if a.data else testbed.default_dataset(quick=a.quick, progress=progress, profile=a.profile)
-    timings["dataset_s"] = time.perf_counter() - t0
-    try:
-        ds = testbed.load_dataset(data)
-    except (ValueError, OSError) as e:
-        parser.error(f"--data {data}: {e}")
+    data, ds = open_dataset(a, parser, progress, timings, profile=a.profile)
     digest = dataset_hash(data)
     root, root_train = out / "cells", out / "train"
     base = studies.base_spec(a.kind, a)
