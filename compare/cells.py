@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .manifest import _jsonable
+
 __all__ = ["CELL_VERSION", "cell_key", "cell_dir", "is_done", "run_cells", "compute_cell", "load_cell",
            "BACKENDS"]
 
@@ -42,20 +44,9 @@ _SHARED: "OrderedDict[str, object]" = OrderedDict()    # per worker process: sha
 _SHARED_MAX = 2
 
 
-def _canonical(x):
-    if isinstance(x, dict):
-        return {str(k): _canonical(v) for k, v in sorted(x.items())}
-    if isinstance(x, (list, tuple)):
-        return [_canonical(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _canonical(x.tolist())
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
-    return x
-
-
 def _digest(obj) -> str:
-    return hashlib.sha256(json.dumps(_canonical(obj), sort_keys=True).encode()).hexdigest()
+    """SHA-256 hex of obj as canonical JSON (manifest._jsonable's conversion, sorted keys)."""
+    return hashlib.sha256(json.dumps(_jsonable(obj), sort_keys=True).encode()).hexdigest()
 
 
 def cell_key(spec: dict, dataset_digest: str) -> str:
@@ -279,7 +270,6 @@ def _cap_frames(test: list, n: int) -> list:
 def _execute(job) -> dict:
     """Worker: compute one cell into a temporary folder and rename it to its final name; returns its record."""
     spec, data, digest, root, key = job
-    from .manifest import _jsonable
     final = cell_dir(root, key)
     tmp = Path(root) / f".tmp-{key[:16]}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
