@@ -1,6 +1,7 @@
 """Locate the tip centre from where the silhouette ends: a model of the visible end cap (flat disc or
 hemisphere of the rod radius), optionally cut by a contact plane, is slid along the curve until its
-projected far end meets the observed silhouette end."""
+projected far end meets the observed silhouette end (locate_tip); a flat end face turned towards the viewer
+has its projected outline fitted to the silhouette's edge instead (fit_end_face)."""
 
 from __future__ import annotations
 
