@@ -53,6 +53,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--fresh", action="store_true", help="discard trained networks cached in OUT/work first")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--figure-methods", default=None, help="comma-separated methods the figures draw (default: "
+                   "the best of each family, at most 8; redraw later with python -m compare.figures OUT)")
     p.add_argument("--list", action="store_true", help="list the known methods and exit")
     return p
 
@@ -167,6 +169,9 @@ def _main(argv, locks: list) -> int:
     try:
         names = parse_method_list(a.methods)
         checkpoints = _checkpoints(a.checkpoint, names)
+        fig_methods = parse_method_list(a.figure_methods) if a.figure_methods else None
+        if fig_methods and set(fig_methods) - set(names):
+            raise ValueError(f"--figure-methods {sorted(set(fig_methods) - set(names))} not in --methods")
         if a.seed < 0:
             raise ValueError(f"--seed must be >= 0, got {a.seed}")
         if not 1 <= a.threads <= MAX_THREADS:
@@ -218,7 +223,7 @@ def _main(argv, locks: list) -> int:
     write_rows(result.runtime, out / "runtime.csv", RUNTIME_COLUMNS)
     tables.write_tables(out, metrics, result.runtime, result.methods, label)
     t0 = time.perf_counter()
-    figures.write_figures(out, result, test, ds.meta, config, metrics)
+    figures.write_figures(out, result, test, ds.meta, config, fig_methods)
     timings["figures_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
     args = {k: v for k, v in vars(a).items()}

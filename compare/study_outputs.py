@@ -38,19 +38,10 @@ def _markdown(header: list, body: list) -> str:
     return "\n".join(lines) + "\n"
 
 
-_TEX_UNICODE = {"±": r"$\pm$", "σ": r"$\sigma$", "Δ": r"$\Delta$", "−": r"$-$", "↔": r"$\leftrightarrow$",
-                "–": "--", "°": r"$^\circ$"}
-
-
-def _tex_unicode(text: str) -> str:
-    """Symbols the studies' tables use, as LaTeX math (pdflatex needs no extra packages for them)."""
-    return "".join(_TEX_UNICODE.get(c, c) for c in text)
-
-
 def _latex(header: list, body: list, caption: str) -> str:
     cols = "l" + "r" * (len(header) - 1)
-    esc = [[_tex_unicode(_tex(c)) for c in row] for row in [header] + body]
-    lines = [r"\begin{table}[t]", r"\centering", rf"\caption{{{_tex_unicode(_tex(caption))}}}",
+    esc = [[_tex(c) for c in row] for row in [header] + body]
+    lines = [r"\begin{table}[t]", r"\centering", rf"\caption{{{_tex(caption)}}}",
              rf"\begin{{tabular}}{{{cols}}}",
              r"\toprule", " & ".join(esc[0]) + r" \\", r"\midrule"]
     lines += [" & ".join(r) + r" \\" for r in esc[1:]]

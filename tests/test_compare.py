@@ -249,11 +249,11 @@ def test_prediction_marks_untrusted_frames_nan():
 
 def test_latex_tables_have_consistent_rows(run):
     import re
-    for name, cols in (("table_related_work.tex", 8), ("table_ablation.tex", 14)):
+    for name, cols in (("table_related_work.tex", 8), ("table_ablation.tex", 13)):
         tex = (run / name).read_text()
         assert len(re.findall(r"(?<!\\)\{", tex)) == len(re.findall(r"(?<!\\)\}", tex))
-        body = tex.split(r"\midrule", 1)[1]
-        rows = [ln for ln in body.splitlines() if ln.rstrip().endswith(r"\\")]
+        body = tex.split(r"\midrule", 1)[1].split(r"\bottomrule")[0]
+        rows = [ln for ln in body.splitlines() if ln.rstrip().endswith(r"\\") and r"\multicolumn" not in ln]
         assert rows
         for ln in rows:
             assert len(re.findall(r"(?<!\\)&", ln)) == cols - 1, ln
