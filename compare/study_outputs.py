@@ -23,6 +23,11 @@ def _label(name: str) -> str:
         return name
 
 
+def _num(v) -> float:
+    """A cell as a float (NaN for None, text or a missing value): rows read back from CSV may hold either."""
+    return float(v) if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) else np.nan
+
+
 def _fmt(v, digits: int = 2) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
@@ -100,66 +105,74 @@ def robustness_table(rows: list, out, label: str) -> None:
                 "No estimate: no test frame gave a converged (trusted) estimate.")
 
 
+def _styles(methods: list) -> tuple[dict, dict]:
+    """({name: style.Info}, {name: style.Style}) of a study's methods: the looks of compare.run's figures."""
+    from . import style
+    infos = [style.info(m) for m in methods]
+    return {i.name: i for i in infos}, style.styles_for(infos)
+
+
 def robustness_figures(rows: list, out) -> list[Path]:
     """fig_robustness.png/.pdf (|Fc| MRE) and fig_robustness_coverage.png/.pdf (2σ coverage): one panel per
-    perturbation, magnitude on x (0 = baseline), one line per method."""
+    perturbation, magnitude on x (0 = baseline), one line per method in its compare.style look."""
+    from . import style
     from .figures import plt, save_figure      # matplotlib on the Agg backend, imported on first use
     names = [p for p in dict.fromkeys(r["perturbation"] for r in rows) if p != perturb.BASELINE]
     methods = list(dict.fromkeys(r["method"] for r in rows))
     base = {r["method"]: r for r in rows if r["perturbation"] == perturb.BASELINE}
-    colours = {m: f"C{i}" for i, m in enumerate(methods)}
+    infos, styles = _styles(methods)
     written = []
     for key, stem, ylabel in (("mre_fc", "fig_robustness", "|Fc| MRE (%)"),
                               ("coverage_2sigma", "fig_robustness_coverage", "2σ coverage")):
-        n = max(1, len(names))
-        ncol = min(n, 3)
-        nrow = int(np.ceil(n / ncol))
-        fig, axes = plt.subplots(nrow, ncol, figsize=(4.0 * ncol, 3.0 * nrow), squeeze=False)
-        for ax, p in zip(axes.flat, names):
-            pert = perturb.perturbation(p)
-            missing = []
-            for meth in methods:
-                mine = [r for r in rows if r["perturbation"] == p and r["method"] == meth]
-                if not mine or (key == "coverage_2sigma" and not np.isfinite([r[key] for r in mine]).any()):
-                    continue
-                if pert.name == "tip_cap":
-                    xs, lab = [0.0, 1.0], ["declared", "swapped"]
-                    ys = [base[meth][key] if meth in base else np.nan, mine[0][key]]
-                    ax.set_xticks(xs, lab)
+        with plt.rc_context(style.RC):
+            n = max(1, len(names))
+            ncol = min(n, 3)
+            nrow = int(np.ceil(n / ncol))
+            fig, axes = plt.subplots(nrow, ncol, figsize=(style.DOUBLE_COLUMN_IN, 1.9 * nrow + 0.5), squeeze=False,
+                                     layout="constrained")
+            for ax, p in zip(axes.flat, names):
+                pert = perturb.perturbation(p)
+                missing = []
+                for meth in methods:
+                    mine = [r for r in rows if r["perturbation"] == p and r["method"] == meth]
+                    if not mine or not np.isfinite([_num(r.get(key)) for r in mine]).any():
+                        continue
+                    if pert.name == "tip_cap":
+                        xs, lab = [0.0, 1.0], ["declared", "swapped"]
+                        ys = [_num(base[meth].get(key)) if meth in base else np.nan, _num(mine[0].get(key))]
+                        ax.set_xticks(xs, lab)
+                    else:
+                        pts = sorted([(float(r["magnitude"]), _num(r.get(key))) for r in mine]
+                                     + ([(0.0, _num(base[meth].get(key)))] if meth in base else []))
+                        xs, ys = [a for a, _ in pts], [b for _, b in pts]
+                    st = styles[meth]
+                    ax.plot(xs, ys, marker=st.marker, ms=3, label=infos[meth].legend, **st.line())
+                    missing += [(x, st.color) for x, y in zip(xs, ys) if not np.isfinite(y)]
+                ax.ticklabel_format(axis="y", useOffset=False)
+                if key == "coverage_2sigma":
+                    ax.axhline(0.95, color="0.6", lw=0.8, ls=":")
+                    ax.set_ylim(0, 1.05)
                 else:
-                    pts = sorted([(float(r["magnitude"]), r[key]) for r in mine]
-                                 + ([(0.0, base[meth][key])] if meth in base else []))
-                    xs, ys = [a for a, _ in pts], [b for _, b in pts]
-                style = "-" if method_class(meth).family == "physics" else "--"
-                ax.plot(xs, ys, style, marker="o", ms=3, color=colours[meth], label=_label(meth))
-                missing += [(x, colours[meth]) for x, y in zip(xs, ys) if not np.isfinite(y)]
-            ax.ticklabel_format(axis="y", useOffset=False)
-            if key == "coverage_2sigma":
-                ax.axhline(0.95, color="0.6", lw=0.8, ls=":")
-                ax.set_ylim(0, 1.05)
-            else:
-                ax.set_ylim(bottom=0)
-            top = ax.get_ylim()[1]
-            for x, c in missing:           # no trusted estimate on any test frame: an x at the top
-                ax.plot([x], [top * 0.97], "x", color=c, ms=7, mew=2)
-            if missing:
-                ax.text(0.02, 0.9, "x: no estimate", transform=ax.transAxes, fontsize=7, color="0.3")
-            ax.set_title(pert.label, fontsize=10)
-            ax.set_xlabel(pert.unit or "")
-            ax.set_ylabel(ylabel)
-            ax.grid(alpha=0.3)
-        for ax in list(axes.flat)[len(names):]:
-            ax.axis("off")
-        handles, labels = [], []
-        for ax in axes.flat:
-            for h, lab in zip(*ax.get_legend_handles_labels()):
-                if lab not in labels:
-                    handles.append(h)
-                    labels.append(lab)
-        if handles:
-            fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8, frameon=False)
-        fig.tight_layout(rect=(0, 0.06, 1, 1))
-        written.extend(save_figure(fig, out, stem, dpi=130, crop=False))
+                    ax.set_ylim(bottom=0)
+                top = ax.get_ylim()[1]
+                for x, c in missing:           # no trusted estimate on any test frame: an x at the top
+                    ax.plot([x], [top * 0.97], "x", color=c, ms=6, mew=1.5)
+                if missing:
+                    ax.text(0.02, 0.9, "x: no estimate", transform=ax.transAxes, fontsize=6, color="0.3")
+                ax.set_title(pert.label)
+                ax.set_xlabel(pert.unit or "")
+                ax.set_ylabel(ylabel)
+                ax.grid(True)
+            for ax in list(axes.flat)[len(names):]:
+                ax.axis("off")
+            handles, labels = [], []
+            for ax in axes.flat:
+                for h, lab in zip(*ax.get_legend_handles_labels()):
+                    if lab not in labels:
+                        handles.append(h)
+                        labels.append(lab)
+            style.legend_below(fig, handles, labels, ncol=min(len(labels), 4))
+            written.extend(save_figure(fig, out, stem))
     return written
 
 
@@ -198,21 +211,29 @@ def ranking_table(ranking: list, out) -> None:
 
 def seeds_figure(summary: list, per_seed: list, out) -> list[Path]:
     """fig_seeds.png/.pdf: |Fc| MRE per method, seed mean with its bootstrap interval and each seed's value."""
+    from . import style
     from .figures import plt, save_figure      # matplotlib on the Agg backend, imported on first use
-    fig, ax = plt.subplots(figsize=(max(4.5, 1.0 + 0.8 * len(summary)), 3.4))
-    for i, r in enumerate(summary):
-        c = "C0" if r["family"] == "physics" else "C1"
-        lo, hi = r["mre_fc_lo"], r["mre_fc_hi"]
-        ax.errorbar([i], [r["mre_fc_mean"]], yerr=[[max(r["mre_fc_mean"] - lo, 0)], [max(hi - r["mre_fc_mean"], 0)]],
-                    fmt="o", color=c, capsize=4)
-        v = [s["mre_fc"] for s in per_seed if s["method"] == r["method"]]
-        ax.plot(np.full(len(v), i + 0.18), v, "x", color="0.4", ms=4)
-    ax.set_xticks(range(len(summary)), [_label(r["method"]) for r in summary], rotation=35, ha="right", fontsize=8)
-    ax.set_ylabel("|Fc| MRE (%)")
-    ax.set_title("seed mean, 95 % CI (sequences + seeds); x: each seed", fontsize=9)
-    ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
-    return save_figure(fig, out, "fig_seeds", dpi=130, crop=False)
+    infos, styles = _styles([r["method"] for r in summary])
+    with plt.rc_context(style.RC):
+        fig, ax = plt.subplots(figsize=(style.SINGLE_COLUMN_IN if len(summary) <= 5 else style.DOUBLE_COLUMN_IN,
+                                        2.6), layout="constrained")
+        for i, r in enumerate(summary):
+            st = styles[r["method"]]
+            mean, lo, hi = _num(r["mre_fc_mean"]), _num(r["mre_fc_lo"]), _num(r["mre_fc_hi"])
+            if np.isfinite(lo) and np.isfinite(hi):
+                ax.errorbar([i], [mean], yerr=[[max(mean - lo, 0)], [max(hi - mean, 0)]], fmt="none",
+                            ecolor=st.color, elinewidth=1.0, capsize=3)
+            ax.plot([i], [mean], ms=5, **st.point())
+            v = [_num(s["mre_fc"]) for s in per_seed if s["method"] == r["method"]]
+            ax.plot(np.full(len(v), i + 0.22), v, "x", color="0.4", ms=3.5, mew=0.8)
+        ax.set_xticks(range(len(summary)), [infos[r["method"]].legend for r in summary], rotation=35, ha="right")
+        for tick, r in zip(ax.get_xticklabels(), summary):
+            tick.set_color(styles[r["method"]].color)
+        ax.set_ylabel("|Fc| MRE (%)")
+        ax.set_ylim(bottom=0)
+        ax.set_title("seed mean, 95 % CI; x: each seed")
+        ax.grid(True, axis="y")
+        return save_figure(fig, out, "fig_seeds")
 
 
 # --- data size -------------------------------------------------------------------------------------------
@@ -234,29 +255,33 @@ def data_size_table(rows: list, out, label: str) -> None:
 
 def data_size_figure(rows: list, out, crossing: dict | None) -> list[Path]:
     """fig_data_size.png/.pdf: (a) |Fc| MRE vs training sequences, every method; (b) physics vs calibration frames."""
+    from matplotlib.ticker import NullFormatter
+    from . import style
     from .figures import plt, save_figure      # matplotlib on the Agg backend, imported on first use
-    fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.6))
     methods = list(dict.fromkeys(r["method"] for r in rows))
-    for ax, axis, xlabel in ((axes[0], "train_sequences", "training sequences"),
-                             (axes[1], "calibration_frames", "calibration frames (free + contact)")):
-        for i, m in enumerate(methods):
-            pts = sorted((r["size"], r["mre_fc"]) for r in rows if r["axis"] == axis and r["method"] == m)
-            if pts:
-                style = "-" if method_class(m).family == "physics" else "--"
-                ax.plot(*zip(*pts), style, marker="o", ms=3, color=f"C{i}", label=_label(m))
-        ax.set_xscale("log")
-        sizes = sorted({r["size"] for r in rows if r["axis"] == axis})
-        if sizes:
-            from matplotlib.ticker import NullFormatter
-            ax.set_xticks(sizes, [str(n) for n in sizes])
-            ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("|Fc| MRE (%)")
-        ax.grid(alpha=0.3, which="both")
-    if crossing:
-        axes[0].axvline(crossing["size"], color="0.5", ls=":", lw=1)
-    axes[0].set_title("(a) networks train, physics calibrates", fontsize=9)
-    axes[1].set_title("(b) physics calibration frames", fontsize=9)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    return save_figure(fig, out, "fig_data_size", dpi=130, crop=False)
+    infos, styles = _styles(methods)
+    with plt.rc_context(style.RC):
+        fig, axes = plt.subplots(1, 2, figsize=(style.DOUBLE_COLUMN_IN, 2.7), layout="constrained")
+        for ax, axis, xlabel in ((axes[0], "train_sequences", "training sequences"),
+                                 (axes[1], "calibration_frames", "calibration frames (free + contact)")):
+            for m in methods:
+                pts = sorted((r["size"], _num(r["mre_fc"])) for r in rows if r["axis"] == axis and r["method"] == m)
+                if pts:
+                    st = styles[m]
+                    ax.plot(*zip(*pts), marker=st.marker, ms=3, label=infos[m].legend, **st.line())
+            ax.set_xscale("log")
+            sizes = sorted({r["size"] for r in rows if r["axis"] == axis})
+            if sizes:
+                ax.set_xticks(sizes, [str(n) for n in sizes])
+                ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("|Fc| MRE (%)")
+            ax.set_ylim(bottom=0)
+            ax.grid(True, which="both")
+        if crossing:
+            axes[0].axvline(crossing["size"], color="0.5", ls=":", lw=1)
+        axes[0].set_title("(a) networks train, physics calibrates")
+        axes[1].set_title("(b) physics calibration frames")
+        handles, labels = axes[0].get_legend_handles_labels()
+        style.legend_below(fig, handles, labels, ncol=min(len(labels), 5))
+        return save_figure(fig, out, "fig_data_size")
