@@ -14,7 +14,7 @@ from compare.method import Method, Prediction, RunConfig
 from compare.run import main
 
 METHODS = "cosserat,cosserat-oracle,pcc,tmcalexpwmnet"
-OUTPUTS = ["metrics.csv", "predictions.csv", "runtime.csv", "manifest.json", "table_ablation.md",
+OUTPUTS = ["metrics.csv", "predictions.csv", "runtime.csv", "manifest.json", "figure_data.npz", "table_ablation.md",
            "table_ablation.tex", "table_related_work.md", "table_related_work.tex"] + [
     f"{stem}.{ext}" for stem in ("fig_errors", "fig_timeseries", "fig_overlay", "fig_time_per_frame")
     for ext in ("png", "pdf")]
@@ -44,6 +44,13 @@ def test_quick_run_writes_every_file(run):
         assert (run / name).is_file() and (run / name).stat().st_size > 0, name
     assert (run / "fig_errors.png").read_bytes()[:4] == b"\x89PNG"
     assert (run / "fig_errors.pdf").read_bytes()[:4] == b"%PDF"
+
+
+def test_compare_figures_redraws_the_runs_figures_from_its_folder(run, tmp_path):
+    from compare import figures
+    assert figures.main([str(run), "--out", str(tmp_path)]) == 0
+    for stem in ("fig_errors", "fig_timeseries", "fig_overlay", "fig_time_per_frame"):
+        assert (tmp_path / f"{stem}.png").read_bytes() == (run / f"{stem}.png").read_bytes(), stem
 
 
 def test_csv_columns_follow_the_conventions(run):

@@ -165,14 +165,7 @@ def test_a_folder_without_results_is_a_clear_error(tmp_path):
         figures.redraw(tmp_path)
 
 
-def test_study_figures_redraw_from_their_csvs(tmp_path, monkeypatch):
-    captured = {}
-    save = figures.save_figure
-
-    def keep(fig, out, stem, **kw):
-        captured[stem] = fig
-        return save(fig, out, stem, **kw)
-    monkeypatch.setattr(figures, "save_figure", keep)
+def test_study_figures_redraw_from_their_csvs(tmp_path, captured):
     methods = ["cosserat", "pcc", "prbm", "scalexnet", "tmcalexpwmnet"]
     rows = [{"axis": axis, "size": n, "method": m, "family": registry.method_class(m).family,
              "mre_fc": 10.0 / n + k, "rmse_fc": 0.1, "coverage_2sigma": None, "n_frames": 10}
