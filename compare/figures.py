@@ -313,7 +313,8 @@ def fig_overlay(out, data: dict) -> list[Path]:
     for lab, P, kw in curves:
         ax2.plot(inC[lab][:, 2] * 1e3, inC[lab][:, i_img] * 1e3, **kw)
     ax2.set_aspect("equal", adjustable="datalim")
-    ax2.invert_yaxis() if i_img == 1 else None
+    if i_img == 1:
+        ax2.invert_yaxis()                    # image-down y_C drawn downwards, as in the image
     ax2.set_xlabel("depth $z_C$ (mm)")
     ax2.set_ylabel(f"${'y' if i_img == 1 else 'x'}_C$ (mm)")
     ax2.grid(True)
@@ -338,8 +339,8 @@ def fig_time_per_frame(out, runtime: list[dict], chosen: list) -> list[Path]:
     for y, inf in enumerate(drawn):
         st = styles[inf.name]
         mean, med = _finite(rows[inf.name]["ms_per_frame"]), _finite(rows[inf.name].get("ms_per_frame_median"))
-        ax.plot([mean], [y], marker=st.marker, color=st.color, ls="none", ms=5)
-        ax.plot([med], [y], marker=st.marker, mfc="white", mec=st.color, ls="none", ms=5, mew=0.9)
+        ax.plot([med], [y], marker=st.marker, mfc="white", mec=st.color, ls="none", ms=7.5, mew=0.9)
+        ax.plot([mean], [y], marker=st.marker, color=st.color, ls="none", ms=4.5)     # over the ring of the median
     ax.set_yticks(np.arange(len(drawn)), [i.legend for i in drawn])
     ax.set_xscale("log")
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
@@ -351,8 +352,8 @@ def fig_time_per_frame(out, runtime: list[dict], chosen: list) -> list[Path]:
     ax.set_ylim(-0.6, len(drawn) - 0.4)
     for tick, inf in zip(ax.get_yticklabels(), drawn):
         tick.set_color(styles[inf.name].color)
-    handles = [plt.Line2D([], [], marker="o", color="0.3", ls="none", ms=5),
-               plt.Line2D([], [], marker="o", mfc="white", mec="0.3", ls="none", ms=5)]
+    handles = [plt.Line2D([], [], marker="o", color="0.3", ls="none", ms=4.5),
+               plt.Line2D([], [], marker="o", mfc="white", mec="0.3", ls="none", ms=7.5)]
     style.legend_below(fig, handles, ["mean", "median"], ncol=2)
     return save_figure(fig, out, "fig_time_per_frame")
 

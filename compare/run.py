@@ -1,7 +1,8 @@
 """Command line: ``python -m compare.run --methods cosserat,pcc,tmcalexpwmnet [--data DIR] [--quick] [--out DIR]``.
 
 Runs every named method on the same train/test split and writes into --out: metrics.csv, predictions.csv,
-runtime.csv, table_ablation.md/.tex, table_related_work.md/.tex, fig_*.png/.pdf and manifest.json.
+runtime.csv, table_ablation.md/.tex, table_related_work.md/.tex, fig_*.png/.pdf, figure_data.npz (what
+``python -m compare.figures OUT`` redraws them from) and manifest.json.
 """
 from __future__ import annotations
 

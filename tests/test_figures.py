@@ -191,3 +191,11 @@ def test_study_figures_redraw_from_their_csvs(tmp_path, captured):
     figures.redraw(seeds)
     assert (seeds / "fig_seeds.pdf").read_bytes().count(b"/Type3") == 0
     assert len(captured["fig_seeds"].axes[0].get_xticklabels()) == len(methods)
+
+
+def test_run_refuses_figure_methods_it_does_not_run(tmp_path, capsys):
+    from compare.run import main
+    with pytest.raises(SystemExit):
+        main(["--methods", "cosserat", "--figure-methods", "pcc", "--out", str(tmp_path / "o")])
+    assert "--figure-methods ['pcc'] not in --methods" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()                    # refused before anything was made

@@ -68,7 +68,7 @@ def test_coverage_on_contact_frames_and_uncertainty_notes():
     cos = [ln for ln in md.splitlines() if ln.startswith("| Cosserat (monocular) (a) |")]
     assert len(cos) == 1 and "| 0.50 |" in cos[0]      # coverage_2sigma_contact, not coverage_2sigma (0.90)
     assert any(ln.startswith("| Hybrid: precision-weighted fusion (ours) (b) |") for ln in md.splitlines())
-    assert f"- a: Cosserat (monocular): {NOTE}" in md and f"- b: Hybrid: precision-weighted fusion (ours): " in md
+    assert f"- a: Cosserat (monocular): {NOTE}" in md and "- b: Hybrid: precision-weighted fusion (ours): " in md
     assert tex.count("$^{a}$") == 2 and tex.count("$^{b}$") == 2       # the mark on the row and in the note
     assert r"30\% of frames" in tex and r"$\sigma$\_z" in tex
     # before the new columns exist: coverage over all frames, no marks
