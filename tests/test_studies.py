@@ -149,6 +149,14 @@ def test_train_subsets_are_nested_and_cell_keys_ignore_runtime_paths():
 
 
 # --- the studies on tiny data ----------------------------------------------------------------------------
+def _redraws_the_same(out, stems, tmp_path):
+    """python -m compare.figures on a study folder draws its figures again, the same PNGs, from its CSVs alone."""
+    from compare import figures
+    assert figures.main([str(out), "--out", str(tmp_path / "redrawn")]) == 0
+    for stem in stems:
+        assert (tmp_path / "redrawn" / f"{stem}.png").read_bytes() == (out / f"{stem}.png").read_bytes(), stem
+
+
 COMMON = ["--quick", "--epochs", "1", "--no-progress", "--backend", "serial"]
 ORACLE_VIEWS = ["--segmentation", "oracle", "--depth", "oracle"]     # physics on 80x60 images needs true views
 
@@ -203,6 +211,7 @@ def test_robustness_study_cells_cache_resume_and_outputs(tiny, tmp_path):
     assert not list((out / "cells").glob(".tmp-*"))
     again = _read(out / "robustness.csv")
     assert [r["mre_fc"] for r in again] == [r["mre_fc"] for r in rows]        # deterministic cell
+    _redraws_the_same(out, ["fig_robustness", "fig_robustness_coverage"], tmp_path)
 
 
 def test_seeds_study_in_a_process_pool(tiny, tmp_path):
@@ -223,6 +232,7 @@ def test_seeds_study_in_a_process_pool(tiny, tmp_path):
     assert len(_read(out / "ranking.csv")) == 1
     assert "± " in (out / "table_seeds.md").read_text()
     assert main(argv) == 0 and all(c["status"] == "cached" for c in _cells(out))
+    _redraws_the_same(out, ["fig_seeds"], tmp_path)
 
 
 def test_data_size_study(tiny, tmp_path):
@@ -232,6 +242,7 @@ def test_data_size_study(tiny, tmp_path):
     assert main(argv) == 0
     _check_files(out, ["data_size.csv", "table_data_size.md", "table_data_size.tex", "manifest.json"]
                  + FIGS("fig_data_size"))
+    _redraws_the_same(out, ["fig_data_size"], tmp_path)
     rows = _read(out / "data_size.csv")
     assert {(r["axis"], r["size"], r["method"]) for r in rows} == {
         ("train_sequences", "1", "cosserat"), ("train_sequences", "2", "cosserat"),
