@@ -36,7 +36,7 @@ from scipy.special import log_ndtr
 
 from .contact import Plate
 from .matching import chord_arclength, closest_points, matched_jacobian, points_at
-from .noise import PointNoise, whitening
+from .noise import MAX_POINTS, PointNoise, average_points, whitening
 from .solution import ForceEstimate, Shape
 
 __all__ = ["ForcePrior", "TensionPrior", "ModelSide", "Hypothesis", "estimate", "check_points_informative"]
@@ -220,6 +220,8 @@ class _Frame:
     noise_given: bool = True
     prior_U: np.ndarray = field(default=None)
     tau_std: np.ndarray | None = None
+    counts: np.ndarray | None = None      # (M,) observed points each fitted point averages (None: one each)
+    observed: np.ndarray | None = None    # (M0, 3) the observed points before averaging
 
     def __post_init__(self):
         self.noise_given = self.noise is not None
@@ -388,7 +390,7 @@ def _evaluate(frame: _Frame, hyp: Hypothesis, layout: _Layout, theta, x, want_ja
         sig = float("nan")
         noise = frame.noise
     if W is None:
-        W = whitening(noise, match.s, match.points, t, end)
+        W = whitening(noise, match.s, match.points, t, end, frame.counts)
     rho_d, A_d = W.rows(e_rows, J_rows)
     rows = [rho_d]
     jacs = [A_d]
@@ -759,8 +761,13 @@ def estimate(model: ModelSide, tensions, points, *, warm_start=None, noise: Poin
         raise ValueError(f"contact_probability must lie strictly between 0 and 1, got {contact_probability!r}")
     if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations or not 1 <= max_iterations <= 10000:
         raise ValueError(f"max_iterations must be an integer in [1, 10000], got {max_iterations!r}")
-    frame = _Frame(model, pts, tau_hat, noise, prior, tension_prior, plate, bool(tip_observed))
-    reason = check_points_informative(pts, robot.length, robot.radius)
+    if len(pts) > MAX_POINTS:
+        raise ValueError(f"points: {len(pts)} observed points exceed the limit of {MAX_POINTS} (more than the "
+                         f"noise model can resolve along one rod; pass fewer, e.g. every k-th)")
+    fit_pts, counts = average_points(pts)
+    frame = _Frame(model, fit_pts, tau_hat, noise, prior, tension_prior, plate, bool(tip_observed),
+                   counts=counts, observed=pts)
+    reason = check_points_informative(fit_pts, robot.length, robot.radius)
     if reason:
         return _uninformed(frame, reason)
     hyps = [FORCE] if plate is None else [CONTACT, FREE]
@@ -799,7 +806,7 @@ def _uninformed(frame: _Frame, reason: str) -> ForceEstimate:
     shape = model.shape(x, F0, frame.tau_hat, ok, reason, 0)
     return ForceEstimate(force=F0.copy(), converged=False, residual=float("nan"), shape=shape,
                          covariance=np.asarray(frame.prior.covariance, float), message=reason,
-                         n_points=len(frame.points), tensions=frame.tau_hat.copy())
+                         n_points=len(frame.observed), tensions=frame.tau_hat.copy())
 
 
 def _refinish(frame: _Frame, fit: HypothesisFit) -> HypothesisFit:
@@ -830,6 +837,16 @@ def _unexplained(frame: _Frame, fit: HypothesisFit) -> str:
     return ""
 
 
+def _observed_rms(frame: _Frame, x, force, tensions, chunk: int = 2000) -> float:
+    """RMS distance (m) of all observed points (before averaging) to the model curve at x, in bounded memory."""
+    _, P, T = frame.model.evaluate(x, force, tensions)
+    total = 0.0
+    for i in range(0, len(frame.observed), chunk):
+        pts = frame.observed[i:i + chunk]
+        total += float(np.sum((pts - closest_points(frame.model.s_nodes, P, T, pts).points) ** 2))
+    return math.sqrt(total / len(frame.observed))
+
+
 def _combine(frame: _Frame, fits: list, pc: float) -> ForceEstimate:
     """The posterior mixture of the fitted hypotheses -> ForceEstimate."""
     model = frame.model
@@ -858,12 +875,13 @@ def _combine(frame: _Frame, fits: list, pc: float) -> ForceEstimate:
         message = unexplained or "converged"
     F, tau = layout.loads(frame, best.theta)
     shape = model.shape(best.x, F, tau, best.converged, best.message, best.iterations)
+    residual = best.residual if frame.counts is None else _observed_rms(frame, best.x, F, tau)
     for f in fits:
         f.shape = None
     p_contact = float("nan")
     if frame.plate is not None:
         p_contact = float(sum(wk for wk, f in zip(w, fits) if f.name == "contact"))
-    return ForceEstimate(force=np.asarray(mean, float), converged=bool(converged), residual=best.residual,
+    return ForceEstimate(force=np.asarray(mean, float), converged=bool(converged), residual=residual,
                          shape=shape, covariance=np.asarray(cov, float), message=message,
-                         iterations=int(sum(f.iterations for f in fits)), n_points=len(frame.points),
+                         iterations=int(sum(f.iterations for f in fits)), n_points=len(frame.observed),
                          contact_probability=p_contact, hypotheses=tuple(fits), tensions=best.tensions.copy())

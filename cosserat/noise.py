@@ -17,6 +17,16 @@ the two independent of each other. Where the visible rod ends (points matched to
 the error along t counts as well, with its own ``end_std``: it carries the uncertainty of where the silhouette
 ends, which is what makes the axial force barely observable.
 
+**Many points.** Under this model more points along the rod stop adding information once they are closer
+together than the noise resolves: within a stretch much shorter than the correlation length the correlated
+error is common to all its points, and only the white part averages down (as 1/√k for k points). So
+:func:`average_points` replaces an observation of more than ``MAX_FIT_POINTS`` points by the first and last
+points themselves (where the visible rod ends, which carry the along-rod rows) and the means of the interior
+points in ``MAX_FIT_POINTS − 2`` equal stretches of chord length; a mean of k points keeps the correlated
+error whole and its white variance divided by k (exact for white noise, conservative for the correlated
+part). The estimator's cost then stays bounded (linear in the point count for the averaging itself), and
+more than ``MAX_POINTS`` points are refused.
+
 :func:`fit_point_noise` measures these parameters (maximum likelihood) from the residuals of frames whose
 loads are known (contact-free frames, F = 0), so that the scale of the noise is measured, never assumed.
 """
@@ -27,11 +37,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import lapack
 
-__all__ = ["PointNoise", "ResidualSample", "fit_point_noise", "whitening", "directions"]
+__all__ = ["PointNoise", "ResidualSample", "fit_point_noise", "whitening", "directions", "average_points",
+           "MAX_FIT_POINTS", "MAX_POINTS"]
 
 _MIN_STD = 1e-6      # m: floor of every standard deviation (keeps the covariances invertible)
 _WHITE_FLOOR = 0.02  # white std at least this fraction of the correlated std (conditioning)
 MIN_END_SAMPLES = 3  # observed end residuals needed to measure end_std (else the point error stands in)
+MAX_FIT_POINTS = 200      # more observed points than this are averaged in stretches (average_points)
+MAX_POINTS = 100_000      # more than this are refused (no reconstruction of one rod holds as many)
 
 
 def _nonneg(name: str, v) -> float:
@@ -102,19 +115,48 @@ class PointNoise:
         out["camera_B"] = None if self.camera_B is None else list(self.camera_B)
         return out
 
-    def covariance(self, which: str, s: np.ndarray) -> np.ndarray:
-        """Covariance (M, M) m² of the ``which`` ("lateral" or "depth") error component at arc lengths s (M,)."""
+    def covariance(self, which: str, s: np.ndarray, counts: np.ndarray | None = None) -> np.ndarray:
+        """Covariance (M, M) m² of the ``which`` ("lateral" or "depth") error component at arc lengths s (M,);
+        ``counts`` (M,) the number of points each one averages (None: single points)."""
         std, corr, white = (getattr(self, f"{which}_{k}") for k in ("std", "corr", "white"))
-        return _kernel(np.asarray(s, float), std, corr, white)
+        return _kernel(np.asarray(s, float), std, corr, white, counts)
 
 
-def _kernel(s, std, corr, white):
+def _kernel(s, std, corr, white, counts=None):
     white = max(white, _WHITE_FLOOR * std, _MIN_STD)
     ds = np.abs(s[:, None] - s[None, :])
-    K = np.eye(len(s)) * white**2
+    K = np.eye(len(s)) * white**2 if counts is None else np.diag(white**2 / np.asarray(counts, float))
     if std > 0:
         K = K + std**2 * (np.exp(-ds / corr) if corr > 0 else np.eye(len(s)))
     return K
+
+
+def average_points(points: np.ndarray, limit: int = MAX_FIT_POINTS) -> tuple[np.ndarray, np.ndarray | None]:
+    """(points (m, 3) m, counts (m,) or None): ordered points (M, 3) m reduced to at most ``limit`` for the fit.
+
+    Up to ``limit`` points come back unchanged (counts None). Beyond, the first and last points stay as they
+    are and the interior ones are averaged in ``limit − 2`` equal stretches of their chord length (measured
+    along every ⌈M / limit⌉-th point, so that point noise does not inflate it; empty stretches dropped);
+    ``counts`` says how many points each returned one averages. Cost O(M). See the module docstring for why
+    this loses nothing the noise model can use.
+    """
+    pts = np.asarray(points, float)
+    M = len(pts)
+    if M <= limit:
+        return pts, None
+    step = -(-M // limit)
+    idx = np.unique(np.append(np.arange(0, M, step), M - 1))
+    chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts[idx], axis=0), axis=1))])
+    s = np.interp(np.arange(1, M - 1), idx, chord)
+    n_bins = limit - 2
+    span = max(float(chord[-1]), 1e-300)
+    b = np.minimum((s / span * n_bins).astype(np.int64), n_bins - 1)
+    counts = np.bincount(b, minlength=n_bins)
+    sums = np.stack([np.bincount(b, weights=pts[1:-1, k], minlength=n_bins) for k in range(3)], axis=1)
+    keep = counts > 0
+    means = sums[keep] / counts[keep, None]
+    return (np.vstack([pts[:1], means, pts[-1:]]),
+            np.concatenate([[1], counts[keep], [1]]).astype(float))
 
 
 def directions(points: np.ndarray, tangents: np.ndarray, camera_B) -> tuple[np.ndarray, np.ndarray]:
@@ -178,9 +220,10 @@ class Whitening:
 
 
 def whitening(noise: PointNoise, s: np.ndarray, points: np.ndarray, tangents: np.ndarray,
-              end: np.ndarray) -> Whitening:
+              end: np.ndarray, counts: np.ndarray | None = None) -> Whitening:
     """The whitening of residuals at matched arc lengths s (M,) m, points (M, 3) m, unit tangents (M, 3) of
-    the model curve; ``end`` (M,) bool marks points matched to an end of the curve (their along-rod error counts)."""
+    the model curve; ``end`` (M,) bool marks points matched to an end of the curve (their along-rod error counts);
+    ``counts`` (M,) how many observed points each one averages (:func:`average_points`; None: single points)."""
     d, l = directions(points, tangents, noise.camera_B)
     log_det = 0.0
     inv = {}
@@ -189,10 +232,14 @@ def whitening(noise: PointNoise, s: np.ndarray, points: np.ndarray, tangents: np
         std, white = getattr(noise, f"{which}_std"), getattr(noise, f"{which}_white")
         if std == 0.0:                     # independent errors: a diagonal covariance
             w = max(white, _MIN_STD)
-            inv[which] = np.eye(M) / w
-            log_det += 2.0 * M * np.log(w)
+            if counts is None:
+                inv[which] = np.eye(M) / w
+                log_det += 2.0 * M * np.log(w)
+            else:
+                inv[which] = np.diag(np.sqrt(counts) / w)
+                log_det += float(np.sum(2.0 * np.log(w) - np.log(counts)))
             continue
-        C = np.linalg.cholesky(noise.covariance(which, s))
+        C = np.linalg.cholesky(noise.covariance(which, s, counts))
         Ci, info = lapack.dtrtri(C, lower=1)     # the triangular inverse, LAPACK directly (µs for 30 x 30)
         inv[which] = Ci if info == 0 else np.linalg.inv(C)
         log_det += 2.0 * float(np.sum(np.log(np.diag(C))))
