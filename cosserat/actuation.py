@@ -117,6 +117,8 @@ class PWMTensionMap:
         pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
         if pwm.shape[1] != len(self.gain):
             raise ValueError(f"pwm must have {len(self.gain)} columns (one per motor), got shape {pwm.shape}")
+        if len(pwm) == 0:
+            raise ValueError("pwm is empty: a PWM sequence needs at least one frame, shape (T >= 1, n)")
         if not np.all(np.isfinite(pwm)):
             raise ValueError("pwm must be finite")
         tau = self.static(pwm)

@@ -38,6 +38,7 @@ from .contact import Plate
 from .matching import chord_arclength, closest_points, matched_jacobian, points_at
 from .noise import MAX_POINTS, PointNoise, average_points, whitening
 from .solution import ForceEstimate, Shape
+from .validation import as_flag
 
 __all__ = ["ForcePrior", "TensionPrior", "ModelSide", "Hypothesis", "estimate", "check_points_informative"]
 
@@ -427,7 +428,9 @@ def matched_residuals(model: ModelSide, x, force, tensions, points):
     inside = match.interior
     e[inside] -= np.sum(e[inside] * t[inside], axis=1, keepdims=True) * t[inside]
     J[inside] -= t[inside][:, :, None] * np.einsum("ij,ijp->ip", t[inside], J[inside])[:, None, :]
-    assert J.shape[2] == 3 + n
+    if J.shape[2] != 3 + n:
+        raise ValueError(f"the {model.name} model's Jacobian has {J.shape[2]} load columns, not 3 + {n} (tip force "
+                         f"and tensions): its linearise() breaks the ModelSide contract")
     return e, J, match
 
 
@@ -765,7 +768,7 @@ def estimate(model: ModelSide, tensions, points, *, warm_start=None, noise: Poin
         raise ValueError(f"points: {len(pts)} observed points exceed the limit of {MAX_POINTS} (more than the "
                          f"noise model can resolve along one rod; pass fewer, e.g. every k-th)")
     fit_pts, counts = average_points(pts)
-    frame = _Frame(model, fit_pts, tau_hat, noise, prior, tension_prior, plate, bool(tip_observed),
+    frame = _Frame(model, fit_pts, tau_hat, noise, prior, tension_prior, plate, as_flag("tip_observed", tip_observed),
                    counts=counts, observed=pts)
     reason = check_points_informative(fit_pts, robot.length, robot.radius)
     if reason:

@@ -125,7 +125,13 @@ def _shape(problem: PCCProblem, q, tau, F, report) -> Shape:
 
 
 def _warm_state(warm_start, n_segments):
+    """The PCC Shape to start from, None (none given, or a Shape of another model or segment count: a cold
+    start), or ValueError for anything that is not a Shape or an estimate holding one."""
+    if warm_start is None:
+        return None
     shape = getattr(warm_start, "shape", warm_start)
+    if not isinstance(shape, Shape):
+        raise ValueError(f"warm_start must be a previous Shape or ForceEstimate, got {type(warm_start).__name__}")
     if isinstance(shape, Shape) and shape.model == "pcc" and shape.state is not None \
             and shape.state.size == 2 * n_segments:
         return shape

@@ -11,14 +11,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .validation import as_number, as_vector
+
 __all__ = ["TendonRobot"]
 
 
-def _positive(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value) or value <= 0.0:
+def _positive(name: str, value) -> float:
+    v = as_number(name, value, unit="SI")
+    if v <= 0.0:
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return value
+    return v
 
 
 @dataclass(frozen=True)
@@ -26,7 +28,7 @@ class TendonRobot:
     """A straight-routed tendon-driven Cosserat rod with a solid circular section (SI units).
 
     Tendon ``i`` runs at the body-frame offset ``d (cos 2πi/n, sin 2πi/n, 0)`` from the centreline and is
-    anchored at the tip. The tendon offset may exceed the radius (tendons through spacer disks).
+    anchored at the tip. The tendons run inside the rod: 0 < ``tendon_offset`` < ``radius``.
 
     Example
     -------
@@ -50,21 +52,25 @@ class TendonRobot:
         set_("radius", _positive("radius", self.radius))
         set_("youngs_modulus", _positive("youngs_modulus", self.youngs_modulus))
         set_("tendon_offset", _positive("tendon_offset", self.tendon_offset))
-        nu = float(self.poisson_ratio)
-        if not math.isfinite(nu) or not 0.0 <= nu < 0.5:
+        if self.tendon_offset >= self.radius:
+            raise ValueError(f"tendon_offset ({self.tendon_offset} m) must be smaller than radius ({self.radius} m): "
+                             f"the tendons run inside the rod")
+        nu = as_number("poisson_ratio", self.poisson_ratio)
+        if not 0.0 <= nu < 0.5:
             raise ValueError(f"poisson_ratio must satisfy 0 <= nu < 0.5, got {self.poisson_ratio!r}")
         set_("poisson_ratio", nu)
-        rho = float(self.density)
-        if not math.isfinite(rho) or rho < 0.0:
+        rho = as_number("density", self.density)
+        if rho < 0.0:
             raise ValueError(f"density must be a finite number >= 0, got {self.density!r}")
         set_("density", rho)
         if isinstance(self.n_tendons, bool) or not isinstance(self.n_tendons, (int, float, np.integer, np.floating)) \
                 or not math.isfinite(self.n_tendons) or int(self.n_tendons) != self.n_tendons or self.n_tendons < 1:
             raise ValueError(f"n_tendons must be a positive integer, got {self.n_tendons!r}")
         set_("n_tendons", int(self.n_tendons))
-        g = np.asarray(self.gravity, dtype=float)
-        if g.shape != (3,) or not np.all(np.isfinite(g)):
-            raise ValueError(f"gravity must be 3 finite numbers (m/s^2, base frame), got {self.gravity!r}")
+        try:
+            g = as_vector("gravity", self.gravity, 3)
+        except ValueError as exc:
+            raise ValueError(f"gravity must be 3 finite numbers (m/s^2, base frame), got {self.gravity!r}") from exc
         set_("gravity", tuple(float(c) for c in g))
 
     # --- derived section properties (SI) -------------------------------------------------------------

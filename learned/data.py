@@ -7,10 +7,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from cosserat.validation import as_image_uint8
+
 __all__ = ["prepare_sequence", "FrameStore", "compute_stats", "resize_views"]
 
 N_PWM = 4
 _CHUNK = 64
+MIN_IMAGE_SIDE = 8      # px: a smaller image holds no rod to see
 
 
 def _array(seq: Any, key: str) -> np.ndarray:
@@ -19,6 +22,13 @@ def _array(seq: Any, key: str) -> np.ndarray:
     except (KeyError, IndexError, TypeError) as exc:
         raise ValueError(f"sequence {getattr(seq, 'name', '?')!r} has no {key!r} array") from exc
     return np.asarray(value)
+
+
+def _check_side(name, view: str, arr: np.ndarray) -> None:
+    """Refuse images smaller than MIN_IMAGE_SIDE on a side (a 1x1 image still gives finite, meaningless forces)."""
+    if arr.shape[1] < MIN_IMAGE_SIDE or arr.shape[2] < MIN_IMAGE_SIDE:
+        raise ValueError(f"sequence {name!r}: {view} images of {arr.shape[1]}x{arr.shape[2]} pixels hold no rod to "
+                         f"see (need at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE})")
 
 
 def resize_views(x: torch.Tensor, size: int) -> torch.Tensor:
@@ -52,13 +62,18 @@ def prepare_sequence(seq: Any, views: Iterable[str], image_size: int,
         if view == "rgb":
             if arr.ndim != 4 or arr.shape[-1] != 3 or arr.shape[0] != t:
                 raise ValueError(f"sequence {name!r}: rgb must be (T={t}, H, W, 3), got {arr.shape}")
+            _check_side(name, view, arr)
+            arr = as_image_uint8(f"sequence {name!r}: rgb", arr)      # float images 0..1, integers 0..255
             x = torch.from_numpy(np.ascontiguousarray(arr)).permute(0, 3, 1, 2)
-            x = x.float() / 255.0 if arr.dtype == np.uint8 else x.float()
+            x = x.float() / 255.0
             x = resize_views(x, image_size)
             out["rgb"] = (x * 255.0).round_().clamp_(0, 255).to(torch.uint8)
         elif view in ("depth", "mask"):
             if arr.ndim != 3 or arr.shape[0] != t:
                 raise ValueError(f"sequence {name!r}: {view} must be (T={t}, H, W), got {arr.shape}")
+            _check_side(name, view, arr)
+            if view == "mask" and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+                raise ValueError(f"sequence {name!r}: mask has non-finite values")
             x = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))[:, None]
             if view == "depth":
                 x = torch.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)

@@ -30,12 +30,30 @@ class DistContext:
             dist.barrier()
 
 
+def check_device(device) -> torch.device:
+    """A torch device named by ``device`` ("cpu", "cuda", "cuda:1", a torch.device) that this machine has, or
+    ValueError naming ``device``."""
+    try:
+        dev = device if isinstance(device, torch.device) else torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"device must name a torch device such as 'cpu', 'cuda' or 'cuda:0', got {device!r}") \
+            from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r} requested but CUDA is not available on this machine (or this "
+                             f"torch build); use device='cpu'")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    elif dev.type != "cpu":
+        if dev.type == "mps" and getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
+            return dev
+        raise ValueError(f"device {device!r} is not available here; use 'cpu' or 'cuda'")
+    return dev
+
+
 def _resolve_device(device, local_rank: int) -> torch.device:
     if device is not None:
-        dev = torch.device(device)
-        if dev.type == "cuda" and not torch.cuda.is_available():
-            raise ValueError(f"device {device!r} requested but CUDA is not available")
-        return dev
+        return check_device(device)
     if torch.cuda.is_available():
         return torch.device("cuda", local_rank % max(1, torch.cuda.device_count()))
     return torch.device("cpu")

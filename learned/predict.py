@@ -9,6 +9,7 @@ import torch
 
 from .checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
 from .data import prepare_sequence
+from .distributed import check_device
 from .model import ALL_VIEWS, ForceNet
 
 __all__ = ["Predictor", "load_predictor"]
@@ -28,7 +29,7 @@ class Predictor:
             raise ValueError(f"lstm_mode must be 'window' or 'stateful', got {lstm_mode!r}")
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
-        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.device = check_device(device) if device is not None else torch.device("cpu")
         self.model = model.to(self.device).eval()
         self.name = model.name
         self.config = model.cfg

@@ -1,12 +1,23 @@
-"""Input validation shared by the shape package: each check raises ValueError naming the argument.
+"""Image and camera checks of the shape package: each raises ValueError naming the argument.
 
-Every helper takes the argument's name first, then its value, then the constraints: the order of
-:mod:`cosserat.validation` (``as_vector(name, value, size)``, ``as_count(name, value, minimum, maximum)``).
+The generic checks (numbers, counts, vectors, flags, point arrays) are those of :mod:`cosserat.validation`,
+the package's one validation layer, with the same meanings; this module adds only what is about images
+(masks, depth maps, RGB) and cameras (intrinsics, rotations).
+
+**Float images**: an RGB image of floats must hold 0..1 (as image libraries write floats); one with values
+above 1 (0..255 floats), NaN or negative values is refused with a message saying so. Integer images
+are 0..255 (:func:`cosserat.validation.as_image_uint8`, which the networks' input preparation uses too).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from cosserat.validation import (as_count, as_flag, as_float_array, as_image_uint8, as_number, as_point_array,
+                                 as_positive, as_vector)
+
+__all__ = ["as_count", "as_flag", "as_float_array", "as_number", "as_positive", "as_vector", "as_points", "as_mask",
+           "as_depth", "check_depth", "as_intrinsics", "check_field_of_view", "as_rotation", "as_rgb"]
 
 
 def as_mask(name: str, mask) -> np.ndarray:
@@ -58,7 +69,7 @@ def check_depth(name: str, depth, shape: tuple[int, int]) -> np.ndarray:
 
 def _finite(name: str, value, shape: tuple, what: str) -> np.ndarray:
     """Return `value` as a finite float array of `shape` (described as `what`) or raise ValueError."""
-    arr = np.asarray(value, dtype=float)
+    arr = as_float_array(name, value)
     if arr.shape != shape:
         raise ValueError(f"{name} must be {what}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -76,6 +87,20 @@ def as_intrinsics(name: str, K) -> np.ndarray:
     return arr
 
 
+MIN_FOV_DEG, MAX_FOV_DEG = 0.05, 175.0   # fields of view a real camera's K can give
+
+
+def check_field_of_view(name: str, K: np.ndarray, shape_hw: tuple[int, int]) -> None:
+    """Raise ValueError naming `name` when intrinsics K (3, 3) give an (H, W) image a field of view no camera has
+    (K = identity: f = 1 px, about 180 degrees; a 1e12 px focal length: none)."""
+    for f, side, axis in ((float(K[0, 0]), shape_hw[1], "horizontal"), (float(K[1, 1]), shape_hw[0], "vertical")):
+        fov = float(np.degrees(2.0 * np.arctan(side / (2.0 * f))))
+        if not MIN_FOV_DEG <= fov <= MAX_FOV_DEG:
+            raise ValueError(f"{name}: a focal length of {f:.4g} px gives the {shape_hw[1]}x{shape_hw[0]} image a "
+                             f"{axis} field of view of {fov:.3g} degrees (a camera has {MIN_FOV_DEG:g} to "
+                             f"{MAX_FOV_DEG:g}): K is not this image's intrinsics (pixels, not metres or identity?)")
+
+
 def as_rotation(name: str, R) -> np.ndarray:
     """Return `R` as a (3, 3) proper rotation matrix or raise ValueError."""
     arr = _finite(name, R, (3, 3), "a 3x3 rotation matrix")
@@ -84,58 +109,16 @@ def as_rotation(name: str, R) -> np.ndarray:
     return arr
 
 
-def as_vector(name: str, value, size: int) -> np.ndarray:
-    """Return `value` as a finite float vector of length `size` (any shape holding `size` numbers) or raise."""
-    arr = np.asarray(value, dtype=float).reshape(-1)
-    if arr.shape != (size,):
-        raise ValueError(f"{name} must have {size} elements, got shape {np.shape(value)}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains non-finite values")
-    return arr
-
-
 def as_points(name: str, points) -> np.ndarray:
     """Return `points` as an (N, 3) finite float array or raise ValueError."""
-    arr = np.asarray(points, dtype=float)
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"{name} must be an (N, 3) array, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains non-finite values")
-    return arr
-
-
-def as_positive(name: str, value, allow_zero: bool = False) -> float:
-    """Return `value` as a finite positive float (or >= 0 with allow_zero) or raise ValueError."""
-    try:
-        val = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not np.isfinite(val) or val < 0 or (val == 0 and not allow_zero):
-        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'} and finite, got {value!r}")
-    return val
-
-
-def as_count(name: str, value, minimum: int = 1, maximum: int | None = None) -> int:
-    """Return `value` as an int in [`minimum`, `maximum`] or raise ValueError."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    if maximum is not None and value > maximum:
-        raise ValueError(f"{name} must be <= {maximum}, got {value}")
-    return int(value)
+    return as_point_array(name, points)
 
 
 def as_rgb(name: str, rgb) -> np.ndarray:
-    """Return `rgb` as an (H, W, 3) uint8 array or raise ValueError."""
+    """Return `rgb` as an (H, W, 3) uint8 array (float images 0..1, see the module docstring) or raise ValueError."""
     arr = np.asarray(rgb)
     if arr.ndim != 3 or arr.shape[2] != 3:
         raise ValueError(f"{name} must be an (H, W, 3) image, got shape {arr.shape}")
-    if arr.dtype != np.uint8:
-        if np.issubdtype(arr.dtype, np.floating) and np.nanmax(arr, initial=0) <= 1.0:
-            arr = np.clip(np.nan_to_num(arr) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        elif np.issubdtype(arr.dtype, np.number):
-            arr = np.clip(np.nan_to_num(arr), 0, 255).astype(np.uint8)
-        else:
-            raise ValueError(f"{name} must be numeric, got dtype {arr.dtype}")
-    return arr
+    if arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise ValueError(f"{name} is empty (shape {arr.shape}): need at least one pixel")
+    return as_image_uint8(name, arr)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import spline
-from ._checks import as_count, as_intrinsics, as_mask, as_positive, as_vector, check_depth
+from ._checks import as_count, as_intrinsics, as_mask, as_positive, as_vector, check_depth, check_field_of_view
 from .camera import camera_to_base, pixel_rays, project
 from .skeleton import SkeletonPath, trace_skeleton
 from .tip import EndFace, fit_end_face, locate_tip
@@ -101,6 +101,7 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
             raise ValueError(f"occluder shape {occ.shape} does not match mask shape {mask.shape}")
     base = as_vector("base_uv", base_uv, 2)
     h, w = mask.shape
+    check_field_of_view("K", K, (h, w))
     if not (-w <= base[0] <= 2 * w and -h <= base[1] <= 2 * h):
         raise ValueError(f"base_uv {tuple(base.tolist())} px is far outside the {w}x{h} image (more than one image "
                          "size beyond its border): it cannot tell which end of the rod is the base")
@@ -479,8 +480,9 @@ def _check_depth_on_rod(depth: np.ndarray, path: SkeletonPath, K=None, r: float 
         if not 1.0 / DEPTH_SCALE_FACTOR < ratio < DEPTH_SCALE_FACTOR:
             raise ValueError(f"depth scale does not fit the rod: at the median depth {z:.4g} m on the rod the "
                              f"silhouette ({2 * path.half_width:.1f} px wide) implies a radius of {implied:.3g} m, "
-                             f"{ratio:.3g} x rod_radius = {r:g} m; depth must be metric z-depth in metres "
-                             "(millimetres, or relative depth not aligned?)")
+                             f"{ratio:.3g} x rod_radius = {r:g} m with K's focal length fx = {float(K[0, 0]):.4g} px: "
+                             "depth must be metric z-depth in metres (millimetres, or relative depth not aligned?), "
+                             "K this camera's intrinsics and rod_radius the rod's")
 
 
 def _sample_depth(curve: _ImageCurve, depth: np.ndarray, f: float):

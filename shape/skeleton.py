@@ -13,6 +13,8 @@ from skimage.morphology import skeletonize
 from ._checks import as_mask, as_vector
 
 _OFFSETS = np.array([(0, 1), (1, -1), (1, 0), (1, 1)])  # half of the 8-neighbourhood (row, col)
+MIN_ROD_ELONGATION = 8.0   # area / (inscribed radius)² of a rod region: 2 length / radius (a disc: π, a square: 4)
+MAX_HOLE_FRACTION = 0.02   # enclosed background above this fraction of the region (and a rod width squared): a ring
 
 
 @dataclass(frozen=True)
@@ -66,6 +68,21 @@ def check_not_border_only(mask: np.ndarray) -> None:
         raise ValueError("mask touches the image border only: no rod pixels inside the image")
 
 
+def check_rod_like(comp: np.ndarray, inscribed: float) -> None:
+    """Raise ValueError naming the mask when its region (h, w) bool, of inscribed radius ``inscribed`` px, cannot be a
+    rod seen from the side: a ring or loop (it encloses background) or a blob no longer than about two widths."""
+    from scipy.ndimage import binary_fill_holes
+    area = int(comp.sum())
+    holes = int(np.sum(binary_fill_holes(comp) & ~comp))
+    if holes > max(MAX_HOLE_FRACTION * area, 4.0 * inscribed**2):
+        raise ValueError(f"mask encloses {holes} px of background inside its region of {area} px (a ring or loop): "
+                         "that is not one rod seen from the side")
+    if inscribed > 1.0 and area < MIN_ROD_ELONGATION * inscribed**2:
+        raise ValueError(f"mask does not look like a rod: its region of {area} px is {2 * inscribed:.0f} px wide, "
+                         f"at most {area / (4 * inscribed**2):.1f} widths long (a blob such as a filled square; a "
+                         f"rod must be seen over at least {MIN_ROD_ELONGATION / 4:.0f} of its widths)")
+
+
 def trace_skeleton(mask, base_uv) -> SkeletonPath:
     """Skeletonise the largest component of `mask` and return the geodesic path from `base_uv` to the far end.
 
@@ -77,6 +94,7 @@ def trace_skeleton(mask, base_uv) -> SkeletonPath:
     rs, cs = mask_bbox(mask, margin=2)
     comp = largest_component(mask[rs, cs])
     dist = cv2.distanceTransform(np.pad(comp, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    check_rod_like(comp, float(dist.max()))
     # a wide silhouette is skeletonised at a reduced scale: the path only seeds the sub-pixel fit
     step = int(max(1, dist.max() // 6))
     small = comp[step // 2::step, step // 2::step] if step > 1 else comp
