@@ -113,6 +113,9 @@ def load_checkpoint(path: str | os.PathLike, expected_name: str | None = None) -
     where = f"checkpoint {str(p)!r}"
     if not p.is_file():
         raise CheckpointError(f"checkpoint_path {str(p)!r} does not exist or is not a file")
+    why = _not_a_torch_file(p)
+    if why:
+        raise CheckpointError(f"checkpoint_path {str(p)!r} is not a torch checkpoint: {why}")
     try:
         ckpt = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any read failure means "not a readable checkpoint"
@@ -123,9 +126,11 @@ def load_checkpoint(path: str | os.PathLike, expected_name: str | None = None) -
                 f"{where} is not a safe learned checkpoint: it asks to load the Python object "
                 f"{unsafe.group(1)!r}, and checkpoints are read as plain data only (nothing in them is run). "
                 f"Checkpoints written before format {FORMAT} must be trained again") from None
-        first = next((ln.strip() for ln in text.splitlines() if ln.strip()), type(exc).__name__)
+        first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
         if "Weights only load failed" in first:
             first = "not a torch.save file"
+        if len(first) < 12:                   # a bare key or number says nothing: name the exception too
+            first = f"{type(exc).__name__}({first})" if first else type(exc).__name__
         raise CheckpointError(f"checkpoint_path {str(p)!r} is not a readable torch checkpoint "
                               f"(corrupt or truncated?): {first[:200]}") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") not in (FORMAT,) + _OLD_FORMATS:
@@ -141,10 +146,24 @@ def load_checkpoint(path: str | os.PathLike, expected_name: str | None = None) -
     except TypeError as exc:
         raise CheckpointError(f"{where}: {exc}") from None
     if digest != ckpt["digest"]:
-        raise CheckpointError(f"{where} is corrupt: its content does not match the SHA-256 digest stored in it "
-                              "(damaged on disk or in transfer); use an intact copy or train again")
+        raise CheckpointError(f"{where} is corrupt or was changed after saving: its content does not match the SHA-256 "
+                              "digest stored in it (edited by hand, or damaged on disk or in transfer); use an "
+                              "intact copy or train again")
     verify_checkpoint(ckpt, str(p), expected_name)
     return ckpt
+
+
+def _not_a_torch_file(p: Path) -> str:
+    """'' if the file starts like a torch.save file (a zip archive, or a legacy pickle), else what it is."""
+    with open(p, "rb") as f:
+        head = f.read(64)
+    if not head:
+        return "the file is empty (0 bytes): an interrupted save or copy?"
+    if head.startswith(b"PK\x03\x04") or head[:1] == b"\x80":
+        return ""
+    printable = all(32 <= b < 127 or b in (9, 10, 13) for b in head)
+    kind = "text" if printable else "binary data"
+    return f"it holds {kind} starting {head[:24]!r}, not a torch.save archive"
 
 
 def _non_finite(tensors: dict[str, Any]) -> list[str]:

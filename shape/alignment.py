@@ -50,6 +50,10 @@ def align_relative_depth(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=
     fit = fit_depth_alignment(rel_inv_depth, mask, K, plane=plane, R_CB=R_CB, t_CB=t_CB, rod_radius=rod_radius,
                               plane_mask=plane_mask, rod_length=rod_length, base_uv=base_uv, seed=seed,
                               reach=reach)
+    if not fit.scale > 0:
+        raise ValueError(f"rel_inv_depth must grow towards the camera (larger = nearer, as inverse depth): on the "
+                         f"anchors it falls (1/z = {fit.scale:.3g} rel + {fit.shift:.3g}); negated, or a depth instead of an "
+                         f"inverse depth?")
     return fit.apply(rel_inv_depth)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._checks import as_intrinsics, as_points, as_rotation, as_vector
+from ._checks import as_count, as_float_array, as_intrinsics, as_points, as_rotation, as_vector
 
 
 def camera_to_base(points_C, R_CB, t_CB) -> np.ndarray:
@@ -39,7 +39,12 @@ def project(points_C, K) -> np.ndarray:
 
 def pixel_rays(uv, K) -> np.ndarray:
     """Return (N, 3) ray directions (x/z, y/z, 1) for pixels (N, 2): a point at z-depth z is z * ray."""
-    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    uv = as_float_array("uv", uv)
+    if uv.ndim not in (1, 2) or uv.shape[-1] != 2:
+        raise ValueError(f"uv must be pixels of shape (N, 2), got shape {uv.shape}")
+    uv = uv.reshape(-1, 2)
+    if not np.all(np.isfinite(uv)):
+        raise ValueError("uv must be finite pixel coordinates (no NaN or inf)")
     K = as_intrinsics("K", K)
     x = (uv[:, 0] - K[0, 2] - K[0, 1] * (uv[:, 1] - K[1, 2]) / K[1, 1]) / K[0, 0]
     y = (uv[:, 1] - K[1, 2]) / K[1, 1]
@@ -47,9 +52,17 @@ def pixel_rays(uv, K) -> np.ndarray:
 
 
 def backproject(uv, z, K) -> np.ndarray:
-    """Back-project pixels (N, 2) with z-depths (N,) in metres to (N, 3) camera-frame points."""
-    z = np.asarray(z, dtype=float).reshape(-1, 1)
-    return pixel_rays(uv, K) * z
+    """Back-project pixels (N, 2) with z-depths (N,) in metres (finite, > 0: in front of the camera) to (N, 3)
+    camera-frame points."""
+    rays = pixel_rays(uv, K)
+    z = as_float_array("z", z).reshape(-1)
+    if z.shape != (len(rays),):
+        raise ValueError(f"z must hold one depth per pixel: {len(rays)} pixels in uv, {z.size} depths in z")
+    bad = ~(np.isfinite(z) & (z > 0))
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"z must be finite z-depths > 0 m (in front of the camera): z[{k}] = {z[k]}")
+    return rays * z[:, None]
 
 
 def base_pixel(K, R_CB, t_CB) -> np.ndarray:
@@ -70,10 +83,15 @@ def plane_to_camera(point_B, normal_B, R_CB, t_CB) -> tuple[np.ndarray, np.ndarr
 
 def plane_depth(shape_hw, K, point_C, normal_C) -> np.ndarray:
     """Return the (H, W) z-depth (m) of a plane in C at every pixel (NaN where the ray misses it)."""
-    H, W = int(shape_hw[0]), int(shape_hw[1])
+    hw = as_float_array("shape_hw", shape_hw).reshape(-1)
+    if hw.shape != (2,):
+        raise ValueError(f"shape_hw must be (H, W), got {shape_hw!r}")
+    H, W = as_count("shape_hw[0] (H)", hw[0], 1, 100_000), as_count("shape_hw[1] (W)", hw[1], 1, 100_000)
     K = as_intrinsics("K", K)
     p = as_vector("point_C", point_C, 3)
     n = as_vector("normal_C", normal_C, 3)
+    if not np.linalg.norm(n) > 0:
+        raise ValueError("normal_C must be non-zero (a plane's normal)")
     u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
     rays = pixel_rays(np.stack([u.ravel(), v.ravel()], 1), K)
     denom = rays @ n

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ._checks import as_mask, as_positive, as_rgb
+from ._checks import as_count, as_mask, as_positive, as_rgb, as_vector
 from .skeleton import largest_component
 
 BACKENDS = ("classical", "fcn", "oracle")
@@ -52,7 +52,10 @@ def rod_score(rgb, color=None) -> np.ndarray:
     lab = cv2.cvtColor(as_rgb("rgb", rgb), cv2.COLOR_RGB2LAB).astype(np.float32)
     if color is None:
         return np.hypot(lab[..., 1] - 128.0, lab[..., 2] - 128.0)
-    ref = cv2.cvtColor(np.asarray(color, dtype=np.uint8).reshape(1, 1, 3), cv2.COLOR_RGB2LAB).astype(np.float32)
+    c = as_vector("color", color, 3)
+    if np.any(c < 0) or np.any(c > 255):
+        raise ValueError(f"color must be an RGB triple in 0..255, got {c.tolist()}")
+    ref = cv2.cvtColor(np.round(c).astype(np.uint8).reshape(1, 1, 3), cv2.COLOR_RGB2LAB).astype(np.float32)
     # lightness varies with shading: weigh it less than the colour
     d = lab - ref[0, 0]
     return -np.sqrt((0.3 * d[..., 0]) ** 2 + d[..., 1] ** 2 + d[..., 2] ** 2)
@@ -63,9 +66,13 @@ def segment_classical(rgb, color=None, tolerance: float | None = None, open_px: 
     """Return the rod mask (H, W) bool: colour score, Otsu (or tolerance) threshold, morphology, largest component.
 
     color: the rod's RGB (0-255) to match within `tolerance` Lab units; without it the most colourful
-    region (Lab chroma, Otsu threshold) is taken. open_px: morphology kernel (default ~ image width / 160).
+    region (Lab chroma, Otsu threshold) is taken. open_px: morphology kernel radius 0 … max(H, W) pixels (default
+    ~ image width / 160); min_area >= 0 pixels (a smaller region is no rod: an empty mask). Float images hold 0..1.
     """
     rgb = as_rgb("rgb", rgb)
+    min_area = as_count("min_area", min_area, 0)
+    if open_px is not None:
+        open_px = as_count("open_px", open_px, 0, max(rgb.shape[:2]))
     score = rod_score(rgb, color)
     if tolerance is not None:
         tol = as_positive("tolerance", tolerance)

@@ -56,12 +56,33 @@ class Sequence:
         return self._cache[key]
 
     def read(self, key: str, frames=slice(None)) -> np.ndarray:
-        """Read frames (index, slice or index array) of one array without caching the whole array."""
-        if key in self._cache:
-            return self._cache[key][frames]
+        """Read frames (index, slice or index array, in any order, negative from the end) of one array without
+        caching the whole array; IndexError naming the sequence for frames outside 0 … T−1."""
         if key not in self._keys:
             raise KeyError(f"sequence {self.name!r} has no array {key!r}; available: {list(self._keys)}")
+        frames = self._frame_index(frames)
+        if key in self._cache:
+            return self._cache[key][frames]
+        if isinstance(frames, np.ndarray):           # storage reads increasing indices: read sorted, reorder
+            uniq, inverse = np.unique(frames, return_inverse=True)
+            return self._load(key, uniq)[inverse.reshape(frames.shape)]
         return self._load(key, frames)
+
+    def _frame_index(self, frames):
+        """frames as a slice, an int in 0 … T−1 or an int array of them; IndexError / TypeError naming the sequence."""
+        if isinstance(frames, slice):
+            return frames
+        if isinstance(frames, (bool, np.bool_)):
+            raise TypeError(f"sequence {self.name!r}: frames must be an index, a slice or an index array, got {frames!r}")
+        arr = np.asarray(frames)
+        if arr.dtype.kind not in "iu":
+            raise TypeError(f"sequence {self.name!r}: frames must be integer indices, got {frames!r}"[:300])
+        bad = (arr < -self._n) | (arr >= self._n)
+        if np.any(bad):
+            raise IndexError(f"sequence {self.name!r}: frame {int(arr[bad].flat[0])} is outside 0 … {self._n - 1} "
+                             f"({self._n} frames)")
+        arr = np.where(arr < 0, arr + self._n, arr)
+        return int(arr) if arr.ndim == 0 else arr
 
     def _load(self, key: str, frames=slice(None)) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError

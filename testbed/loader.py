@@ -6,6 +6,7 @@ calibration.json a recorded-real dataset (:mod:`testbed.recorded`); both give th
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Callable
 
@@ -37,6 +38,8 @@ def load_dataset(path, depth_backend: Callable | None = None, mask_backend: Call
     (20, 3)
     """
     from .validate import folder_kind
+    if not isinstance(path, (str, os.PathLike)):
+        raise DatasetError(f"path must be a dataset folder (str or os.PathLike), got {type(path).__name__} {path!r}")
     root = Path(path)
     if not root.is_dir():
         raise DatasetError(f"{root}: dataset folder not found")

@@ -78,6 +78,23 @@ class RecordedSequence(Sequence):
             raise DatasetError(f"{path}: {what} is {img.shape[1]}x{img.shape[0]} pixels, the dataset's {w}x{h}")
         return img
 
+    def _from_backend(self, name: str, backend: Callable, frame: str) -> np.ndarray:
+        """A backend's depth (H, W) float32 m or mask (H, W) bool for a frame, checked: DatasetError naming it."""
+        out = backend(self._rgb(frame))
+        w, h = self._size
+        where = f"{self.folder}: frame {frame}: {name}"
+        if out is None or not hasattr(out, "shape") or np.shape(out) != (h, w):
+            raise DatasetError(f"{where} returned {type(out).__name__} of shape {np.shape(out)}, not the "
+                               f"dataset's (H, W) = ({h}, {w}) image")
+        arr = np.asarray(out)
+        if name == "mask_backend":
+            if arr.dtype != bool and not (np.issubdtype(arr.dtype, np.integer) and set(np.unique(arr)) <= {0, 1}):
+                raise DatasetError(f"{where} must return a bool (H, W) mask, got dtype {arr.dtype}")
+            return arr.astype(bool)
+        if not np.issubdtype(arr.dtype, np.floating):
+            raise DatasetError(f"{where} must return float z-depth in metres, got dtype {arr.dtype}")
+        return arr.astype(np.float32)
+
     def _rgb(self, frame: str) -> np.ndarray:
         path = self.folder / "rgb" / f"{frame}.png"
         img = _imread(path, cv2.IMREAD_COLOR)
@@ -97,7 +114,7 @@ class RecordedSequence(Sequence):
                                    f"with shape {img.shape}")
             d = img.astype(np.float32) / 1000.0
         elif self._depth_backend is not None:
-            return np.asarray(self._depth_backend(self._rgb(frame)), dtype=np.float32)
+            return self._from_backend("depth_backend", self._depth_backend, frame)
         else:
             raise DatasetError(f"{self.folder / 'depth'}: no depth for frame {frame} and no depth backend")
         self._shape_ok(path, d, "depth image")
@@ -113,7 +130,7 @@ class RecordedSequence(Sequence):
             # 0/255 masks (rod > 127) and 0/1 masks (rod = 1) are both read right
             return img > (127 if img.max(initial=0) > 1 else 0)
         if self._mask_backend is not None:
-            return np.asarray(self._mask_backend(self._rgb(frame)), dtype=bool)
+            return self._from_backend("mask_backend", self._mask_backend, frame)
         raise DatasetError(f"{path}: missing mask frame and no mask backend")
 
     def _centreline(self) -> np.ndarray:

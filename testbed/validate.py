@@ -51,6 +51,7 @@ MAX_IMAGE_SIDE = 8192          # pixels: larger images are refused before anythi
 MAX_DEPTH_M = 50.0             # m: depth beyond this on a lab rig is a units error (millimetres stored as metres)
 MAX_LENGTH_M = 10.0            # m: longer robots, camera offsets or plates farther away are a units error
 MAX_PROBLEMS = 30              # problems listed in one error message
+MAX_FORCE_N = 1000.0           # N: a tip force beyond this on a soft robot is a units or sensor error
 _TIP_CAPS = ["flat", "round"]
 _ROBOT_KEYS = ("length", "radius", "youngs_modulus", "poisson_ratio", "density", "tendon_offset", "n_tendons",
                "gravity")
@@ -90,8 +91,9 @@ _SPLIT_SCHEMA = {
 class Problems:
     """Problems found so far, each 'file: field: what' (paths relative to the dataset root)."""
 
-    def __init__(self, root: Path):
+    def __init__(self, root: Path, kind: str = "recorded"):
         self.root = root
+        self.kind = kind
         self.items: list[str] = []
 
     def add(self, path, message: str) -> None:
@@ -109,7 +111,7 @@ class Problems:
             return
         shown = self.items[:MAX_PROBLEMS]
         more = f"\n  ... and {len(self.items) - MAX_PROBLEMS} more" if len(self.items) > MAX_PROBLEMS else ""
-        raise DatasetError(f"{self.root}: recorded dataset refused, {len(self.items)} problem"
+        raise DatasetError(f"{self.root}: {self.kind} dataset refused, {len(self.items)} problem"
                            f"{'s' if len(self.items) > 1 else ''}:\n  - " + "\n  - ".join(shown) + more)
 
 
@@ -396,8 +398,10 @@ def _read_table(path: Path, problems: Problems):
     return header, [ln for ln, _ in data], np.array([v for _, v in data], dtype=float)
 
 
-def check_frames(folder: Path, n_tendons: int, problems: Problems) -> RecordedSequenceInfo | None:
-    """frames.csv of one sequence -> its info over the kept rows (None if it cannot be used)."""
+def check_frames(folder: Path, n_tendons: int, problems: Problems,
+                 pwm_max: float | None = None) -> RecordedSequenceInfo | None:
+    """frames.csv of one sequence -> its info over the kept rows (None if it cannot be used); PWM must lie in
+    0 … ``pwm_max`` (when given; else >= 0) and forces within MAX_FORCE_N."""
     path = folder / "frames.csv"
     table = _read_table(path, problems)
     if table is None:
@@ -472,6 +476,7 @@ def check_frames(folder: Path, n_tendons: int, problems: Problems) -> RecordedSe
         for k in np.flatnonzero(np.any(tens < 0, axis=1))[:5]:
             problems.add(path, f"{where(kept_idx[k])}: tensions must be >= 0 N (tendons cannot push), got "
                                f"{tens[k].tolist()}")
+    _check_ranges(data, col, kept_idx, n_tendons, pwm_max, where, path, problems)
     if len(problems) > n0:
         return None
     arrays = {"time": t.copy(),
@@ -486,6 +491,21 @@ def check_frames(folder: Path, n_tendons: int, problems: Problems) -> RecordedSe
     names = [f"{int(v):06d}" for v in frame]
     return RecordedSequenceInfo(folder=folder, frames=[names[k] for k in kept_idx], arrays=arrays, rows=kept_idx,
                                 excluded=[names[k] for k in np.flatnonzero(~keep)], depth=None)
+
+
+def _check_ranges(data, col, kept, n_tendons, pwm_max, where, path, problems) -> None:
+    """Physical ranges of the kept rows: PWM in 0 … pwm_max (>= 0 without one), |force| components <= MAX_FORCE_N."""
+    ok = isinstance(pwm_max, (int, float)) and not isinstance(pwm_max, bool) and np.isfinite(pwm_max) and pwm_max > 0
+    hi = float(pwm_max) if ok else np.inf            # an invalid pwm_max is reported by check_calibration
+    for c, lo, top, what in ([(f"pwm_{i}", 0.0, hi, f"PWM must lie in 0 … {hi:g} (pwm_max)" if np.isfinite(hi)
+                               else "PWM must be >= 0") for i in range(n_tendons)]
+                             + [(c, -MAX_FORCE_N, MAX_FORCE_N, f"forces must lie within ±{MAX_FORCE_N:g} N")
+                                for c in ("fx", "fy", "fz")]):
+        v = data[kept, col[c]]
+        bad = np.flatnonzero((v < lo) | (v > top))
+        if bad.size:
+            more = f" ({bad.size - 1} more rows like it)" if bad.size > 1 else ""
+            problems.add(path, f"{where(kept[bad[0]])}, column {c}: {what}, got {float(v[bad[0]])!r}{more}")
 
 
 # --------------------------------------------------------------------------- images
@@ -671,7 +691,7 @@ def validate_split(split, names: list, path, problems: Problems | None = None) -
 def validate_testbed_meta(meta: dict, path: Path) -> None:
     """The rig description in a testbed meta.json (camera, robot, plane, pwm_max, tip_cap) checked like a
     calibration.json; DatasetError listing the problems."""
-    problems = Problems(Path(path).parent)
+    problems = Problems(Path(path).parent, "testbed")
     cam = meta.get("camera") if isinstance(meta.get("camera"), dict) else {}
     calib = {k: cam[k] for k in ("K", "R_CB", "t_CB") if k in cam}
     for k in ("robot", "true_robot", "plane", "pwm_max", "tip_cap"):
@@ -741,7 +761,7 @@ def validate_recorded(root, images: bool | str = True) -> RecordedInfo:
     sizes = _Sizes()
     seqs = {}
     for name in names:
-        info = check_frames(seq_root / name, n_tendons, problems)
+        info = check_frames(seq_root / name, n_tendons, problems, calib.get("pwm_max"))
         if info is None:
             continue
         n_rows = len(info.frames) + len(info.excluded)
@@ -811,6 +831,9 @@ def validate_testbed(root, level: bool | str = True) -> dict:
     if missing:
         raise DatasetError(f"{root}: incomplete dataset, {len(missing)} of {len(names)} sequence files missing "
                            f"(e.g. {missing[0]}.h5); {hint}")
+    if meta.get("complete", True) is not True:
+        raise DatasetError(f"{root / 'meta.json'}: incomplete dataset, 'complete' is {meta.get('complete')!r} (the "
+                           f"generation did not finish); {hint}")
     validate_split(meta.get("split"), names, root / "meta.json")
     validate_testbed_meta(meta, root / "meta.json")
     checksums = meta.get("checksums") if isinstance(meta.get("checksums"), dict) else {}
