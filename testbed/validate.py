@@ -661,8 +661,8 @@ def check_centreline(info: RecordedSequenceInfo, n_rows: int, problems: Problems
 def validate_split(split, names: list, path, problems: Problems | None = None) -> dict:
     """A split {part: [names]} checked: train and test present, lists of known names, no duplicate, no overlap."""
     own = problems is None
-    if own:
-        problems = Problems(Path(path).parent)
+    if own:                           # called on its own: a testbed's meta.json (a recorded one passes its problems)
+        problems = Problems(Path(path).parent, "testbed" if Path(path).name == "meta.json" else "recorded")
     errors = _schema_errors(split, _SPLIT_SCHEMA)
     for e in errors:
         problems.add(path, e)

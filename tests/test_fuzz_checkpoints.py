@@ -3,6 +3,7 @@ by their digest, non-finite weights and another network's checkpoint are refused
 checkpoint naming the file. A file either fails with a CheckpointError or loads exactly what was saved.
 """
 import os
+import re
 import zipfile
 
 import numpy as np
@@ -64,12 +65,26 @@ def test_corrupted_weight_bytes_are_refused_by_the_digest(trained, tmp_path):
         learned.load_predictor(bad)
 
 
+def test_a_hand_edited_checkpoint_is_called_changed_not_only_damaged(trained, tmp_path):
+    ckpt = {k: v for k, v in load_checkpoint(trained["path"]).items()}
+    ckpt["epoch"] = int(ckpt["epoch"]) + 1                         # edited, digest left as it was
+    torch.save(ckpt, tmp_path / "edited.pt")
+    with pytest.raises(CheckpointError, match=r"edited.pt.*changed after saving.*edited by hand"):
+        learned.load_predictor(tmp_path / "edited.pt")
+
+
 def test_truncated_junk_and_empty_files_are_refused(trained, tmp_path):
-    for name, content in (("half.pt", trained["bytes"][: len(trained["bytes"]) // 2]), ("junk.pt", b"\x80\x04junk"),
-                          ("empty.pt", b""), ("text.pt", b"hello")):
+    for name, content, why in (("half.pt", trained["bytes"][: len(trained["bytes"]) // 2], "corrupt or truncated"),
+                               ("junk.pt", b"\x80\x04junk", "corrupt or truncated"),
+                               ("empty.pt", b"", "empty \\(0 bytes\\)"),
+                               ("text.pt", b"hello", "holds text starting b'hello'"),
+                               ("numbers.pt", b"101\n", "holds text starting"),
+                               ("zeros.pt", bytes(100), "holds binary data")):
         (tmp_path / name).write_bytes(content)
-        with pytest.raises(CheckpointError, match=name):
+        with pytest.raises(CheckpointError, match=name) as e:
             learned.load_checkpoint(tmp_path / name)
+        assert re.search(why, str(e.value)), str(e.value)
+        assert not re.search(r": (\d+|EOFError)$", str(e.value)), str(e.value)   # never a bare key or class
     with pytest.raises(CheckpointError, match="does not exist"):
         learned.load_checkpoint(tmp_path)                         # a folder
 

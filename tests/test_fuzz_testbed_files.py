@@ -163,13 +163,37 @@ def test_a_folder_that_is_not_a_testbed_dataset_is_never_written_into(made, tmp_
     (lambda m: m["camera"].update(R_CB=[[1, 0, 0], [0, 1, 0], [0, 0, -1]]), "reflection"),
     (lambda m: m["plane"].update(normal=[0, 0, 0]), "plane.normal"),
     (lambda m: m["robot"].update(length=-1), "robot: length"),
-    (lambda m: m["camera"].update(width=0), "width/height")])
+    (lambda m: m["camera"].update(width=0), "width/height"),
+    (lambda m: m.update(complete=False), r"meta.json: incomplete dataset, 'complete' is False"),
+    (lambda m: m.update(complete="yes"), r"'complete' is 'yes'"),
+    (lambda m: m["robot"].update(tendon_offset=0.02), "tendon_offset")])
 def test_damaged_meta_json_is_refused(copy, change, match):
     meta = json.loads((copy / "meta.json").read_text())
     change(meta)
     (copy / "meta.json").write_text(json.dumps(meta))
-    with pytest.raises(DatasetError, match=match):
+    with pytest.raises(DatasetError, match=match) as e:
         load_dataset(copy)
+    assert "recorded dataset" not in str(e.value)            # a testbed folder is no recorded one
+
+
+def test_frames_read_in_any_order_and_out_of_range_ones_are_named(made):
+    seq = load_dataset(made)[0]
+    n = len(seq)
+    full = seq["force"]
+    fresh = load_dataset(made)[0]                              # uncached: read through the HDF5 file
+    np.testing.assert_array_equal(fresh.read("force", np.array([2, 0, 1, 0])), full[[2, 0, 1, 0]])
+    np.testing.assert_array_equal(fresh.read("rgb", -1), seq["rgb"][-1])
+    for bad in (n, -n - 1, np.array([0, n + 5])):
+        with pytest.raises(IndexError, match=rf"sequence '{seq.name}': frame -?\d+ is outside 0 … {n - 1}"):
+            fresh.read("force", bad)
+    with pytest.raises(TypeError, match="frames must be integer indices"):
+        fresh.read("force", np.array([0.5]))
+
+
+@pytest.mark.parametrize("path", [None, 123, 1.5, ["a"]])
+def test_load_dataset_names_a_path_that_is_not_one(path):
+    with pytest.raises(DatasetError, match=r"path must be a dataset folder \(str or os.PathLike\)"):
+        load_dataset(path)
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
