@@ -87,7 +87,7 @@ def as_intrinsics(name: str, K) -> np.ndarray:
     return arr
 
 
-MIN_FOV_DEG, MAX_FOV_DEG = 0.05, 175.0   # fields of view a real camera's K can give
+MIN_FOV_DEG, MAX_FOV_DEG = 0.05, 150.0   # fields of view a real camera's K can give
 
 
 def check_field_of_view(name: str, K: np.ndarray, shape_hw: tuple[int, int]) -> None:

@@ -9,7 +9,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ._checks import as_count, as_rgb
+from ._checks import as_count, as_image_uint8, as_rgb
 
 
 def _block(cin: int, cout: int) -> nn.Sequential:
@@ -56,12 +56,13 @@ class FCN(nn.Module):
 
 
 def to_tensor(rgb) -> torch.Tensor:
-    """Return (B, 3, H, W) float32 in [0, 1] for an (H, W, 3) or (B, H, W, 3) uint8 image batch."""
+    """Return (B, 3, H, W) float32 in [0, 1] for an (H, W, 3) or (B, H, W, 3) image batch (uint8, or floats 0..1)."""
     arr = np.asarray(rgb)
     if arr.ndim == 3:
         arr = as_rgb("rgb", arr)[None]
     if arr.ndim != 4 or arr.shape[-1] != 3:
         raise ValueError(f"rgb must be (H, W, 3) or (B, H, W, 3), got shape {arr.shape}")
+    arr = as_image_uint8("rgb", arr)
     return torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32) / 255.0).permute(0, 3, 1, 2)
 
 
