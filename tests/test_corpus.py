@@ -185,8 +185,9 @@ def test_negated_relative_depth_is_refused_and_the_right_one_aligns(rig):
     anchors = dict(plane=rig["plane"], R_CB=rig["R"], t_CB=rig["t"])
     z = shape.align_relative_depth(rel, rig["mask"], rig["K"], **anchors)
     assert np.nanmedian(np.abs(z - rig["depth"])[rig["mask"]]) < 2e-3
-    with pytest.raises(ValueError, match=r"rel_inv_depth must grow towards the camera|rel_inv_depth"):
-        shape.align_relative_depth(-rel, rig["mask"], rig["K"], **anchors)
+    for wrong in (-rel, 255.0 - rel):                     # negated, or inverted as an 8-bit image
+        with pytest.raises(ValueError, match=r"rel_inv_depth must grow towards the camera .* it falls"):
+            shape.align_relative_depth(wrong, rig["mask"], rig["K"], **anchors)
 
 
 # --- one convention for float images: 0..1 floats read like the uint8 image, everywhere

@@ -369,3 +369,26 @@ def test_validate_command_line(folder, capsys):
     assert main([str(folder), "--full"]) == 0 and "valid, 3 sequences, 12 frames" in capsys.readouterr().out
     set_cell(folder, 2, "fz", "nan")
     assert main([str(folder)]) == 1 and "fz is not finite" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("which, out, match", [
+    ("depth", lambda rgb: np.zeros((5, 5), np.float32), r"depth_backend returned ndarray of shape \(5, 5\)"),
+    ("depth", lambda rgb: None, r"depth_backend returned NoneType"),
+    ("depth", lambda rgb: np.zeros(rgb.shape[:2], np.uint16), r"depth_backend must return float z-depth"),
+    ("mask", lambda rgb: np.zeros((5, 5), bool), r"mask_backend returned ndarray of shape \(5, 5\)"),
+    ("mask", lambda rgb: np.full(rgb.shape[:2], 0.7), r"mask_backend must return a bool"),
+])
+def test_a_backend_output_that_is_no_image_of_the_dataset_is_refused(folder, which, out, match):
+    for s in "abc":
+        shutil.rmtree(folder / "sequences" / s / which)
+    ds = load_dataset(folder, **{f"{which}_backend": out})
+    with pytest.raises(DatasetError, match=rf"frame 000000: {match}"):
+        ds[0][which]
+
+
+def test_a_good_backend_output_is_used(folder):
+    for s in "abc":
+        shutil.rmtree(folder / "sequences" / s / "depth")
+    ds = load_dataset(folder, depth_backend=lambda rgb: np.full(rgb.shape[:2], 0.4))
+    d = ds[0]["depth"]
+    assert d.shape == (FRAMES, H, W) and d.dtype == np.float32 and np.all(d == np.float32(0.4))
