@@ -98,7 +98,7 @@ def bench_speed(frames: int, repeats: int) -> None:
 
 def bench_convergence() -> None:
     robots = {"default": TendonRobot(),
-              "slender (r 3 mm, E 100 MPa)": TendonRobot(radius=0.003, youngs_modulus=1e8, tendon_offset=0.007)}
+              "slender (r 3 mm, E 100 MPa)": TendonRobot(radius=0.003, youngs_modulus=1e8, tendon_offset=0.0025)}
     loads = {"tendon 0": ([1.5, 0, 0, 0], (0, 0, 0)), "tendons + 3D force": ([1.0, 0.4, 0, 0.2], (0.03, -0.04, -0.1)),
              "tip force only": ([0, 0, 0, 0], (0.03, -0.04, -0.1))}
     ns = (1, 2, 4, 8, 16, 32, 64)

@@ -43,7 +43,7 @@ def test_single_tendon_is_an_exact_circular_arc():
 
 def test_large_deflection_cantilever_bisshopp_drucker():
     # slender rod (shear and extension negligible): α = P L² / EI = 2 gives tip deflection 0.4934 L
-    robot = TendonRobot(length=1.0, radius=0.002, youngs_modulus=2e9)
+    robot = TendonRobot(length=1.0, radius=0.002, youngs_modulus=2e9, tendon_offset=0.0015)
     P = 2.0 * robot.EI / robot.length**2
     shape = solve_forward(robot, np.zeros(4), tip_force=(P, 0, 0), n_steps=40)
     assert shape.converged
@@ -128,8 +128,10 @@ def test_robot_validation(kwargs, match):
         TendonRobot(**kwargs)
 
 
-def test_offset_may_exceed_radius_and_stiffness_is_derived():
-    robot = TendonRobot(radius=0.002, tendon_offset=0.01)
+def test_tendons_run_inside_the_rod_and_stiffness_is_derived():
+    with pytest.raises(ValueError, match=r"tendon_offset \(0.01 m\) must be smaller than radius \(0.002 m\)"):
+        TendonRobot(radius=0.002, tendon_offset=0.01)
+    robot = TendonRobot(radius=0.012, tendon_offset=0.01)
     assert robot.GJ == pytest.approx(robot.shear_modulus * 2 * robot.second_moment)
     np.testing.assert_allclose(np.diag(robot.Kse), [robot.GA, robot.GA, robot.EA])
     np.testing.assert_allclose(robot.tendon_offsets[1], [0, 0.01, 0], atol=1e-15)

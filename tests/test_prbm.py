@@ -10,7 +10,7 @@ from cosserat.prbm_chain import PRBChain
 
 ROBOT = TendonRobot()
 # slender rod: extension and shear (which the PRB model lacks) are small next to bending
-SLENDER = TendonRobot(radius=0.003, youngs_modulus=1e8, tendon_offset=0.007)
+SLENDER = TendonRobot(radius=0.003, youngs_modulus=1e8, tendon_offset=0.0025)
 
 
 def _fd(fun, x, eps=1e-6):
@@ -122,7 +122,7 @@ def test_single_tendon_bends_at_constant_curvature(gap, rel):
 
 def test_large_deflection_cantilever_bisshopp_drucker():
     # α = P L² / EI = 2 gives the tip deflection 0.4934 L (Bisshopp & Drucker 1945), no tendon load
-    robot = TendonRobot(length=1.0, radius=0.002, youngs_modulus=2e9)
+    robot = TendonRobot(length=1.0, radius=0.002, youngs_modulus=2e9, tendon_offset=0.0015)
     P = 2.0 * robot.EI / robot.length**2
     errors = []
     for n in (4, 8, 16):
