@@ -79,11 +79,12 @@ def as_vector(name: str, value, size: int) -> np.ndarray:
     return arr
 
 
-def as_point_array(name: str, value, min_points: int = 0) -> np.ndarray:
-    """Return ``value`` as a finite float (N, 3) array with N >= min_points, or raise ValueError naming ``name``."""
+def as_point_array(name: str, value, min_points: int = 0, rows: str = "N") -> np.ndarray:
+    """Return ``value`` as a finite float (N, 3) array with N >= min_points, or raise ValueError naming ``name``
+    (``rows``: how the message names the point count)."""
     arr = as_float_array(name, value)
     if arr.ndim != 2 or arr.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (N, 3), got shape {arr.shape}")
+        raise ValueError(f"{name} must have shape ({rows}, 3), got shape {arr.shape}")
     if arr.shape[0] < min_points:
         raise ValueError(f"{name} must hold at least {min_points} points, got {arr.shape[0]}")
     if not np.all(np.isfinite(arr)):
@@ -101,7 +102,7 @@ def as_tensions(value, n_tendons: int) -> np.ndarray:
 
 def as_points(value, base_tolerance: float) -> np.ndarray:
     """Return observed centreline points (M, 3), M >= 3, finite, the first within ``base_tolerance`` of the base."""
-    arr = as_point_array("points", value, 3)
+    arr = as_point_array("points", value, 3, rows="M")
     d0 = float(np.linalg.norm(arr[0]))
     if d0 > base_tolerance:
         raise ValueError(

@@ -52,8 +52,8 @@ def align_relative_depth(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=
                               reach=reach)
     if not fit.scale > 0:
         raise ValueError(f"rel_inv_depth must grow towards the camera (larger = nearer, as inverse depth): on the "
-                         f"anchors it falls (1/z = {fit.scale:.3g} rel + {fit.shift:.3g}); negated, or a depth instead of an "
-                         f"inverse depth?")
+                         f"anchors it falls (1/z = {fit.scale:.3g} rel + {fit.shift:.3g}); negated, or a depth "
+                         f"instead of an inverse depth?")
     return fit.apply(rel_inv_depth)
 
 

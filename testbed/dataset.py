@@ -73,7 +73,8 @@ class Sequence:
         if isinstance(frames, slice):
             return frames
         if isinstance(frames, (bool, np.bool_)):
-            raise TypeError(f"sequence {self.name!r}: frames must be an index, a slice or an index array, got {frames!r}")
+            raise TypeError(f"sequence {self.name!r}: frames must be an index, a slice or an index array, "
+                            f"got {frames!r}")
         arr = np.asarray(frames)
         if arr.dtype.kind not in "iu":
             raise TypeError(f"sequence {self.name!r}: frames must be integer indices, got {frames!r}"[:300])

@@ -182,7 +182,7 @@ def test_calibration_on_degenerate_pwm_is_not_converged():
 def test_robot_parameters_nan_inf_negative(field, value):
     allowed = {"poisson_ratio": (0.0, 0.49), "density": (0.0,), "n_tendons": ()}
     if (field == "poisson_ratio" and value == 0.0) or (field == "density" and value in (0.0, 0.5)) or \
-            (field not in ("poisson_ratio", "density", "n_tendons") and value == 0.5):
+            (field not in ("poisson_ratio", "density", "n_tendons", "tendon_offset") and value == 0.5):
         r = TendonRobot(**{field: value})
         assert getattr(r, field) == value
         return

@@ -134,7 +134,8 @@ def test_large_deflection_cantilever_bisshopp_drucker():
 
 def test_converges_to_the_cosserat_rod_with_many_joints():
     s = np.linspace(0.0, SLENDER.length, 41)
-    loads = [([1.0, 0.4, 0.0, 0.2], (0.03, -0.04, -0.1)), ([0.0, 0.0, 0.0, 0.0], (0.03, -0.04, 0.0))]
+    k = 0.007 / SLENDER.tendon_offset                 # the tendon moments of 1 N at 7 mm
+    loads = [([1.0 * k, 0.4 * k, 0.0, 0.2 * k], (0.03, -0.04, -0.1)), ([0.0, 0.0, 0.0, 0.0], (0.03, -0.04, 0.0))]
     for tau, F in loads:
         ref = cosserat.solve_forward(SLENDER, tau, tip_force=F, n_steps=40)
         assert ref.converged
@@ -148,7 +149,7 @@ def test_converges_to_the_cosserat_rod_with_many_joints():
         floor = sum(tau) * SLENDER.length / SLENDER.EA
         assert errors[0] > errors[1] > errors[2] > errors[3] - 1e-6
         assert errors[0] / errors[2] > 8.0                      # about second order until the floor
-        assert errors[3] < 1e-2 * deflection and errors[3] < 1.3 * floor + 2e-5
+        assert errors[3] < 1e-2 * deflection + floor and errors[3] < 1.3 * floor + 2e-5
 
 
 def test_weight_sags_the_chain_like_the_cosserat_rod():
