@@ -115,7 +115,7 @@ def load_checkpoint(path: str | os.PathLike, expected_name: str | None = None) -
         raise CheckpointError(f"checkpoint_path {str(p)!r} does not exist or is not a file")
     why = _not_a_torch_file(p)
     if why:
-        raise CheckpointError(f"checkpoint_path {str(p)!r} is not a torch checkpoint: {why}")
+        raise CheckpointError(f"checkpoint_path {str(p)!r} is not a readable torch checkpoint: {why}")
     try:
         ckpt = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any read failure means "not a readable checkpoint"
