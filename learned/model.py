@@ -257,6 +257,10 @@ class ForceNet(nn.Module):
         """(N, C, H, W) raw view -> (N, C, S, S) normalised float tensor at the network size."""
         if x.dtype == torch.uint8 and view == "rgb":
             x = x.float() / 255.0
+        elif view == "rgb" and x.numel() and not bool(((x >= 0) & (x <= 1)).all()):
+            raise ValueError(f"rgb: float image values must lie in 0..1 (uint8 images 0..255), got "
+                             f"{float(torch.nan_to_num(x).min()):g}..{float(torch.nan_to_num(x).max()):g}"
+                             + (" with NaN" if bool(torch.isnan(x).any()) else ""))
         x = x.float()
         if view == "depth":
             x = torch.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)

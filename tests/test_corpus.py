@@ -269,3 +269,15 @@ def test_a_pcc_warm_start_of_another_segment_count_is_a_cold_start():
 def test_cv2_is_never_reached_with_a_bad_marker_id():
     img = cal.marker_image(49, pixels=60)
     assert img.shape == (60, 60) and img.dtype == np.uint8 and cv2.countNonZero(img) > 0
+
+
+def test_the_network_forward_refuses_float_rgb_outside_0_1():
+    import torch
+    model = learned.build_model("scalexnet", config="small").eval()
+    rgb = torch.full((1, 1, 3, 32, 32), 98.0)
+    with pytest.raises(ValueError, match=r"rgb: float image values must lie in 0..1"):
+        model(rgb, None, None, torch.zeros(1, 1, 4))
+    with torch.no_grad():
+        a = model(torch.full((1, 1, 3, 32, 32), 98, dtype=torch.uint8), None, None, torch.zeros(1, 1, 4))
+        b = model(torch.full((1, 1, 3, 32, 32), 98 / 255.0), None, None, torch.zeros(1, 1, 4))
+    torch.testing.assert_close(a, b)
