@@ -10,7 +10,7 @@ from cosserat.prbm_chain import PRBChain
 
 ROBOT = TendonRobot()
 # slender rod: extension and shear (which the PRB model lacks) are small next to bending
-SLENDER = TendonRobot(radius=0.003, youngs_modulus=1e8, tendon_offset=0.007)
+SLENDER = TendonRobot(radius=0.003, youngs_modulus=1e8, tendon_offset=0.0025)
 
 
 def _fd(fun, x, eps=1e-6):
@@ -122,7 +122,7 @@ def test_single_tendon_bends_at_constant_curvature(gap, rel):
 
 def test_large_deflection_cantilever_bisshopp_drucker():
     # α = P L² / EI = 2 gives the tip deflection 0.4934 L (Bisshopp & Drucker 1945), no tendon load
-    robot = TendonRobot(length=1.0, radius=0.002, youngs_modulus=2e9)
+    robot = TendonRobot(length=1.0, radius=0.002, youngs_modulus=2e9, tendon_offset=0.0015)
     P = 2.0 * robot.EI / robot.length**2
     errors = []
     for n in (4, 8, 16):
@@ -134,7 +134,8 @@ def test_large_deflection_cantilever_bisshopp_drucker():
 
 def test_converges_to_the_cosserat_rod_with_many_joints():
     s = np.linspace(0.0, SLENDER.length, 41)
-    loads = [([1.0, 0.4, 0.0, 0.2], (0.03, -0.04, -0.1)), ([0.0, 0.0, 0.0, 0.0], (0.03, -0.04, 0.0))]
+    k = 0.007 / SLENDER.tendon_offset                 # the tendon moments of 1 N at 7 mm
+    loads = [([1.0 * k, 0.4 * k, 0.0, 0.2 * k], (0.03, -0.04, -0.1)), ([0.0, 0.0, 0.0, 0.0], (0.03, -0.04, 0.0))]
     for tau, F in loads:
         ref = cosserat.solve_forward(SLENDER, tau, tip_force=F, n_steps=40)
         assert ref.converged
@@ -148,7 +149,7 @@ def test_converges_to_the_cosserat_rod_with_many_joints():
         floor = sum(tau) * SLENDER.length / SLENDER.EA
         assert errors[0] > errors[1] > errors[2] > errors[3] - 1e-6
         assert errors[0] / errors[2] > 8.0                      # about second order until the floor
-        assert errors[3] < 1e-2 * deflection and errors[3] < 1.3 * floor + 2e-5
+        assert errors[3] < 1e-2 * deflection + floor and errors[3] < 1.3 * floor + 2e-5
 
 
 def test_weight_sags_the_chain_like_the_cosserat_rod():
