@@ -14,11 +14,14 @@ Segmentation backends (:data:`SEGMENTATION`):
   ``oracle``    the testbed's true mask (a recorded folder's masks, taken as given)
   ``auto``      ``stored`` where the dataset holds one, else ``classical``
 Depth backends (:data:`DEPTH`):
-  ``relative``  the testbed's DPT-like ``depth_relative`` aligned to metres by shape.align_relative_depth
-                (plate and base anchors)
+  ``relative``  the dataset's relative inverse depth ``depth_relative`` (the testbed's DPT-like one; a
+                recorded folder's ``depth/`` with ``depth_kind`` "relative_inverse", as stored) aligned to
+                metres per frame by shape.align_relative_depth (plate and base anchors)
   ``dpt``       DPT through transformers from ``--dpt-weights``, aligned the same way
-  ``oracle``    the dataset's metric depth (the testbed's true depth; a recorded folder's ``depth/``)
-  ``auto``      testbed: ``relative``; recorded: the folder's depth if it has one, else ``dpt``
+  ``oracle``    the dataset's metric depth (the testbed's true depth; a recorded folder's metric ``depth/``)
+  ``auto``      ``relative`` where the dataset holds relative depth (the testbed; a recorded folder of
+                depth_kind "relative_inverse"), else a recorded folder's metric depth, else ``dpt``
+Every method, networks included, is fed the aligned metric depth (the networks do not see the raw values).
 """
 from __future__ import annotations
 
@@ -38,7 +41,8 @@ DESCRIPTIONS = {
     "fcn": "shape.fcn trained on the training split's masks",
     "classical": "shape.segment_classical (colour threshold + morphology)",
     "oracle-mask": "ground-truth masks (recorded: the folder's masks)",
-    "relative": "DPT-like relative inverse depth (testbed depth_relative) aligned on the plate and base",
+    "relative": "relative inverse depth (testbed DPT-like depth_relative; recorded relative_inverse depth/) "
+                "aligned per frame on the plate and base",
     "dpt": "DPT (transformers, local weights) aligned on the plate and base",
     "oracle-depth": "metric depth of the dataset (testbed: ground truth; recorded: the folder's depth/)",
 }
@@ -72,8 +76,10 @@ def resolve(spec: ViewSpec, meta: dict, sample: Sequence, dpt_weights=None) -> V
     if seg == "auto":
         seg = "stored" if ("mask_noisy" in keys or (not _is_testbed(meta) and "mask" in keys)) else "classical"
     if dep == "auto":
-        if _is_testbed(meta):
-            dep = "relative" if "depth_relative" in keys else "oracle"
+        if "depth_relative" in keys:
+            dep = "relative"
+        elif _is_testbed(meta):
+            dep = "oracle"
         else:
             dep = "oracle" if "depth" in keys else "dpt"
     if seg == "stored" and not ("mask_noisy" in keys or (not _is_testbed(meta) and "mask" in keys)):
@@ -84,6 +90,9 @@ def resolve(spec: ViewSpec, meta: dict, sample: Sequence, dpt_weights=None) -> V
     if dep == "relative" and "depth_relative" not in keys:
         raise ValueError("--depth relative: the dataset holds no relative depth (testbed depth_relative)")
     if dep == "oracle" and "depth" not in keys:
+        if meta.get("depth_kind") == "relative_inverse":
+            raise ValueError("needs metric depth (--depth oracle), but the folder's depth is relative inverse depth "
+                             "(depth_kind relative_inverse): a metric-depth diagnostic, skipped on this folder")
         raise ValueError("--depth oracle: the dataset has no metric depth frames")
     if dep == "dpt" and dpt_weights is None:
         raise ValueError("--depth dpt needs --dpt-weights DIR (a local DPT folder saved with save_pretrained): "

@@ -67,22 +67,25 @@ def fit_depth_alignment(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=N
     r = as_positive("rod_radius", rod_radius, allow_zero=True)
     xs, ys, ws, uvs = [], [], [], []
     n_plane = n_base = 0
+    base = None
+    if R_CB is not None and t_CB is not None:
+        xb, yb, ub = _base_samples(rel, mask, K, as_rotation("R_CB", R_CB), as_vector("t_CB", t_CB, 3), r)
+        if xb.size:
+            base = (float(np.median(xb)), float(np.median(yb)))
     if plane is not None:
         centre = None if t_CB is None else as_vector("t_CB", t_CB, 3)
         xp, yp, up = _plane_samples(rel, mask, K, plane, plane_mask, seed, centre, reach)
         if xp.size:
             finite = rel[np.isfinite(rel)]
             keep = _ransac_affine(xp, yp, np.random.default_rng(seed), x_all=finite[::max(1, finite.size // 5000)],
-                                  uv=up)
+                                  uv=up, anchor=base)
             xs.append(xp[keep]); ys.append(yp[keep]); uvs.append(up[keep])
             wp = _proximity(mask, up[keep])
             ws.append(wp / max(wp.sum(), 1e-300))
             n_plane = int(keep.sum())
-    if R_CB is not None and t_CB is not None:
-        xb, yb, ub = _base_samples(rel, mask, K, as_rotation("R_CB", R_CB), as_vector("t_CB", t_CB, 3), r)
-        if xb.size:
-            xs.append(xb); ys.append(yb); uvs.append(ub); ws.append(np.full(xb.size, 1.0 / xb.size))
-            n_base = int(xb.size)
+    if base is not None:
+        xs.append(xb); ys.append(yb); uvs.append(ub); ws.append(np.full(xb.size, 1.0 / xb.size))
+        n_base = int(xb.size)
     if plane is not None and n_plane == 0 and n_base == 0:
         raise ValueError("relative depth alignment found no plate pixels consistent with the plane and no base "
                          "anchor: check plane, plane_mask and the base pose")
@@ -94,6 +97,9 @@ def fit_depth_alignment(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=N
     a, b = _huber_lstsq(A, y, w)
     if rod_length is not None:
         a, b = _length_refine(a, b, rel, mask, K, r, as_positive("rod_length", rod_length), base_uv, x, y, w)
+    if not a > 0:
+        raise ValueError("relative depth alignment: the plate and base anchors disagree (the fitted map would make "
+                         "larger values farther, not nearer): the frame's depth cannot be aligned")
     res = y - (a * x + b)
     return DepthAlignment(float(a), float(b), n_plane, n_base, float(np.sqrt(np.sum(w * res ** 2) / np.sum(w))))
 
@@ -182,14 +188,18 @@ def _interior(d, c, axis, r, frac):
     return dist <= frac * r
 
 
-def _ransac_affine(x, y, rng, iters=200, tol=0.01, min_spread=0.03, x_all=None, uv=None):
+def _ransac_affine(x, y, rng, iters=200, tol=0.01, min_spread=0.03, x_all=None, uv=None, anchor=None,
+                   anchor_tol=0.1):
     """Return the inlier mask of the best 2-point affine fit y ~ a x + b (relative tolerance tol on y).
 
     Degenerate consensus is rejected: sets whose y values hardly vary (under min_spread relative, e.g.
     a band of a flat wall that happens to match the plane's depth), and models that would give
     non-positive inverse depth to more than 2 % of the image's relative values x_all. With pixel
-    positions uv, pairs are drawn from neighbouring pixels (likely the same surface). All hypotheses are
-    scored at once (one (iters, N) comparison), best consensus first.
+    positions uv, pairs are drawn from neighbouring pixels (likely the same surface). Models must increase
+    (larger = nearer) and, with an ``anchor`` (x, y) (the rod's base: its median relative value and known
+    inverse depth), predict it within ``anchor_tol`` relative: a background that happens to line up with the
+    infinite plane beyond the plate's edge is not the plate. All hypotheses are scored at once (one
+    (iters, N) comparison), best consensus first.
     """
     if len(x) < 2:
         return np.ones(len(x), dtype=bool)
@@ -202,7 +212,10 @@ def _ransac_affine(x, y, rng, iters=200, tol=0.01, min_spread=0.03, x_all=None, 
     ok = dx != 0
     a = np.where(ok, (y[i] - y[j]) / np.where(ok, dx, 1.0), 0.0)
     b = y[i] - a * x[i]
+    ok &= a > 0                                 # larger = nearer: a relative inverse depth's map increases
     ok &= np.all(a[:, None] * x_ref[None, :] + b[:, None] > 0, axis=1)
+    if anchor is not None:
+        ok &= np.abs(a * anchor[0] + b - anchor[1]) <= anchor_tol * abs(anchor[1])
     a, b = a[ok], b[ok]
     if a.size == 0:
         return np.zeros(len(x), dtype=bool)

@@ -61,5 +61,6 @@ def load_testbed(root, validate: bool | str = True) -> Dataset:
     meta = validate_testbed(root, validate)
     # the testbed's renderer draws the rod as capsules: every testbed dataset has round tip caps
     meta.setdefault("tip_cap", "round")
+    meta.setdefault("depth_kind", "metric")       # "depth" is metric; the monocular view is "depth_relative"
     meta_to_numpy(meta)
     return Dataset(meta, meta["names"], lambda n: H5Sequence(root / f"{n}.h5"), root)

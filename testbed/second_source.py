@@ -5,6 +5,7 @@ differ from the testbed's, and a true robot off its declared values by manufactu
 ::
 
     python -m testbed.second_source --out DIR --rig NAME [--sequences N --frames T --seed S]
+                                    [--depth metric|metric-png|relative8|relative16|relative-npy]
     write_rig(out, rig_name, n_sequences, n_frames, seed) -> summary dict
 
 Rigs (``RIGS``): "flat320" (flat tip, 320x240, camera low on the -y side looking up, plate on +x),
@@ -15,7 +16,6 @@ random tip force of up to 0.5 N applied directly). The output folder is read by 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
@@ -23,11 +23,13 @@ import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from .camera import Camera, look_at
+from .encodings import DEPTH_ENCODINGS, depth_kind_of
+from .monodepth import MonocularDepthModel
 from .motors import ActuationModel
+from .recorded import write_sequence
 from .rig import DEFAULT_ROBOT, Rig
 from .simulate import N_CENTRELINE, SequenceFailed, simulate_sequence
 from .splat import SplatRenderer, SplatScene, box_faces
@@ -221,30 +223,13 @@ def _free_sequence(spec, robot, n_frames, seed, name_i) -> dict:
     return a
 
 
-def _write_sequence(folder: Path, a: dict, frames: list) -> None:
-    """frames.csv, rgb/, depth/, mask/ and centreline.npy of one sequence."""
-    for sub in ("rgb", "depth", "mask"):
-        (folder / sub).mkdir(parents=True, exist_ok=True)
-    n = a["pwm"].shape[1]
-    header = (["frame", "time"] + [f"pwm_{i}" for i in range(n)] + ["fx", "fy", "fz"]
-              + [f"tension_{i}" for i in range(n)] + ["contact"])
-    with open(folder / "frames.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        for k in range(len(a["time"])):
-            row = [k, a["time"][k], *a["pwm"][k], *a["force"][k], *a["tension"][k], int(a["contact"][k])]
-            w.writerow([str(v) if isinstance(v, int) else f"{v:.10g}" for v in row])
-    np.save(folder / "centreline.npy", np.asarray(a["centreline"], float))
-    for k, fr in enumerate(frames):
-        cv2.imwrite(str(folder / "rgb" / f"{k:06d}.png"), cv2.cvtColor(fr["rgb"], cv2.COLOR_RGB2BGR))
-        np.save(folder / "depth" / f"{k:06d}.npy", fr["depth"].astype(np.float32))
-        cv2.imwrite(str(folder / "mask" / f"{k:06d}.png"), fr["mask"].astype(np.uint8) * 255)
-
-
 def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed: int = 0,
-              tip_cap: str | None = None) -> dict:
+              tip_cap: str | None = None, depth: str = "metric") -> dict:
     """Generate rig `rig_name` (a key of RIGS) into folder `out` in the recorded layout; deterministic in
     (rig, seed, sizes, tip_cap). tip_cap "flat" | "round" overrides the rig's own end geometry (None: keep).
+    depth: an encoding of testbed.encodings.DEPTH_ENCODINGS; the relative ones store what
+    testbed.monodepth.MonocularDepthModel (seeded by seed and the sequence's name) makes of the rendered depth,
+    and no metric depth (as a monocular rig records it).
     Returns a summary: contact fraction, |F| max (N), true/declared robot, seconds per rendered frame.
 
     Example
@@ -264,6 +249,7 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     if tip_cap is not None and tip_cap not in ("flat", "round"):
         raise ValueError(f"tip_cap must be 'flat', 'round' or None, got {tip_cap!r}")
+    kind = depth_kind_of(depth)
     import cosserat
     spec = RIGS[rig_name]
     if tip_cap is not None:
@@ -295,7 +281,13 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
             frames.append(renderer.render(a["centreline"][k], noise))
             render_s += time.perf_counter() - t0
             n_rendered += 1
-        _write_sequence(out / "sequences" / name, a, frames)
+        z = np.stack([fr["depth"] for fr in frames])
+        m = np.stack([fr["mask"] for fr in frames])
+        if kind == "relative_inverse":
+            model = MonocularDepthModel.for_sequence(seed, name, spec.height, spec.width)
+            z = np.stack([model(zk, mk) for zk, mk in zip(z, m)])
+        write_sequence(out / "sequences" / name, a, np.stack([fr["rgb"] for fr in frames]), z, m,
+                       depth_encoding=depth)
         contact.append(a["contact"])
         fmax = max(fmax, float(np.linalg.norm(a["force"], axis=1).max()))
     n_test = max(1, round(0.2 * len(names))) if len(names) > 1 else 0
@@ -303,8 +295,10 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
     (out / "split.json").write_text(json.dumps(split, indent=1))
     calib = {"K": camera.K.tolist(), "R_CB": camera.R_CB.tolist(), "t_CB": camera.t_CB.tolist(),
              "robot": declared, "true_robot": truth, "pwm_max": spec.actuation.pwm_max, "tip_cap": spec.tip_cap,
+             "depth_kind": kind,
              "second_source": {"rig": spec.name, "seed": int(seed), "renderer": "testbed.splat",
-                               "n_sequences": int(n_sequences), "n_frames": int(n_frames)}}
+                               "n_sequences": int(n_sequences), "n_frames": int(n_frames),
+                               "depth": depth}}
     if spec.plate is not None:
         calib["plane"] = {"point": list(rig.plane_point), "normal": list(rig.plane_normal),
                           "friction": float(rig.friction)}
@@ -327,9 +321,12 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tip-cap", choices=("flat", "round"), default=None, help="override the rig's tip geometry")
+    ap.add_argument("--depth", choices=DEPTH_ENCODINGS, default="metric",
+                    help="depth encoding (default metric float .npy); relative8/relative16/relative-npy store a "
+                         "depth network's relative inverse depth (testbed.monodepth) instead of metres")
     args = ap.parse_args(argv)
     try:
-        s = write_rig(args.out, args.rig, args.sequences, args.frames, args.seed, args.tip_cap)
+        s = write_rig(args.out, args.rig, args.sequences, args.frames, args.seed, args.tip_cap, args.depth)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import storage
+from . import encoding_checks, storage
 from .dataset import CONTACT_THRESHOLD, default_split
 from .storage import DatasetError
 
@@ -77,6 +77,10 @@ CALIBRATION_SCHEMA = {
         "pwm_max": {"type": ["number", "null"]},
         "tip_cap": {"enum": _TIP_CAPS},
         "pwm_hold": {"enum": ["linear", "previous", "current"]},
+        "depth_kind": {"enum": ["metric", "relative_inverse"]},
+        "mask_label": {"oneOf": [{"type": "integer", "minimum": 0, "maximum": 65535},
+                                 {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": 255},
+                                  "minItems": 3, "maxItems": 3}]},
         "notes": {},
     },
 }
@@ -88,29 +92,53 @@ _SPLIT_SCHEMA = {
 
 # --------------------------------------------------------------------------- collected problems
 class Problems:
-    """Problems found so far, each 'file: field: what' (paths relative to the dataset root)."""
+    """Problems found so far, each 'file: field: what' (paths relative to the dataset root).
+
+    The same message about several files (a problem of every frame) is reported once, with its count."""
 
     def __init__(self, root: Path):
         self.root = root
-        self.items: list[str] = []
+        self.groups: dict[str, list[str]] = {}       # message -> files, in the order found
+        self.n = 0
 
     def add(self, path, message: str) -> None:
         try:
             rel = Path(path).relative_to(self.root)
         except ValueError:
             rel = Path(path)
-        self.items.append(f"{rel}: {message}")
+        self.groups.setdefault(message, []).append(str(rel))
+        self.n += 1
 
     def __len__(self) -> int:
-        return len(self.items)
+        """The number of problems found (each file counted)."""
+        return self.n
+
+    @property
+    def distinct(self) -> int:
+        """The number of distinct problems (one message about many files counts once)."""
+        return len(self.groups)
+
+    @property
+    def items(self) -> list[str]:
+        """The problems as lines: 'file: message', or 'file (and N more alike: ...): message'."""
+        out = []
+        for message, files in self.groups.items():
+            if len(files) == 1:
+                out.append(f"{files[0]}: {message}")
+                continue
+            seqs = {f.split("/")[1] for f in files if f.startswith("sequences/") and f.count("/") >= 2}
+            where = f", in {len(seqs)} sequences" if len(seqs) > 1 else ""
+            out.append(f"{files[0]} (and {len(files) - 1} more alike: {len(files)} in all{where}): {message}")
+        return out
 
     def raise_if_any(self) -> None:
-        if not self.items:
+        if not self.groups:
             return
-        shown = self.items[:MAX_PROBLEMS]
-        more = f"\n  ... and {len(self.items) - MAX_PROBLEMS} more" if len(self.items) > MAX_PROBLEMS else ""
-        raise DatasetError(f"{self.root}: recorded dataset refused, {len(self.items)} problem"
-                           f"{'s' if len(self.items) > 1 else ''}:\n  - " + "\n  - ".join(shown) + more)
+        items = self.items
+        shown = items[:MAX_PROBLEMS]
+        more = f"\n  ... and {len(items) - MAX_PROBLEMS} more" if len(items) > MAX_PROBLEMS else ""
+        raise DatasetError(f"{self.root}: recorded dataset refused, {len(items)} problem"
+                           f"{'s' if len(items) > 1 else ''}:\n  - " + "\n  - ".join(shown) + more)
 
 
 # --------------------------------------------------------------------------- results
@@ -510,7 +538,8 @@ class _Sizes:
         return True
 
 
-def _check_png(path: Path, kind: str, sizes: _Sizes, problems: Problems, full: bool) -> bool:
+def _check_png(path: Path, kind: str, sizes: _Sizes, problems: Problems, full: bool,
+               depth_kind: str = "metric", mask_label=None) -> bool:
     try:
         w, h, bits, colour = png_header(path)
     except FileNotFoundError:
@@ -519,13 +548,23 @@ def _check_png(path: Path, kind: str, sizes: _Sizes, problems: Problems, full: b
     except (OSError, ValueError) as e:
         problems.add(path, f"{kind} image: {e}")
         return False
-    ok = {"rgb": bits == 8 and colour in (2, 6), "mask": bits in (1, 8) and colour in (0, 2, 3, 4, 6),
-          "depth": bits == 16 and colour == 0}[kind]
+    mask_ok = (colour in (2, 3, 6) if isinstance(mask_label, list) else
+               bits in (1, 8, 16) and colour in (0, 3) if mask_label is not None else
+               bits in (1, 8) and colour in (0, 2, 3, 4, 6))
+    ok = {"rgb": bits == 8 and colour in (2, 6), "mask": mask_ok, "depth": colour == 0 and (
+        bits == 16 if depth_kind == "metric" else bits in (8, 16))}[kind]
     if not ok:
-        want = {"rgb": "8-bit RGB", "mask": "8-bit (or 1-bit) grayscale", "depth": "16-bit grayscale millimetres"}
-        problems.add(path, f"{kind} image is {bits}-bit {_PNG_KIND.get(colour, f'colour type {colour}')}, not "
-                           f"{want[kind]}" + (" (8 bits cannot hold millimetres)" if kind == "depth" and bits < 16
-                                              else ""))
+        what = f"{bits}-bit {_PNG_KIND.get(colour, f'colour type {colour}')}"
+        if kind == "depth" and depth_kind == "metric" and bits == 8 and colour == 0:
+            problems.add(path, f"depth image is {what}: 8 bits cannot hold millimetres, this is relative depth "
+                               f"(not 16-bit grayscale millimetres): {encoding_checks.hint('relative_inverse')}")
+            return False
+        want = {"rgb": "8-bit RGB", "mask": ("a colour image (mask_label is [R, G, B])" if isinstance(
+            mask_label, list) else "a grayscale or palette label image (mask_label is an integer)"
+            if mask_label is not None else "8-bit (or 1-bit) grayscale"),
+                "depth": "16-bit grayscale millimetres" if depth_kind == "metric" else
+                "8- or 16-bit grayscale relative depth"}
+        problems.add(path, f"{kind} image is {what}, not {want[kind]}")
         return False
     if not sizes.check(path, w, h, problems):
         return False
@@ -538,20 +577,47 @@ def _check_png(path: Path, kind: str, sizes: _Sizes, problems: Problems, full: b
     return True
 
 
-def check_images(info: RecordedSequenceInfo, sizes: _Sizes, problems: Problems, full: bool) -> None:
-    """Every kept frame's rgb/depth/mask files (headers, or full decodes with ``full``); fills info.depth/mask."""
+def _depth_header(path: Path, problems: Problems, sizes: _Sizes, depth_kind: str, full: bool) -> bool:
+    """Header checks of one depth file of the declared kind; False if it is unusable."""
+    if path.suffix == ".png":
+        return _check_png(path, "depth", sizes, problems, full, depth_kind)
+    try:
+        shape, dtype = npy_header(path)
+    except (OSError, ValueError) as e:
+        problems.add(path, f"depth: {e}")
+        return False
+    if dtype.kind != "f":
+        problems.add(path, f"depth .npy holds {dtype} values, not float" + (
+            " metres: integer depth is raw sensor units (millimetres?): store float32 metres, or 16-bit "
+            "millimetre PNGs" if depth_kind == "metric" else ": store relative depth as float32 or as a PNG"))
+        return False
+    if len(shape) != 2:
+        problems.add(path, f"depth must be one (H, W) image, got shape {shape}")
+        return False
+    return sizes.check(path, shape[1], shape[0], problems)
+
+
+def check_images(info: RecordedSequenceInfo, sizes: _Sizes, problems: Problems, full: bool,
+                 calib: dict | None = None) -> None:
+    """Every kept frame's rgb/depth/mask files (headers, or full decodes with ``full``); fills info.depth/mask.
+
+    The depth of the first, middle and last frames (every frame with ``full``) is read and must fit the
+    calibration's ``depth_kind``; masks must fit its ``mask_label``."""
+    calib = calib or {}
+    depth_kind, mask_label = calib.get("depth_kind", "metric"), calib.get("mask_label")
     folder = info.folder
-    n0 = len(problems)
+    n0 = problems.distinct
     for f in info.frames:
         _check_png(folder / "rgb" / f"{f}.png", "rgb", sizes, problems, full)
-        if len(problems) - n0 > MAX_PROBLEMS:
+        if problems.distinct - n0 > MAX_PROBLEMS:
             return
     # depth: all frames or none, one of .npy / .png per frame
     have = {}
     for f in info.frames:
         exts = [e for e in (".npy", ".png") if (folder / "depth" / f"{f}{e}").is_file()]
         if len(exts) == 2:
-            problems.add(folder / "depth" / f"{f}.npy", f"frame {f} has both depth/{f}.npy and depth/{f}.png: keep one")
+            problems.add(folder / "depth" / f"{f}.npy", "a frame has both depth/<frame>.npy and "
+                                                        "depth/<frame>.png: keep one")
         if exts:
             have[f] = exts[0]
     if have and len(have) < len(info.frames):
@@ -561,29 +627,17 @@ def check_images(info: RecordedSequenceInfo, sizes: _Sizes, problems: Problems, 
                                        "give depth for every frame or for none")
     elif have:
         info.depth, info.depth_ext = "files", have
+        n1 = len(problems)
         for f, ext in have.items():
-            path = folder / "depth" / f"{f}{ext}"
-            if ext == ".png":
-                _check_png(path, "depth", sizes, problems, full)
-                continue
-            try:
-                shape, dtype = npy_header(path)
-            except (OSError, ValueError) as e:
-                problems.add(path, f"depth: {e}")
-                continue
-            if dtype.kind != "f":
-                problems.add(path, f"depth .npy holds {dtype} values, not float metres: integer depth is raw sensor "
-                                   "units (millimetres?): store float32 metres, or 16-bit millimetre PNGs")
-            elif len(shape) != 2:
-                problems.add(path, f"depth must be one (H, W) image, got shape {shape}")
-            elif sizes.check(path, shape[1], shape[0], problems) and full:
-                _depth_values(path, problems)
-            if len(problems) - n0 > MAX_PROBLEMS:
+            _depth_header(folder / "depth" / f"{f}{ext}", problems, sizes, depth_kind, full)
+            if problems.distinct - n0 > MAX_PROBLEMS:
                 return
-        if not full and len(problems) == n0:                   # values of a few frames: units
-            picks = sorted({info.frames[0], info.frames[len(info.frames) // 2], info.frames[-1]})
+        if len(problems) == n1:                   # values: the kind fits, and metric depth is metres
+            picks = info.frames if full else sorted({info.frames[0], info.frames[len(info.frames) // 2],
+                                                     info.frames[-1]})
             for f in picks:
-                _depth_values(folder / "depth" / f"{f}{have[f]}", problems)
+                if not _depth_values(folder / "depth" / f"{f}{have[f]}", problems, calib, depth_kind):
+                    break
     masks = [f for f in info.frames if (folder / "mask" / f"{f}.png").is_file()]
     if masks and len(masks) < len(info.frames):
         missing = [f for f in info.frames if f not in set(masks)]
@@ -591,29 +645,80 @@ def check_images(info: RecordedSequenceInfo, sizes: _Sizes, problems: Problems, 
                                       f"(e.g. mask/{missing[0]}.png); give a mask for every frame or for none")
     elif masks:
         info.mask = True
+        n1 = len(problems)
         for f in masks:
-            _check_png(folder / "mask" / f"{f}.png", "mask", sizes, problems, full)
-            if len(problems) - n0 > MAX_PROBLEMS:
+            _check_png(folder / "mask" / f"{f}.png", "mask", sizes, problems, full, mask_label=mask_label)
+            if problems.distinct - n0 > MAX_PROBLEMS:
                 return
+        if len(problems) == n1:
+            _mask_values(folder, masks if full else sorted({masks[0], masks[len(masks) // 2], masks[-1]}),
+                         problems, mask_label)
 
 
-def _depth_values(path: Path, problems: Problems) -> None:
+def _mask_values(folder: Path, frames: list, problems: Problems, mask_label) -> None:
+    """Segment images of a few frames: their values fit mask_label (a label is found at least once)."""
+    from .encodings import read_mask
+    imgs = []
+    for f in frames:
+        path = folder / "mask" / f"{f}.png"
+        try:
+            img = read_mask(path, mask_label)
+            if mask_label is None:
+                rgb = read_mask(path, [0, 0, 0])
+                if np.any(rgb.max(axis=-1) != rgb.min(axis=-1)):
+                    colours = np.unique(rgb.reshape(-1, 3), axis=0)[:4].tolist()
+                    problems.add(path, f"mask is a colour segment image (colours {colours} ...): declare the "
+                                       'rod\'s colour as "mask_label": [R, G, B] in calibration.json')
+                    return
+        except OSError as e:
+            problems.add(path, f"mask image does not decode ({e})")
+            return
+        why = encoding_checks.mask_problem(img, mask_label)
+        if why:
+            problems.add(path, why)
+            return
+        imgs.append(img)
+    if mask_label is not None and imgs and not encoding_checks.label_found(imgs, mask_label):
+        vals = np.unique(imgs[0].reshape(-1, imgs[0].shape[-1]) if imgs[0].ndim == 3 else imgs[0], axis=0)
+        problems.add(folder / "mask", f"no pixel of frames {frames} carries mask_label {mask_label} "
+                                      f"(values found: {vals[:8].tolist()})")
+
+
+def _depth_values(path: Path, problems: Problems, calib: dict | None = None, depth_kind: str = "metric") -> bool:
+    """One depth image's values fit the declared kind (and metric depth is metres); False after a problem."""
+    bits = None
     try:
         if path.suffix == ".npy":
-            d = read_depth_npy(path)
+            raw = d = read_depth_npy(path)
         else:
             import cv2
-            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-            if img is None:
+            raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if raw is None:
                 raise DatasetError(f"{path}: depth PNG does not decode (corrupt)")
-            d = img.astype(np.float32) / 1000.0
-            d[img == 0] = np.nan
+            bits = 8 * raw.dtype.itemsize
+            d = raw.astype(np.float32) / 1000.0
+            d[raw == 0] = np.nan
     except DatasetError as e:
         problems.add(path, str(e).split(": ", 1)[-1])
-        return
+        return False
+    fits, why = encoding_checks.depth_kind_evidence(raw, calib, bits) if calib else (None, "")
+    if depth_kind == "metric" and fits == "relative_inverse":
+        problems.add(path.parent, f"depth is not metric z-depth: {why}: {encoding_checks.hint(fits)}")
+        return False
+    if depth_kind == "relative_inverse":
+        if fits == "metric":
+            problems.add(path.parent, f"depth is not relative inverse depth (larger = nearer): {why}: it looks "
+                                      f"like metric z-depth: {encoding_checks.hint(fits)}")
+            return False
+        if not np.isfinite(raw).any() or np.ptp(raw[np.isfinite(raw)]) == 0:
+            problems.add(path, "relative depth is constant (or not finite) over the whole image")
+            return False
+        return True
     why = check_depth_units(path, d)
     if why:
         problems.add(path, why)
+        return False
+    return True
 
 
 def check_centreline(info: RecordedSequenceInfo, n_rows: int, problems: Problems) -> None:
@@ -746,7 +851,7 @@ def validate_recorded(root, images: bool | str = True) -> RecordedInfo:
             continue
         n_rows = len(info.frames) + len(info.excluded)
         if images:
-            check_images(info, sizes, problems, full)
+            check_images(info, sizes, problems, full, calib)
         else:
             info.depth = "files" if any((info.folder / "depth").glob(f"{info.frames[0]}.*")) else None
             info.depth_ext = {f: (".npy" if (info.folder / "depth" / f"{f}.npy").exists() else ".png")
@@ -754,7 +859,7 @@ def validate_recorded(root, images: bool | str = True) -> RecordedInfo:
             info.mask = (info.folder / "mask" / f"{info.frames[0]}.png").exists()
         check_centreline(info, n_rows, problems)
         seqs[name] = info
-        if len(problems) > 3 * MAX_PROBLEMS:
+        if problems.distinct > 3 * MAX_PROBLEMS:
             break
     if sizes.size is None and seqs:
         first = seqs[names[0]] if names[0] in seqs else next(iter(seqs.values()))

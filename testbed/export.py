@@ -1,0 +1,75 @@
+"""Export any dataset (testbed HDF5 or recorded folder) to the recorded layout, in any supported encoding.
+
+::
+
+    python -m testbed.export --data SRC --out DIR [--depth ENC] [--mask true|noisy|none]
+                             [--mask-encoding 255|01|label|colour] [--relative-from auto|dataset|model]
+                             [--no-tension] [--no-centreline] [--sequences a,b] [--seed S]
+
+``--depth``: ``metric`` (float .npy metres, default), ``metric-png`` (16-bit millimetres), ``relative8`` /
+``relative16`` (8- / 16-bit PNG of relative inverse depth, min-max normalised per frame), ``relative-npy``
+(float .npy, as the source holds it) or ``none``. A relative export writes the source's own monocular
+relative depth (the testbed's DPT-like ``depth_relative``) where it has one, else — or always with
+``--relative-from model`` — testbed.monodepth's depth-network model of its metric depth. ``--mask noisy``
+writes the testbed's FCN-like estimated masks instead of the true ones. The command prints what it wrote;
+the same goes into ``DIR/export.json``, and ``calibration.json`` declares ``depth_kind`` and ``mask_label``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .encodings import DEPTH_ENCODINGS, MASK_ENCODINGS
+from .loader import load_dataset
+from .recorded import write_recorded
+from .storage import DatasetError
+
+__all__ = ["export", "main"]
+
+
+def export(src, out, **kw) -> dict:
+    """Export the dataset at ``src`` to a new recorded folder ``out`` (testbed.recorded.write_recorded's
+    keywords); returns what was written (``out/export.json``)."""
+    ds = load_dataset(src)
+    path = write_recorded(ds, out, **kw)
+    return json.loads((Path(path) / "export.json").read_text())
+
+
+def main(argv=None) -> int:
+    """Command line (module docstring); exit status 0, or 2 with the reason on bad input."""
+    ap = argparse.ArgumentParser(prog="python -m testbed.export", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", required=True, help="source dataset folder (testbed or recorded)")
+    ap.add_argument("--out", required=True, help="new (or empty) output folder")
+    ap.add_argument("--depth", default="metric", choices=DEPTH_ENCODINGS + ("none",), help="depth encoding")
+    ap.add_argument("--mask", default="true", choices=("true", "noisy", "none"),
+                    help="which masks: true, noisy (the testbed's FCN-like estimated masks) or none")
+    ap.add_argument("--mask-encoding", default="255", choices=MASK_ENCODINGS,
+                    help="segment image: 255 (rod = 255), 01 (rod = 1), label (rod = label 3), colour (RGB)")
+    ap.add_argument("--relative-from", default="auto", choices=("auto", "dataset", "model"),
+                    help="relative depth: the source's own (dataset), the depth-network model of its metric "
+                         "depth (model), or the source's own where it has one (auto)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the depth-network model (default 0)")
+    ap.add_argument("--sequences", default=None, help="comma-separated sequence names (default: all)")
+    ap.add_argument("--no-tension", action="store_true", help="leave out the ground-truth tensions")
+    ap.add_argument("--no-centreline", action="store_true", help="leave out the ground-truth centrelines")
+    a = ap.parse_args(argv)
+    try:
+        rep = export(a.data, a.out, names=a.sequences.split(",") if a.sequences else None, depth=a.depth,
+                     mask=a.mask, mask_encoding=a.mask_encoding, relative_from=a.relative_from, seed=a.seed,
+                     with_tension=not a.no_tension, with_centreline=not a.no_centreline)
+    except (ValueError, KeyError, DatasetError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    d, m = rep["depth"], rep["mask"]
+    print(f"{a.out}: {rep['sequences']} sequences, {rep['frames']} frames")
+    print(f"  depth: {d['encoding']} (depth_kind {d['depth_kind']}) from {d['source']}")
+    print(f"  mask:  {m['encoding']} (mask_label {m['mask_label']}) from {m['source']}")
+    print(f"  ground truth: tension {'yes' if rep['tension'] else 'no'}, centreline "
+          f"{'yes' if rep['centreline'] else 'no'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
