@@ -6,7 +6,8 @@ Public entry points::
     testbed.default_dataset(quick=False) # path of the embedded default dataset (generated on first use)
     testbed.generate_dataset(DIR, ...)   # same as `python -m testbed.generate`
     testbed.default_rig(width, height)   # the rig: robot, plate, camera, actuation, motion
-    testbed.write_recorded(ds, DIR)      # export to the recorded-real folder layout
+    testbed.write_recorded(ds, DIR)      # export to the recorded-real folder layout (any encoding;
+                                         # command line: python -m testbed.export)
 
 See docs/testbed.md.
 """

@@ -5,7 +5,8 @@ sequence file by its SHA-256 or header) and returns its meta; ``validate_folder(
 
 ``validate_recorded(root)`` checks everything the loader and the methods rely on and returns what the loader
 needs (calibration, per-sequence tables, image size); every problem found is collected and one
-:class:`~testbed.storage.DatasetError` lists them all, each naming the file, the field and the frame:
+:class:`~testbed.storage.DatasetError` lists them all, each naming the file, the field and the frame (one
+message about many files is listed once, with the count):
 
 - ``calibration.json`` against a JSON schema (keys, types, 3x3 / 3-vectors, tip_cap), then geometry: K a
   pinhole with positive focal lengths and its principal point in the image; R_CB orthonormal with det +1;
@@ -16,10 +17,14 @@ needs (calibration, per-sequence tables, image size); every problem found is col
   and finite cells, integer frame numbers that are unique, time strictly increasing, contact and exclude
   0/1. A frame may be dropped explicitly with ``exclude`` = 1: excluded frames are counted and reported
   (``meta["excluded_frames"]`` and a warning) and need no images.
-- images, for every kept frame: the file exists, its header is a PNG of the right kind (8-bit RGB, 16-bit
-  millimetre depth, 8-bit or 1-bit mask) or a ``.npy`` of float depth, not truncated, and all of them have
-  one size; depth and mask are present for every frame or for none. Integer ``.npy`` depth is refused
-  (units); the depth of the first, middle and last frame of each sequence is read and must be metres.
+- images, for every kept frame: the file exists, its header is a PNG of the right kind (8-bit RGB; depth
+  16-bit millimetres for ``depth_kind`` "metric", 8- or 16-bit grayscale for "relative_inverse"; an 8-bit
+  or 1-bit mask, grayscale or palette for an integer ``mask_label``, colour for an [R, G, B] one) or a
+  ``.npy`` of float depth, not truncated, and all of them have one size; depth and mask are present for
+  every frame or for none. Integer ``.npy`` depth is refused (units); the depth of the first, middle and
+  last frame of each sequence is read and must fit the declared kind on the rig's geometry
+  (:mod:`testbed.encoding_checks`; a mismatch names the kind that fits) and metric depth must be metres;
+  the masks of those frames must fit ``mask_label``.
   ``validate="full"`` decodes every image instead of its header.
 - ``centreline.npy``: float (T, K, 3) with one entry per row of frames.csv, finite.
 - ``split.json``: lists of existing sequence names, no duplicates, no name in two parts.
