@@ -81,8 +81,9 @@ def fit_depth_alignment(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=N
         xp, yp, up = _plane_samples(rel, mask, K, plane, plane_mask, seed, centre, reach)
         if xp.size:
             finite = rel[np.isfinite(rel)]
-            keep = _ransac_affine(xp, yp, np.random.default_rng(seed), x_all=finite[::max(1, finite.size // 5000)],
-                                  uv=up, anchor=base)
+            x_ref = finite[::max(1, finite.size // 5000)]
+            keep = _ransac_affine(xp, yp, np.random.default_rng(seed), x_all=x_ref, uv=up, anchor=base)
+            _check_order(xp, yp, keep, seed, x_ref, up, base)
             xs.append(xp[keep]); ys.append(yp[keep]); uvs.append(up[keep])
             wp = _proximity(mask, up[keep])
             ws.append(wp / max(wp.sum(), 1e-300))
@@ -106,6 +107,28 @@ def fit_depth_alignment(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=N
                          "larger values farther, not nearer): the frame's depth cannot be aligned")
     res = y - (a * x + b)
     return DepthAlignment(float(a), float(b), n_plane, n_base, float(np.sqrt(np.sum(w * res ** 2) / np.sum(w))))
+
+
+#: a plate whose samples follow a decreasing map of their known inverse depth better than an increasing one,
+#: by this ratio of RANSAC consensus (and at least MIN_ORDER_SAMPLES samples), is refused as negated depth
+ORDER_RATIO = 1.2
+MIN_ORDER_SAMPLES = 20
+
+
+def _check_order(xp, yp, keep, seed, x_ref, up, base) -> None:
+    """Raise ValueError when the plate's samples follow a *decreasing* map of their known inverse depth.
+
+    The same RANSAC on the negated values (and anchor) finds the consensus that a negated relative depth, or a
+    depth stored in place of an inverse depth, would have. On the testbed's frames the decreasing consensus is
+    0.5-0.8 of the increasing one; negated, 1.3-2.2 of it.
+    """
+    n_up = int(keep.sum())
+    mirrored = None if base is None else (-base[0], base[1])
+    n_down = int(_ransac_affine(-xp, yp, np.random.default_rng(seed), x_all=-x_ref, uv=up, anchor=mirrored).sum())
+    if n_down >= max(MIN_ORDER_SAMPLES, ORDER_RATIO * n_up):
+        raise ValueError(f"rel_inv_depth must grow towards the camera (larger = nearer, as inverse depth): on the "
+                         f"plate it falls ({n_down} plate samples follow a decreasing map, {n_up} an increasing "
+                         f"one); negated, or a depth instead of an inverse depth?")
 
 
 def _proximity(mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
