@@ -74,12 +74,20 @@ def run_method(method: Method, train: list, test: list, meta: dict, predictions:
             stages.setdefault(stage, []).append(np.asarray(sec, float))
         if pred.info:
             infos[seq.name] = pred.info
-        predictions.add(method.name, seq.name, np.arange(len(true)), true, pred.forces, pred.std)
+        predictions.add(method.name, seq.name, np.arange(len(true)), true, pred.forces, pred.std,
+                        contact=_true_contact(seq), contact_pred=pred.contact)
+    if getattr(method, "uncertainty_note", ""):
+        predictions.notes[method.name] = method.uncertainty_note
     frame_s = np.concatenate(frame_s) if frame_s else np.zeros(0)
     valid = np.concatenate(valid) if valid else np.zeros(0, bool)
     row = _runtime_row(method, fit_s, wall, frame_s, valid, infos)
     row["stage_ms"] = {k: float(1e3 * np.mean(np.concatenate(v))) for k, v in stages.items()}
     return row
+
+
+def _true_contact(seq) -> np.ndarray | None:
+    """A test sequence's true contact (T,) bool from its flags (None when the dataset records none)."""
+    return np.asarray(seq["contact"], bool) if "contact" in seq.keys() else None
 
 
 def run_comparison(dataset, names: list, config: RunConfig, progress: bool = True) -> RunResult:
@@ -102,6 +110,7 @@ def run_comparison(dataset, names: list, config: RunConfig, progress: bool = Tru
             print(f"compare: skipped {name}: {e}", flush=True)
             continue
         result.predictions.rows.extend(scratch.rows)
+        result.predictions.notes.update(scratch.notes)
         result.runtime.append(row)
         result.methods[name] = method
         if progress:

@@ -94,6 +94,7 @@ class Prediction:
     info: dict = field(default_factory=dict)
     std: np.ndarray | None = None        # (T, 3) N: the method's own standard deviation per axis, if it has one
     covariance: np.ndarray | None = None  # (T, 3, 3) N^2: its full covariance, if it has one (not written out)
+    contact: np.ndarray | None = None     # (T,) its probability that the tip touches the plate (NaN: no decision)
 
     def __post_init__(self):
         f = np.asarray(self.forces, dtype=float)
@@ -115,6 +116,11 @@ class Prediction:
             if cov.shape != (len(f), 3, 3) or not np.all(np.isfinite(cov[self.valid])):
                 raise ValueError(f"covariance must be ({len(f)}, 3, 3) finite on valid frames, got shape {cov.shape}")
             self.covariance = np.where(self.valid[:, None, None], cov, np.nan)
+        if self.contact is not None:
+            c = np.asarray(self.contact, dtype=float)
+            if c.shape != (len(f),):
+                raise ValueError(f"contact must have shape ({len(f)},), got {c.shape}")
+            self.contact = np.where(self.valid, c, np.nan)
         if self.frame_seconds is not None:
             t = np.asarray(self.frame_seconds, dtype=float)
             if t.shape != (len(f),) or np.any(~np.isfinite(t)) or np.any(t < 0):
@@ -140,6 +146,7 @@ class Method:
     deflection = "3D"
     description = ""
     uses_ground_truth = False     # True for diagnostic bounds fed with true shape/tension (not estimators)
+    uncertainty_note = ""         # what the method's uncertainty cannot promise, set by fit ("" when nothing)
     own = False                   # True for this toolkit's own methods (labelled so in the tables)
     views = None                  # None: the run's segmentation and depth; a compare.views.ViewSpec otherwise
 

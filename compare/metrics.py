@@ -15,16 +15,24 @@ import numpy as np
 
 from learned.metrics import force_metrics   # the one NaN-aware metric, shared with learned
 
-__all__ = ["force_metrics", "fmax_of", "coverage_2sigma", "Predictions", "write_metrics_csv", "read_metrics_csv",
-           "metrics_from_predictions", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "PREDICTION_COLUMNS", "STD_COLUMNS"]
+__all__ = ["force_metrics", "fmax_of", "coverage_2sigma", "contact_metrics", "Predictions", "write_metrics_csv", "read_metrics_csv",
+           "metrics_from_predictions", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "TEXT_COLUMNS", "PREDICTION_COLUMNS",
+           "STD_COLUMNS", "CONTACT_COLUMNS"]
 
 METRIC_COLUMNS = ["method", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "mre_fx", "mre_fy", "mre_fz", "mre_fc",
                   "fmax", "n_frames"]
-#: optional metric columns, written after METRIC_COLUMNS (empty for methods without an uncertainty)
-OPTIONAL_COLUMNS = ["coverage_2sigma"]
+#: optional metric columns, written after METRIC_COLUMNS (empty for methods without an uncertainty):
+#: the 2σ coverage over all test frames, over the truly-in-contact and the truly-free ones, the count of test
+#: frames whose contact/free decision is wrong, and what the method's uncertainty cannot promise (text)
+OPTIONAL_COLUMNS = ["coverage_2sigma", "coverage_2sigma_contact", "coverage_2sigma_free", "contact_errors",
+                    "uncertainty_note"]
+TEXT_COLUMNS = ["uncertainty_note"]
 PREDICTION_COLUMNS = ["method", "sequence", "frame", "fx", "fy", "fz", "fx_pred", "fy_pred", "fz_pred"]
 #: optional prediction columns: each method's own standard deviation per axis (nan when it has none)
 STD_COLUMNS = ["fx_std", "fy_std", "fz_std"]
+#: optional prediction columns: the true contact (1/0, nan unknown) and the method's probability of contact
+#: (nan for a method that makes no contact/free decision)
+CONTACT_COLUMNS = ["contact", "contact_pred"]
 
 
 def _as_forces(a, name: str) -> np.ndarray:
@@ -55,22 +63,46 @@ def coverage_2sigma(true, pred, std) -> float:
     return float(np.mean(np.abs(p[ok] - t[ok]) <= 2.0 * s[ok]))
 
 
+def contact_metrics(true, pred, std, contact, contact_pred) -> dict:
+    """Coverage split by the true contact and the decisions' errors: forces (N, 3) true/pred/std, ``contact``
+    (N,) true contact (1/0, NaN unknown), ``contact_pred`` (N,) the method's probability of contact (NaN: none)
+    -> {"coverage_2sigma_contact", "coverage_2sigma_free", "contact_errors"} (NaN where not defined).
+
+    >>> contact_metrics([[1.0, 0, 0], [0, 0, 0]], [[0.9, 0, 0], [0, 0, 0]], [[0.01] * 3, [1e-21] * 3],
+    ...                 [1, 0], [0.9, 0.2])
+    {'coverage_2sigma_contact': 0.6666666666666666, 'coverage_2sigma_free': 1.0, 'contact_errors': 0.0}
+    """
+    t, p, s = (np.asarray(a, float).reshape(-1, 3) for a in (true, pred, std))
+    c, cp = (np.asarray(a, float).reshape(-1) for a in (contact, contact_pred))
+    known = np.isfinite(c)
+    out = {"coverage_2sigma_contact": coverage_2sigma(t[known & (c > 0.5)], p[known & (c > 0.5)], s[known & (c > 0.5)]),
+           "coverage_2sigma_free": coverage_2sigma(t[known & (c <= 0.5)], p[known & (c <= 0.5)], s[known & (c <= 0.5)])}
+    decided = known & np.isfinite(cp) & np.all(np.isfinite(p), axis=1)
+    out["contact_errors"] = float(np.sum((cp[decided] > 0.5) != (c[decided] > 0.5))) if decided.any() else float("nan")
+    return out
+
+
 class Predictions:
     """All methods' per-frame predictions: columns method, sequence, frame, true (N,3), pred (N,3) N."""
 
     def __init__(self):
         self.rows: list[tuple] = []
+        self.notes: dict = {}       # method -> uncertainty_note (what its uncertainty cannot promise)
 
-    def add(self, method: str, sequence: str, frames, true, pred, std=None) -> None:
-        """Append one sequence's frames (T,) with true (T,3), predicted (T,3) forces (NaN: no estimate) and
-        optionally the method's standard deviations (T,3) N."""
+    def add(self, method: str, sequence: str, frames, true, pred, std=None, contact=None, contact_pred=None) -> None:
+        """Append one sequence's frames (T,) with true (T,3), predicted (T,3) forces (NaN: no estimate),
+        optionally the method's standard deviations (T,3) N, the true contact (T,) bool and the method's
+        probability of contact (T,) (NaN: no decision)."""
         t, p = _as_forces(true, "true"), _as_forces(pred, "pred")
         sd = np.full(p.shape, np.nan) if std is None else _as_forces(std, "std")
         frames = np.asarray(frames, dtype=int)
-        if not (len(frames) == len(t) == len(p) == len(sd)):
-            raise ValueError("frames, true, pred and std must have the same length")
-        for k, a, b, c in zip(frames, t, p, sd):
-            self.rows.append((str(method), str(sequence), int(k), *map(float, a), *map(float, b), *map(float, c)))
+        c = np.full(len(t), np.nan) if contact is None else np.asarray(contact, float).reshape(-1)
+        cp = np.full(len(t), np.nan) if contact_pred is None else np.asarray(contact_pred, float).reshape(-1)
+        if not (len(frames) == len(t) == len(p) == len(sd) == len(c) == len(cp)):
+            raise ValueError("frames, true, pred, std, contact and contact_pred must have the same length")
+        for k, a, b, d, e, f in zip(frames, t, p, sd, c, cp):
+            self.rows.append((str(method), str(sequence), int(k), *map(float, a), *map(float, b), *map(float, d),
+                              float(e), float(f)))
 
     def methods(self) -> list[str]:
         """Method names in first-seen order."""
@@ -88,6 +120,11 @@ class Predictions:
         """The method's standard deviations (N, 3) N, rows as in arrays(method) (NaN where it gave none)."""
         return np.array([r[9:12] for r in self.rows if r[0] == method], dtype=float).reshape(-1, 3)
 
+    def contact(self, method: str) -> tuple[np.ndarray, np.ndarray]:
+        """(true contact (N,), probability of contact (N,)) of a method, rows as in arrays(method) (NaN: unknown)."""
+        rows = np.array([r[12:14] for r in self.rows if r[0] == method], dtype=float).reshape(-1, 2)
+        return rows[:, 0], rows[:, 1]
+
     def fmax(self) -> float:
         """Fmax (N) over the distinct evaluated frames (sequence, frame) of all methods."""
         seen = {}
@@ -102,9 +139,13 @@ class Predictions:
         for m in self.methods():
             _, _, t, p = self.arrays(m)
             row = {"method": m, **force_metrics(t, p, fmax)}
-            cov = coverage_2sigma(t, p, self.stds(m))
+            sd = self.stds(m)
+            cov = coverage_2sigma(t, p, sd)
             if np.isfinite(cov):
                 row["coverage_2sigma"] = cov
+                row.update({k: v for k, v in contact_metrics(t, p, sd, *self.contact(m)).items() if np.isfinite(v)})
+            if self.notes.get(m):
+                row["uncertainty_note"] = str(self.notes[m])
             out.append(row)
         return out
 
@@ -113,9 +154,9 @@ class Predictions:
         path = Path(path)
         with open(path, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(PREDICTION_COLUMNS + STD_COLUMNS)
+            w.writerow(PREDICTION_COLUMNS + STD_COLUMNS + CONTACT_COLUMNS)
             for r in self.rows:
-                w.writerow([r[0], r[1], r[2]] + [repr(float(v)) for v in r[3:12]])
+                w.writerow([r[0], r[1], r[2]] + [repr(float(v)) for v in r[3:14]])
         return path
 
     @classmethod
@@ -128,22 +169,26 @@ class Predictions:
             if missing:
                 raise ValueError(f"predictions file {path} lacks columns {sorted(missing)}")
             has_std = all(c in (reader.fieldnames or []) for c in STD_COLUMNS)
+            has_contact = all(c in (reader.fieldnames or []) for c in CONTACT_COLUMNS)
             for row in reader:
                 std = [float(row[c]) for c in STD_COLUMNS] if has_std else [float("nan")] * 3
+                con = [float(row[c]) for c in CONTACT_COLUMNS] if has_contact else [float("nan")] * 2
                 obj.rows.append((row["method"], row["sequence"], int(row["frame"]),
-                                 *(float(row[c]) for c in PREDICTION_COLUMNS[3:]), *std))
+                                 *(float(row[c]) for c in PREDICTION_COLUMNS[3:]), *std, *con))
         return obj
 
 
 def write_metrics_csv(metrics: list[dict], path) -> Path:
-    """Write metrics.csv with METRIC_COLUMNS (floats at full precision)."""
+    """Write metrics.csv with METRIC_COLUMNS then OPTIONAL_COLUMNS (floats at full precision, text as is, empty
+    where a method has no value)."""
     path = Path(path)
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(METRIC_COLUMNS + OPTIONAL_COLUMNS)
         for m in metrics:
             w.writerow([m["method"]] + [repr(float(m[c])) for c in METRIC_COLUMNS[1:-1]] + [int(m["n_frames"])]
-                       + [repr(float(m[c])) if c in m else "" for c in OPTIONAL_COLUMNS])
+                       + [("" if c not in m else str(m[c]) if c in TEXT_COLUMNS else repr(float(m[c])))
+                          for c in OPTIONAL_COLUMNS])
     return path
 
 
@@ -154,7 +199,8 @@ def read_metrics_csv(path) -> list[dict]:
     out = []
     for r in rows:
         m = {"method": r["method"], **{c: float(r[c]) for c in METRIC_COLUMNS[1:-1]}, "n_frames": int(r["n_frames"])}
-        m.update({c: float(r[c]) for c in OPTIONAL_COLUMNS if r.get(c) not in (None, "")})
+        m.update({c: (r[c] if c in TEXT_COLUMNS else float(r[c])) for c in OPTIONAL_COLUMNS
+                  if r.get(c) not in (None, "")})
         out.append(m)
     return out
 

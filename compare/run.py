@@ -212,6 +212,8 @@ def _main(argv, locks: list) -> int:
         if r["n_valid"] == 0:
             print(f"compare: warning: {r['method']} gave no trusted estimate on any of its {r['n_frames_total']} "
                   "test frames; its metrics are NaN", file=sys.stderr)
+    for name, note in result.predictions.notes.items():   # never only in the manifest
+        print(f"compare: warning: {name}: its uncertainty cannot be promised: {note}", file=sys.stderr)
     metrics = result.predictions.metrics()
     result.predictions.write_csv(out / "predictions.csv")
     write_metrics_csv(metrics, out / "metrics.csv")

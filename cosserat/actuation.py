@@ -12,6 +12,10 @@ m·e^(−h); while it pays out, m·e^(h); after a reversal the cable sticks in t
 holds until the motor has crossed the friction band. A sequence starts as if reached by winding in.
 Friction, lag and hysteresis live here, never in the rod: the rod sees the tension inside its body.
 
+:meth:`PWMTensionMap.step` is the same map for a live rig, one sample at a time: it carries a
+:class:`MapState` (the lag's output, the previous command and the body tension behind the friction) from
+frame to frame and gives the tensions that :meth:`PWMTensionMap.tensions` gives on the whole history.
+
 The map's parameters are fitted to observed centrelines by :mod:`cosserat.calibration` (``calibrate_rig``,
 and its contact-free special case ``calibrate_tension_map``).
 """
@@ -24,6 +28,17 @@ import numpy as np
 
 
 HOLDS = ("linear", "previous", "current")   # how a PWM series drives the lag between its samples
+
+
+@dataclass(frozen=True)
+class MapState:
+    """What :meth:`PWMTensionMap.step` carries between samples: the last sample's time (s; None without a lag),
+    its static (motor-side) tensions (n,) N, the lag's output (n,) N and the body tensions (n,) N."""
+
+    time: float | None
+    static: np.ndarray
+    lag: np.ndarray
+    body: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -137,6 +152,46 @@ class PWMTensionMap:
         if self.hysteresis > 0:
             tau = capstan_play(tau, self.hysteresis)
         return tau
+
+    def step(self, state: "MapState | None", pwm, time=None) -> tuple[np.ndarray, "MapState"]:
+        """One sample of a live PWM stream: (state or None at a sequence's start, pwm (n,), time s) ->
+        (body tensions (n,) N, the next state). Gives what :meth:`tensions` gives on the whole history."""
+        pwm = np.asarray(pwm, dtype=float).reshape(-1)
+        if pwm.shape != (len(self.gain),):
+            raise ValueError(f"pwm must hold {len(self.gain)} values (one per motor), got shape {pwm.shape}")
+        if not np.all(np.isfinite(pwm)):
+            raise ValueError("pwm must be finite")
+        x = self.static(pwm[None])[0]
+        t = None
+        if self.time_constant > 0:
+            if time is None:
+                raise ValueError("time (s) is required when the map has a lag time constant")
+            try:
+                t = float(time)
+            except (TypeError, ValueError):
+                raise ValueError(f"time must be a number of seconds, got {time!r}") from None
+            if not np.isfinite(t):
+                raise ValueError(f"time must be finite seconds, got {time!r}")
+        if state is None or self.time_constant <= 0:
+            y = x
+        else:
+            if state.time is not None and t < state.time:
+                raise ValueError(f"time must not decrease: {t} s comes after {state.time} s")
+            dt = max(t - state.time, 0.0) if state.time is not None else 0.0
+            tc = self.time_constant
+            a = np.exp(-dt / tc)
+            if self.hold == "previous":
+                y = a * state.lag + (1 - a) * state.static
+            elif self.hold == "linear" and dt > 0:
+                y = a * state.lag + (1 - a) * x + (a - (tc / dt) * (1 - a)) * (x - state.static)
+            else:
+                y = a * state.lag + (1 - a) * x
+        if self.hysteresis > 0:
+            lo, hi = y * np.exp(-self.hysteresis), y * np.exp(self.hysteresis)
+            body = lo if state is None else np.clip(state.body, lo, hi)
+        else:
+            body = y
+        return body.copy(), MapState(t, x, y, body)
 
 
 def capstan_play(motor: np.ndarray, h: float) -> np.ndarray:

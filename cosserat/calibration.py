@@ -31,7 +31,7 @@ from .noise import PointNoise, ResidualSample, directions, fit_point_noise, whit
 from .robot import TendonRobot
 from .validation import as_count, as_points, as_tolerance
 
-__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "fit_tension_prior",
+__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "measure_noise", "fit_tension_prior",
            "contact_gap_std", "calibrate_tension_map", "CalibrationReport"]
 
 # finite-difference steps per parameter kind: gain N/PWM, deadband PWM, hysteresis (-), time constant s,
@@ -533,6 +533,23 @@ def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list,
     kept = [smp for smp, v in zip(samples, rms) if v <= limit]
     return fit_point_noise(kept, camera_B=None if camera_B is None else tuple(np.asarray(camera_B, float)),
                            min_std=min_std)
+
+
+def measure_noise(model, tensions, forces, points: list, camera_B=None, *, robot: TendonRobot | None = None,
+                  min_std: float = 2e-5):
+    """PointNoise measured on frames of known load for any rod model, or None with fewer than 4 usable frames.
+
+    ``model`` is a name ("cosserat" | "pcc" | "prbm", then ``robot`` is the calibrated TendonRobot) or an
+    estimator side; tensions (F, n) N, forces (F, 3) N in B, points a list of (M, 3) m in B (base → tip),
+    ``camera_B`` (3,) m the camera centre in B (depth/lateral directions), ``min_std`` (m) the floor of every
+    std. See :func:`measure_errors` (the same measurement on a side).
+    """
+    from .models import model_side
+    tensions, forces = np.atleast_2d(np.asarray(tensions, float)), np.atleast_2d(np.asarray(forces, float))
+    if forces.shape[1:] != (3,) or len(forces) != len(tensions) or len(points) != len(forces):
+        raise ValueError(f"tensions ({tensions.shape}), forces ({forces.shape}, must be (F, 3)) and points "
+                         f"({len(points)} frames) must describe the same frames")
+    return measure_errors(model_side(model, robot), tensions, forces, list(points), camera_B, min_std=min_std)
 
 
 def contact_gap_std(side, tensions: np.ndarray, forces: np.ndarray, plate) -> float:

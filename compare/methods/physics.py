@@ -10,37 +10,22 @@ from __future__ import annotations
 
 import copy
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 
 import cosserat as rod
-from cosserat import pcc as pcc_model
+import softforce
 from cosserat import prbm as prb_model
-from cosserat.inverse import CosseratSide
+from softforce import sensor as sf_sensor
 
 from .. import physics
 from ..method import InputTypes, Method, Prediction
 from ..registry import register
 from ..views import ORACLE
 
-
-def _cosserat_side(robot):
-    return CosseratSide(robot)
-
-
-def _pcc_side(robot):
-    return pcc_model.PCCSide(pcc_model.pcc_problem(robot))
-
-
-def _prb_side(robot):
-    return prb_model.PRBSide(prb_model.prb_chain(robot))
-
-
-MODELS = {
-    "cosserat": (rod.estimate_tip_force, _cosserat_side),
-    "pcc": (pcc_model.estimate_tip_force, _pcc_side),
-    "prbm": (prb_model.estimate_tip_force, _prb_side),
-}
+#: rod model name -> (its estimate_tip_force, robot -> its estimator side)
+MODELS = {name: (rod.estimator_of(name), partial(rod.model_side, name)) for name in rod.MODEL_NAMES}
 
 
 class PhysicsMethod(Method):
@@ -83,6 +68,10 @@ class PhysicsMethod(Method):
                                                   frames=_true_frames(train, self.config), robot=self.robot)
         if self.tension_source == "truth":
             self.errors = replace(self.errors, tension_prior=None)
+        depth = getattr(getattr(getattr(train[0], "views", None), "spec", None), "depth", "oracle") if train else "oracle"
+        self.pipeline = sf_sensor.from_calibration(self.model, meta, self.shared, self.errors, depth, self.config.seed,
+                                                 robot=self.robot)
+        self.uncertainty_note = self.pipeline.uncertainty_note
         self.record("error_model", self.errors.record)
         self.record("robot", {"source": self.robot_source, "youngs_modulus_Pa": self.robot.youngs_modulus,
                               "tendon_offset_m": self.robot.tendon_offset})
@@ -96,7 +85,7 @@ class PhysicsMethod(Method):
             cache[key] = self._estimate(sequence)
         p = cache[key]
         return Prediction(p.forces, p.valid, p.frame_seconds, copy.deepcopy(p.info), std=p.std,
-                          covariance=p.covariance)
+                          covariance=p.covariance, contact=p.contact)
 
     def _estimate(self, sequence) -> Prediction:
         T = len(sequence)
@@ -109,16 +98,16 @@ class PhysicsMethod(Method):
         if self.tension_source == "truth":
             tau = np.asarray(sequence["tension"], float)
         else:
-            tau = self.shared.tension_map.tensions(np.asarray(sequence["pwm"], float),
+            tau = self.pipeline.tension_map.tensions(np.asarray(sequence["pwm"], float),
                                                    np.asarray(sequence["time"], float))
-        shared = self.shared if self.robot_source == "calibrated" else _with_robot(self.shared, self.robot)
-        forces, std, valid, seconds, info, shapes, cov = physics.estimate_along(
-            self.estimator, shared, self.errors, tau, points, observed, desc=f"{self.name} {sequence.name}",
-            progress=self.config.progress)
+        forces, std, valid, seconds, info, shapes, cov = softforce.estimate_along(
+            self.pipeline.estimator, self.pipeline.robot, self.pipeline.stats, tau, points, observed,
+            desc=f"{self.name} {sequence.name}", progress=self.config.progress)
+        contact = info.pop("contact_probability")
         self.config.cache.fitted_shapes[(self.name, sequence.name)] = shapes
         info["reconstruction_failed"] = len(failed)
         info["stage_seconds"] = {"reconstruction": rec_s, "inverse": seconds}
-        return Prediction(forces, valid, seconds + rec_s, info, std=std, covariance=cov)
+        return Prediction(forces, valid, seconds + rec_s, info, std=std, covariance=cov, contact=contact)
 
 
 def _true_frames(train, config) -> dict:
@@ -136,10 +125,6 @@ def _true_frames(train, config) -> dict:
     cal = [picks[i] for i in order[: n["free"] + n["contact"]]]
     check = [picks[i] for i in order[n["free"] + n["contact"]: n["free"] + n["contact"] + n["check"]]]
     return {"calibration": cal, "check": check}
-
-
-def _with_robot(shared, robot):
-    return replace(shared, robot=robot)
 
 
 @register

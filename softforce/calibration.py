@@ -1,0 +1,202 @@
+"""Calibrating the rig model on the frames of known load: the choice of frames, the rig calibration and the priors.
+
+- **frames** — from the training sequences, a seeded draw of contact-free frames, contact frames and
+  held-out check frames (the check frames never enter the fit; :mod:`softforce.error_model` uses them);
+- **rig model** — ``cosserat.calibrate_rig`` on the frames whose tip force is known (contact-free frames,
+  F = 0, and contact frames with the force sensor's reading): the PWM → tension map and Young's modulus
+  (priors at the declared values);
+- **priors** — the force prior is the training contact forces' mean and covariance; the prior probability
+  of contact their frequency.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from tqdm.auto import tqdm
+
+import cosserat
+from cosserat.calibration import CalibrationFrame, calibrate_rig
+
+from .reconstruction import reconstruct_points
+from .rig import Rig
+
+#: training frames of each kind used by the calibration (default, quick)
+CALIBRATION_FRAMES = {False: {"free": 50, "contact": 50, "check": 80}, True: {"free": 24, "contact": 24, "check": 40}}
+CALIBRATION_ITERATIONS = {False: 15, True: 8}
+
+
+def contact_of(seq) -> np.ndarray:
+    """Per-frame contact (T,) bool: the sequence's own flags, else |F| > 0 (the sensor reads a load)."""
+    if "contact" in seq.keys():
+        return np.asarray(seq["contact"], bool)
+    return np.linalg.norm(np.asarray(seq["force"], float), axis=1) > 0
+
+
+def frame_of(seq, key: str, k: int) -> np.ndarray:
+    """Array ``key`` of frame k of a sequence, reading only that frame when the sequence supports it."""
+    if hasattr(seq, "read"):
+        return seq.read(key, slice(k, k + 1))[0]
+    return seq[key][k]
+
+
+def _pick(pairs: list, n: int, rng) -> list:
+    if len(pairs) <= n:
+        return list(pairs)
+    return [pairs[i] for i in np.sort(rng.choice(len(pairs), n, replace=False))]
+
+
+def initial_tension_map(meta: dict, n: int, scan=None) -> tuple[cosserat.PWMTensionMap, str]:
+    """The map the calibration starts from and how it was chosen.
+
+    The dataset's actuation datasheet (meta["actuation"]["tension_max"] / pwm_max) when it has one; otherwise
+    the linear gain among 0.5 … 50 N at full PWM that best explains the contact-free frames ``scan``
+    (callable gain -> misfit), so that no rig constant is assumed. The map's ``hold`` (how the drive moved
+    between logged PWM samples) is the rig's declared meta["pwm_hold"], default "linear".
+    """
+    pwm_max = float(meta.get("pwm_max") or 0.0)
+    if not pwm_max > 0:
+        raise ValueError("meta['pwm_max'] must be a positive number (the PWM at full command)")
+    hold = meta.get("pwm_hold", "linear")
+    if hold not in cosserat.actuation.HOLDS:
+        raise ValueError(f"meta['pwm_hold'] must be one of {cosserat.actuation.HOLDS}, got {hold!r}")
+    act = meta.get("actuation") or {}
+    if "tension_max" in act:
+        return (replace(cosserat.PWMTensionMap.linear(n, float(act["tension_max"]) / pwm_max), pwm_scale=pwm_max,
+                        hold=hold), "datasheet: actuation.tension_max / pwm_max")
+    if scan is None:
+        raise ValueError("the dataset gives no actuation datasheet (meta['actuation']['tension_max']) and no frames "
+                         "to scan the gain on")
+    gains = np.geomspace(0.5, 50.0, 13) / pwm_max
+    misfit = np.array([scan(g) for g in gains])
+    if not np.any(np.isfinite(misfit)):
+        raise ValueError("no training frame could be explained by any linear PWM map (0.5-50 N at full PWM)")
+    g = float(gains[int(np.argmin(misfit))])
+    return (replace(cosserat.PWMTensionMap.linear(n, g), pwm_scale=pwm_max, hold=hold),
+            f"scanned: {g * pwm_max:.2f} N at full PWM fits best")
+
+
+@dataclass
+class SharedCalibration:
+    """What every rod model on a rig shares: the calibrated rig model, priors and the frames used.
+
+    ``frames`` kind ("calibration", "check") -> list of (tensions (n,), force (3,), points, tip_observed,
+    contact); ``groups`` kind -> the training sequence index of each of those frames (for cross-validation).
+    """
+
+    rig: Rig
+    robot: cosserat.TendonRobot
+    tension_map: cosserat.PWMTensionMap
+    prior: cosserat.ForcePrior
+    contact_probability: float
+    frames: dict
+    record: dict = field(default_factory=dict)
+    frame_ids: dict = field(default_factory=dict)   # kind -> [(sequence name, frame)] of the frames used
+    groups: dict = field(default_factory=dict)
+
+
+def rig_converged(record: dict) -> tuple[bool, str]:
+    """(False, why) when a rig calibration's record says it stopped at its iteration limit or failed, else (True, "")."""
+    message = str(record.get("message", ""))
+    if "iteration limit" in message or message.startswith("calibration failed"):
+        return False, message
+    return True, ""
+
+
+def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, max_iterations: int = 15,
+                     progress: bool = False, label: str = "") -> SharedCalibration:
+    """Calibrate the rig model on training sequences (each with "mask", "depth" (m), "pwm", "time", "force").
+
+    ``counts`` {"free", "contact", "check"}: how many frames of each kind to draw (seeded by ``seed``);
+    ``max_iterations`` the rig fit's limit. Returns the SharedCalibration (its ``record`` says how it went).
+    """
+    t0 = time.perf_counter()
+    rig = Rig.from_meta(meta)
+    robot = rig.robot
+    rng = np.random.default_rng(seed)
+    free, touch = [], []
+    for i, seq in enumerate(train):
+        c = contact_of(seq)
+        free.extend((i, int(k)) for k in np.flatnonzero(~c))
+        touch.extend((i, int(k)) for k in np.flatnonzero(c))
+    pick_free = _pick(free, counts["free"], rng)
+    pick_touch = _pick(touch, counts["contact"], rng)
+    rest = [p for p in free + touch if p not in set(pick_free) | set(pick_touch)]
+    pick_check = _pick(rest, counts["check"], rng)
+    used = sorted({i for i, _ in pick_free + pick_touch + pick_check})
+    if not used:
+        raise ValueError("no training frame to calibrate on (the training sequences are empty)")
+    pwm = np.concatenate([np.asarray(train[i]["pwm"], float) for i in used])
+    times = np.concatenate([np.asarray(train[i]["time"], float) for i in used])
+    labels = np.concatenate([np.full(len(train[i]), i) for i in used])
+    offset = dict(zip(used, np.cumsum([0] + [len(train[i]) for i in used[:-1]])))
+    observed = {}
+    for i, k in tqdm(pick_free + pick_touch + pick_check, desc="calibration: reconstruct frames", leave=False,
+                     disable=not progress):
+        seq = train[i]
+        try:
+            pts, tip_obs, _ = reconstruct_points(frame_of(seq, "mask", k), frame_of(seq, "depth", k), rig)
+        except ValueError:
+            continue
+        observed[(i, k)] = (pts, tip_obs, np.asarray(frame_of(seq, "force", k), float), bool(contact_of(seq)[k]))
+    cal_pairs = [p for p in pick_free + pick_touch if p in observed]
+    # the force is the sensor's reading (CONVENTIONS: frames.csv holds the tip force), also on a frame not
+    # flagged as plate contact: a rig may load the tip otherwise (free400 hangs loads on a free tip)
+    frames = [CalibrationFrame(int(offset[i] + k), observed[(i, k)][0], observed[(i, k)][2]) for i, k in cal_pairs]
+    n = robot.n_tendons
+
+    scan_frames = ([f for f in frames if not np.any(f.force)] + [f for f in frames if np.any(f.force)])[:8]
+
+    def scan(gain):
+        """Mean point misfit (m) of a few frames with known forces under a linear map of this gain."""
+        m = cosserat.PWMTensionMap.linear(n, gain)
+        errs = []
+        for f in scan_frames:
+            sh = cosserat.solve_forward(robot, m.static(pwm[f.index])[0], tip_force=f.force)
+            if sh.converged:
+                errs.append(np.mean(np.min(np.linalg.norm(f.points[:, None] - sh.positions[None], axis=2), axis=1)))
+        return float(np.mean(errs)) if errs else np.inf
+
+    initial, how = initial_tension_map(meta, n, scan)
+    record = {"frames_requested": {k: len(v) for k, v in (("free", pick_free), ("contact", pick_touch),
+                                                            ("check", pick_check))},
+              "frames_reconstructed": len(observed), "initial_map": how, "initial_gain": initial.gain.tolist(),
+              "declared_robot": {"youngs_modulus": robot.youngs_modulus, "tendon_offset": robot.tendon_offset}}
+    if progress:
+        print(f"calibrating the rig model on {len(frames)} training frames ({label}) ...", flush=True)
+    has_forces = any(np.any(f.force) for f in frames)
+    try:
+        cal = calibrate_rig(robot, pwm, frames, initial, time=times, sequence=labels, camera_B=rig.camera_B,
+                            fit_hysteresis=True, fit_time_constant=True, fit_modulus=has_forces,
+                            fit_exponent=True,
+                            fit_tendon_offset=False, measure_noise=True,
+                            max_iterations=max_iterations)
+        robot_c, tmap = cal.robot, cal.tension_map
+        record.update(cal.as_dict())
+        record.pop("noise", None)              # each rod model measures its own (softforce.error_model)
+    except ValueError as e:
+        robot_c, tmap = robot, initial
+        record.update(converged=False, message=f"calibration failed, nominal model used: {e}")
+    # priors from the training split: contact forces (mean, covariance) and how often the tip touches
+    # (with a plate, the prior is the contact hypothesis's: contact frames; without one, every frame's load)
+    F = np.concatenate([np.asarray(s["force"], float)[contact_of(s) if rig.plate is not None else slice(None)]
+                        for s in train] + [np.zeros((0, 3))])
+    if len(F) >= 5:
+        prior = cosserat.ForcePrior(tuple(F.mean(0)), tuple(map(tuple, (np.cov(F.T) + 1e-6 * np.eye(3)).tolist())))
+    else:
+        prior = cosserat.ForcePrior.for_robot(robot_c)
+    pc = float(np.clip(np.mean(np.concatenate([contact_of(s) for s in train])), 0.02, 0.98))
+    record.update(force_prior={"mean_N": list(prior.mean), "std_N": prior.std.tolist()}, contact_probability=pc,
+                  seconds=time.perf_counter() - t0)
+    tau_all = {}
+    for i in used:
+        tau_all[i] = tmap.tensions(np.asarray(train[i]["pwm"], float), np.asarray(train[i]["time"], float))
+    groups, seq_of = {}, {}
+    for kind, pairs in (("calibration", cal_pairs), ("check", [p for p in pick_check if p in observed])):
+        groups[kind] = [(tau_all[i][k], observed[(i, k)][2],
+                         observed[(i, k)][0], observed[(i, k)][1], observed[(i, k)][3]) for i, k in pairs]
+        seq_of[kind] = [int(i) for i, _ in pairs]
+    ids = {kind: [(str(train[i].name), int(k)) for i, k in pairs]
+           for kind, pairs in (("calibration", pick_free + pick_touch), ("check", pick_check))}
+    return SharedCalibration(rig, robot_c, tmap, prior, pc, groups, record, ids, seq_of)

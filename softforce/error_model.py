@@ -1,0 +1,206 @@
+"""A rod model's error model on a rig, and the check that keeps its covariance a promise.
+
+- **noise** — ``cosserat.measure_noise`` on the calibration frames: the point noise (depth/lateral,
+  correlated along the rod, end errors) at the calibrated model under the known loads, which holds the
+  reconstruction's errors, the map's tension error and the model's own (a model that cannot represent the
+  rig shows a larger noise);
+- **coverage check** — the full estimator on frames of known load that the noise was not measured on: if
+  fewer than 95 % of their force components lie within 2σ, the noise (then the force prior) is scaled up
+  until they do, and the factor is reported. Frames that are free and estimated free (F = 0 with σ ≈ 0,
+  covered by construction) do not count; a contact frame read as free counts as missed. With at least
+  ``MIN_CHECK_FRAMES`` held-out check frames those are used; with fewer, the check is cross-validated over
+  the training sequences (each fold's noise measured on the other folds' frames). When the target cannot be
+  reached or checked, :func:`uncertainty_note` says so, and so does every table and console that shows it.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+import cosserat
+from cosserat.calibration import contact_gap_std
+
+from .calibration import SharedCalibration, rig_converged
+from .rig import resolution
+
+COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
+INFLATION_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)
+PRIOR_INFLATION_STEPS = (1.5, 2.0, 3.0)   # then the force prior's std too, with the noise at its largest
+MIN_CHECK_FRAMES = 10             # held-out check frames below which the check is cross-validated
+CV_FOLDS = 5                      # folds of the cross-validated check (over training sequences)
+MIN_NOISE_FRAMES = 4              # frames a noise measurement needs
+TRIVIAL_STD = 1e-9                # N: an estimate this certain of F = 0 is the free hypothesis
+
+
+def scaled_prior(prior: cosserat.ForcePrior, factor: float) -> cosserat.ForcePrior:
+    """The force prior with its standard deviations multiplied by ``factor`` (same mean)."""
+    if factor == 1.0:
+        return prior
+    return cosserat.ForcePrior(prior.mean, tuple(map(tuple, (np.asarray(prior.covariance) * factor**2).tolist())))
+
+
+def coverage_tolerance(n: int) -> float:
+    """One binomial standard error of a 2σ coverage measured on n force components at the target rate."""
+    return float(np.sqrt(COVERAGE_TARGET * (1.0 - COVERAGE_TARGET) / max(int(n), 1)))
+
+
+def trivially_covered(force, std) -> bool:
+    """True for a free frame (true force (3,) N zero) estimated as free with certainty (std (3,) N ≈ 0)."""
+    return bool(not np.any(np.asarray(force, float)) and np.all(np.asarray(std, float) <= TRIVIAL_STD))
+
+
+@dataclass
+class ModelCalibration:
+    """A rod model's error model on this rig: noise, tension error, the coverage check's scale factor, and
+    the plate as this model should see it (its contact term's std includes the model's own tip error)."""
+
+    noise: cosserat.PointNoise | None
+    tension_prior: cosserat.TensionPrior | None
+    inflation: float
+    record: dict = field(default_factory=dict)
+    plate: cosserat.Plate | None = None
+    prior: cosserat.ForcePrior | None = None     # the force prior this model uses (tempered if it had to be)
+
+
+def _measure(side, frames: list, rig) -> cosserat.PointNoise | None:
+    if len(frames) < MIN_NOISE_FRAMES:
+        return None
+    return cosserat.measure_noise(side, np.array([c[0] for c in frames]), np.array([c[1] for c in frames]),
+                                  [c[2] for c in frames], rig.camera_B, min_std=resolution(rig))
+
+
+def _cv_folds(side, frames: dict, groups: dict, rig) -> tuple[list, str]:
+    """Cross-validation folds [(noise measured without the fold, the fold's frames)] over training sequences
+    (over contiguous blocks of frames when all come from one sequence), and how they were made."""
+    cal, check = frames["calibration"], frames["check"]
+    labels_cal = list(groups.get("calibration") or [])
+    labels_chk = list(groups.get("check") or [])
+    if len(labels_cal) != len(cal) or len(labels_chk) != len(check) or len(set(labels_cal + labels_chk)) < 2:
+        blocks = min(CV_FOLDS, max(2, len(cal) // MIN_NOISE_FRAMES))
+        labels_cal = [int(j * blocks // max(len(cal), 1)) for j in range(len(cal))]
+        labels_chk = [j % blocks for j in range(len(check))]
+        how = f"{blocks} blocks of calibration frames"
+    else:
+        how = f"{len(set(labels_cal + labels_chk))} training sequences"
+    seqs = sorted(set(labels_cal + labels_chk))
+    n_folds = min(CV_FOLDS, len(seqs))
+    fold_of = {s: j % n_folds for j, s in enumerate(seqs)}
+    folds = []
+    for f in range(n_folds):
+        train = [c for c, s in zip(cal, labels_cal) if fold_of[s] != f]
+        held = [c for c, s in zip(cal, labels_cal) if fold_of[s] == f] + \
+               [c for c, s in zip(check, labels_chk) if fold_of[s] == f]
+        noise = _measure(side, train, rig)
+        if noise is not None and held:
+            folds.append((noise, held))
+    return folds, f"cross-validated over {how} ({n_folds} folds)"
+
+
+def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator, *, frames: dict | None = None,
+                          groups: dict | None = None, robot=None, progress: bool = False) -> ModelCalibration:
+    """Measure a rod model's error model (noise) and check its coverage on frames it was not measured on.
+
+    ``side`` is the model's estimator side at ``robot`` (default the calibrated one), ``estimator`` its
+    estimate_tip_force; ``frames`` {"calibration": [...], "check": [...]} of (tensions, force, points,
+    tip_observed, contact) tuples (default: the shared calibration's) and ``groups`` their training
+    sequence indices (for the cross-validated check). The record's ``uncertainty_note`` says what the check
+    could not promise (empty when it ran and reached its target).
+    """
+    t0 = time.perf_counter()
+    if frames is None:
+        frames, groups = shared.frames, shared.groups if groups is None else groups
+    groups = groups or {}
+    robot = shared.robot if robot is None else robot
+    cal, check = frames["calibration"], frames["check"]
+    rig = shared.rig
+    record = {}
+    tprior = None                        # the map's tension error is part of the measured point noise
+    noise = _measure(side, cal, rig)
+    plate = rig.plate
+    gap = float("nan")
+    if plate is not None and len(cal) >= MIN_NOISE_FRAMES:
+        # a diagnostic: how far the model's tip lands from the plate under the known forces. Widening the
+        # contact term by it was measured to lose more (the lateral force the plate pins) than it gains;
+        # the coverage check below decides
+        gap = contact_gap_std(side, np.array([c[0] for c in cal]), np.array([c[1] for c in cal]), plate)
+    record["measured"] = {"noise": None if noise is None else noise.as_dict(), "contact_gap_rms_m": gap,
+                          "plate_position_std_m": None if plate is None else plate.position_std}
+    if noise is None:
+        folds, how = [], "not run: fewer than 4 calibration frames"
+    elif len(check) >= MIN_CHECK_FRAMES:
+        folds, how = [(noise, check)], f"held out: {len(check)} check frames"
+    else:
+        folds, how = _cv_folds(side, frames, groups, rig)
+    inflation, prior_inflation, coverage = 1.0, 1.0, float("nan")
+    tried = []
+
+    def check_coverage(factor, pfactor):
+        pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
+        pr = scaled_prior(shared.prior, pfactor)
+        z, trivial = [], 0
+        for fold_noise, held in folds:
+            nz = fold_noise.scaled(factor)
+            for tau, F, pts, tip_obs, _ in held:
+                try:
+                    est = estimator(robot, tau, pts, noise=nz, tension_prior=None, prior=pr, plate=pl,
+                                    contact_probability=shared.contact_probability, tip_observed=tip_obs)
+                except ValueError:
+                    continue
+                if not est.converged:
+                    continue
+                if trivially_covered(F, est.std):
+                    trivial += 1
+                    continue
+                z.append(np.abs(est.force - F) <= 2 * est.std + 1e-9)
+        cov = float(np.mean(z)) if z else float("nan")
+        tried.append([factor, pfactor, cov, len(z), trivial])
+        return cov
+
+    def reached(cov) -> bool:
+        """The checked coverage is not below the target by more than its sampling error (one binomial
+        standard error over the checked force components): a plateau a step short of 0.95 is not bought
+        with a doubled noise scale, whose only other effect is a worse estimate."""
+        n = 3 * tried[-1][3] if tried else 0
+        return bool(np.isfinite(cov) and n and cov >= COVERAGE_TARGET - coverage_tolerance(n))
+
+    if folds:
+        # the measured error model first; if even 8x the noise does not cover the checked errors, what the
+        # data cannot see is mis-stated too: temper the force prior as well
+        steps = [(f, 1.0) for f in INFLATION_STEPS] + [(INFLATION_STEPS[-1], p) for p in PRIOR_INFLATION_STEPS]
+        for factor, pfactor in steps:
+            coverage = check_coverage(factor, pfactor)
+            inflation, prior_inflation = factor, pfactor
+            if reached(coverage) or not tried[-1][3]:
+                break
+        noise = noise.scaled(inflation)
+        if plate is not None:
+            plate = replace(plate, position_std=plate.position_std * inflation)
+    prior = scaled_prior(shared.prior, prior_inflation)
+    n_checked = tried[-1][3] if tried else 0
+    record.update(inflation=inflation, prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
+                  check_frames=len(check), check=how, checked_frames=n_checked,
+                  trivially_covered_frames=tried[-1][4] if tried else 0, tried=tried,
+                  seconds=time.perf_counter() - t0,
+                  coverage_tolerance=coverage_tolerance(3 * n_checked) if n_checked else None,
+                  coverage_target_reached=reached(coverage))
+    record["uncertainty_note"] = uncertainty_note(shared.record, record)
+    return ModelCalibration(noise, tprior, inflation, record, plate, prior)
+
+
+def uncertainty_note(rig_record: dict, model_record: dict) -> str:
+    """Short text of what an error model cannot promise ("" when the coverage check ran and reached its
+    target on a converged rig calibration): the rig record of softforce.calibration, the model record above."""
+    notes = []
+    ok, why = rig_converged(rig_record)
+    if not ok:
+        notes.append(f"rig calibration did not converge ({why})")
+    cov = model_record.get("check_coverage_2sigma", float("nan"))
+    n = model_record.get("checked_frames", 0)
+    if not n or not np.isfinite(cov):
+        notes.append(f"coverage check not run: {n} check frames ({model_record.get('check', '')})")
+    elif not model_record.get("coverage_target_reached"):
+        notes.append(f"checked coverage {cov:.2f} < {COVERAGE_TARGET} even with the noise x{model_record['inflation']:g}"
+                     f" and the prior x{model_record['prior_inflation']:g}")
+    return "; ".join(notes)
