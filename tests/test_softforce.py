@@ -1,0 +1,183 @@
+"""softforce: the calibrated pipeline as a library — streaming map, sensor file, estimates equal to compare.run's,
+the coverage split by contact and the warnings when the uncertainty check cannot keep its promise."""
+import json
+import zipfile
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import cosserat
+import softforce
+from softforce.replay import frames
+
+
+@pytest.fixture(scope="module")
+def tiny(make_tiny_testbed):
+    return make_tiny_testbed(4, 9)      # the compare tests' tiny split (3 training sequences, 1 test)
+
+
+@pytest.fixture(scope="module")
+def sensor(tiny):
+    return softforce.calibrate(softforce.load_dataset(tiny), model="cosserat", quick=True)
+
+
+def _estimates(sensor, seq):
+    sensor.reset()
+    return [sensor.estimate(f) for f in frames(seq, sensor.depth_kind)]
+
+
+@pytest.mark.parametrize("hold", cosserat.actuation.HOLDS)
+def test_the_streaming_map_gives_the_batch_tensions(hold):
+    rng = np.random.default_rng(3)
+    m = replace(cosserat.PWMTensionMap.linear(4, 0.03, deadband=6.0, saturation=7.0), hysteresis=0.15,
+                time_constant=0.2, exponent=1.2, pwm_scale=255.0, hold=hold)
+    for _ in range(3):
+        pwm = rng.uniform(0, 255, (40, 4))
+        t = np.cumsum(rng.uniform(0.0, 0.5, 40))
+        t[7] = t[6]                                               # a repeated time stamp too
+        state, got = None, []
+        for k in range(len(t)):
+            tau, state = m.step(state, pwm[k], t[k])
+            got.append(tau)
+        np.testing.assert_allclose(got, m.tensions(pwm, t), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="must not decrease"):
+        m.step(state, pwm[0], t[-1] - 1.0)
+
+
+def test_save_load_estimate_gives_identical_forces(sensor, tiny, tmp_path):
+    seq = softforce.load_dataset(tiny).split("test")[0]
+    path = tmp_path / "rig.sensor"
+    sensor.save(path)
+    again = softforce.load(path)
+    a, b = _estimates(sensor, seq), _estimates(again, seq)
+    assert sum(e.converged for e in a) >= len(seq) - 1
+    for x, y in zip(a, b):
+        assert x.converged == y.converged
+        np.testing.assert_array_equal(x.force, y.force)
+        np.testing.assert_array_equal(x.covariance, y.covariance)
+    assert again.uncertainty_note == sensor.uncertainty_note and again.depth_kind == sensor.depth_kind
+
+
+def test_the_sensor_gives_compare_runs_cosserat_estimates(sensor, tiny):
+    """compare's cosserat row and the library sensor, calibrated alike on the same split, on the same frames."""
+    from compare.harness import run_method
+    from compare.methods.physics import CosseratMethod
+    from compare.method import RunConfig
+    from compare.metrics import Predictions
+    ds = softforce.load_dataset(tiny)
+    preds = Predictions()
+    run_method(CosseratMethod(RunConfig(quick=True, progress=False)), ds.split("train"), ds.split("test"), ds.meta,
+               preds, progress=False)
+    _, _, _, pred = preds.arrays("cosserat")
+    std = preds.stds("cosserat")
+    mine = [e for s in ds.split("test") for e in _estimates(sensor, s)]
+    assert np.isfinite(pred).all(axis=1).sum() >= len(pred) - 1
+    for e, p, s in zip(mine, pred, std):
+        assert e.converged == bool(np.all(np.isfinite(p)))
+        if e.converged:
+            assert np.all(np.abs(e.force - p) <= 0.1 * s + 1e-12)
+
+
+def test_reset_clears_the_map_state_and_the_warm_start(sensor, tiny):
+    seq = softforce.load_dataset(tiny).split("test")[0]
+    first = _estimates(sensor, seq)[0]
+    assert sensor._map_state is not None and sensor._warm is not None
+    sensor.reset()
+    assert sensor._map_state is None and sensor._warm is None
+    again = sensor.estimate(next(frames(seq, sensor.depth_kind)))
+    np.testing.assert_array_equal(again.force, first.force)
+
+
+def test_an_edited_a_corrupted_or_a_foreign_file_is_refused(sensor, tmp_path):
+    path = tmp_path / "rig.sensor"
+    sensor.save(path)
+    with zipfile.ZipFile(path) as z:
+        entries = {n: z.read(n) for n in z.namelist()}
+
+    def rewrite(name, **changed):
+        out = tmp_path / name
+        with zipfile.ZipFile(out, "w") as z:
+            for n, b in {**entries, **changed}.items():
+                z.writestr(n, b)
+        return out
+
+    payload = json.loads(entries["sensor.json"])
+    payload["contact_probability"] = 0.5
+    with pytest.raises(ValueError, match="sensor.json fails its SHA-256 check"):
+        softforce.load(rewrite("edited.sensor", **{"sensor.json": json.dumps(payload).encode()}))
+    header = json.loads(entries["header.json"])
+    with pytest.raises(ValueError, match="format version 99"):
+        softforce.load(rewrite("future.sensor", **{"header.json": json.dumps({**header, "version": 99}).encode()}))
+    broken = tmp_path / "broken.sensor"
+    broken.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    with pytest.raises(ValueError, match="broken.sensor"):
+        softforce.load(broken)
+    with pytest.raises(ValueError, match="not found"):
+        softforce.load(tmp_path / "missing.sensor")
+
+
+def test_a_frame_without_depth_or_pwm_is_a_clear_error(sensor, tiny):
+    seq = softforce.load_dataset(tiny).split("test")[0]
+    frame = next(frames(seq, sensor.depth_kind))
+    with pytest.raises(ValueError, match="'depth'"):
+        sensor.estimate({k: v for k, v in frame.items() if k != "depth"})
+    with pytest.raises(ValueError, match="'pwm'"):
+        sensor.estimate({k: v for k, v in frame.items() if k != "pwm"})
+
+
+def test_coverage_columns_split_contact_from_free_and_count_wrong_decisions():
+    from compare.metrics import Predictions, read_metrics_csv, write_metrics_csv
+    p = Predictions()
+    true = [[1.0, 0, 0], [0, 2.0, 0], [0, 0, 0], [0, 0, 0]]
+    pred = [[1.05, 0, 0], [0, 0, 0], [0, 0, 0], [0.5, 0, 0]]          # frame 1 read free, frame 3 read in contact
+    std = [[0.1, 0.1, 0.1], [1e-21] * 3, [1e-21] * 3, [0.1, 0.1, 0.1]]
+    p.add("m", "s", range(4), true, pred, std, contact=[1, 1, 0, 0], contact_pred=[0.9, 0.1, 0.05, 0.8])
+    p.add("net", "s", range(4), true, pred)                            # no uncertainty, no decision
+    p.notes["m"] = "coverage check not run: 0 check frames"
+    row, net = p.metrics()
+    assert row["coverage_2sigma_contact"] == pytest.approx(5 / 6)     # frame 1's y component is missed
+    assert row["coverage_2sigma_free"] == pytest.approx(5 / 6)        # frame 3's x: 0.5 > 2 x 0.1
+    assert row["coverage_2sigma"] == pytest.approx(10 / 12)
+    assert row["contact_errors"] == 2 and row["uncertainty_note"].startswith("coverage check not run")
+    assert not any(k in net for k in ("coverage_2sigma_contact", "contact_errors", "uncertainty_note"))
+
+
+def test_a_check_that_cannot_run_warns_on_the_console(tiny, capsys):
+    ds = softforce.load_dataset(tiny)
+    with pytest.warns(softforce.UncertaintyWarning, match="coverage check not run"):
+        s = softforce.calibrate(ds, model="cosserat", frames={"free": 2, "contact": 1, "check": 0})
+    assert "coverage check not run" in s.uncertainty_note
+    assert "warning: cosserat" in capsys.readouterr().err
+
+
+def test_few_check_frames_are_replaced_by_cross_validation_over_training_sequences(tiny):
+    s = softforce.calibrate(softforce.load_dataset(tiny), model="pcc", frames={"free": 8, "contact": 8, "check": 2})
+    rec = s.record["error_model"]
+    assert rec["check"].startswith("cross-validated over 3 training sequences")
+    assert rec["checked_frames"] > 2                       # the calibration frames, each checked out of its fold
+
+
+def test_a_public_noise_measurement_for_every_model():
+    robot = cosserat.TendonRobot()
+    rng = np.random.default_rng(0)
+    tau = rng.uniform(0, 2, (6, 4))
+    F = np.zeros((6, 3))
+    pts = [cosserat.solve_forward(robot, t).at(np.linspace(0, robot.length, 20)) + rng.normal(0, 3e-4, (20, 3))
+           for t in tau]
+    for name in cosserat.MODEL_NAMES:
+        noise = cosserat.measure_noise(name, tau, F, pts, camera_B=(0.0, -0.3, 0.07), robot=robot)
+        assert isinstance(noise, cosserat.PointNoise) and 1e-5 < noise.lateral_white + noise.lateral_std < 5e-3
+    with pytest.raises(ValueError, match="model must be one of"):
+        cosserat.measure_noise("beam", tau, F, pts, robot=robot)
+
+
+def test_the_live_loop_example_runs(tiny, capsys, tmp_path):
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location("live_loop", Path(__file__).parents[1] / "examples" / "live_loop.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--data", str(tiny), "--quick", "--sequences", "1", "--sensor", str(tmp_path / "s")]) == 0
+    out = capsys.readouterr().out
+    assert "saved and loaded" in out and "frames/s" in out and (tmp_path / "s").is_file()
