@@ -50,10 +50,12 @@ def test_csv_columns_follow_the_conventions(run):
     with open(run / "metrics.csv") as f:
         assert f.readline().strip().split(",") == ["method", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "mre_fx",
                                                    "mre_fy", "mre_fz", "mre_fc", "fmax", "n_frames",
-                                                   "coverage_2sigma"]
+                                                   "coverage_2sigma", "coverage_2sigma_contact",
+                                                   "coverage_2sigma_free", "contact_errors", "uncertainty_note"]
     with open(run / "predictions.csv") as f:
         assert f.readline().strip().split(",") == ["method", "sequence", "frame", "fx", "fy", "fz", "fx_pred",
-                                                   "fy_pred", "fz_pred", "fx_std", "fy_std", "fz_std"]
+                                                   "fy_pred", "fz_pred", "fx_std", "fy_std", "fz_std",
+                                                   "contact", "contact_pred"]
     rows = _read(run / "metrics.csv")
     assert [r["method"] for r in rows] == METHODS.split(",")
     for r in rows:      # the physics rows report their uncertainty's coverage, the networks none
@@ -84,7 +86,7 @@ def test_metrics_recomputed_from_predictions_agree(run):
     fmax = max(math.dist(v, (0, 0, 0)) for v in frames.values())
     for name, m in written.items():
         for k, v in m.items():
-            if k != "method":
+            if k not in ("method", "uncertainty_note"):     # the note comes from the fit, not the predictions
                 assert again[name][k] == pytest.approx(v, rel=1e-9, abs=1e-12), (name, k)
         # independent recomputation (plain Python) of two columns
         t = np.array([[float(r[c]) for c in ("fx", "fy", "fz")] for r in rows if r["method"] == name])
