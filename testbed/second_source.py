@@ -242,9 +242,13 @@ def _write_sequence(folder: Path, a: dict, frames: list) -> None:
 
 
 def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed: int = 0,
-              tip_cap: str | None = None) -> dict:
+              tip_cap: str | None = None, low: tuple | None = None, modulus_factor: float | None = None,
+              offset_shift: float | None = None) -> dict:
     """Generate rig `rig_name` (a key of RIGS) into folder `out` in the recorded layout; deterministic in
-    (rig, seed, sizes, tip_cap). tip_cap "flat" | "round" overrides the rig's own end geometry (None: keep).
+    (rig, seed, sizes, options). tip_cap "flat" | "round" overrides the rig's own end geometry (None: keep);
+    ``low`` (one fraction of pwm_max per motor) raises the trajectory's lowest sample points (e.g. to keep the
+    tip on the plate most of the time); ``modulus_factor`` and ``offset_shift`` (m) set the true robot's
+    modulus and tendon offset against the declared ones instead of the random tolerance.
     Returns a summary: contact fraction, |F| max (N), true/declared robot, seconds per rendered frame.
 
     Example
@@ -268,10 +272,17 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
     spec = RIGS[rig_name]
     if tip_cap is not None:
         spec = replace(spec, tip_cap=tip_cap)
+    if low is not None:
+        spec = replace(spec, trajectory=replace(spec.trajectory, low=tuple(
+            max(float(a), float(b)) for a, b in zip(low, spec.trajectory.low))))
     out = Path(out)
     (out / "sequences").mkdir(parents=True, exist_ok=True)
     declared = dict(spec.robot)
     truth = true_robot(declared, np.random.default_rng(_stable_seed(seed, spec.name, "robot")))
+    if modulus_factor is not None:
+        truth["youngs_modulus"] = float(declared["youngs_modulus"]) * float(modulus_factor)
+    if offset_shift is not None:
+        truth["tendon_offset"] = float(declared["tendon_offset"]) + float(offset_shift)
     robot = cosserat.TendonRobot(**{**truth, "gravity": tuple(truth["gravity"])})
     camera = build_camera(spec)
     # the renderer draws the true rod (radius and tendon holes of the real one)
@@ -327,9 +338,16 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tip-cap", choices=("flat", "round"), default=None, help="override the rig's tip geometry")
+    ap.add_argument("--low", default=None, help="lowest trajectory sample point per motor, comma-separated "
+                    "fractions of pwm_max (raises the rig's own)")
+    ap.add_argument("--modulus-factor", type=float, default=None, help="true modulus / declared (default: random "
+                    "tolerance)")
+    ap.add_argument("--offset-shift", type=float, default=None, help="true tendon offset - declared, m")
     args = ap.parse_args(argv)
     try:
-        s = write_rig(args.out, args.rig, args.sequences, args.frames, args.seed, args.tip_cap)
+        low = None if args.low is None else tuple(float(v) for v in args.low.split(","))
+        s = write_rig(args.out, args.rig, args.sequences, args.frames, args.seed, args.tip_cap, low,
+                      args.modulus_factor, args.offset_shift)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
