@@ -1,17 +1,10 @@
-"""The calibrated physics pipeline of a dataset, as ``compare.run`` calibrates it, for the benchmarks."""
+"""The calibrated pipeline of a dataset for the benchmarks: a softforce.Sensor, calibrated as compare.run does."""
 from __future__ import annotations
 
-from compare import physics
-from compare.methods.physics import MODELS
-from compare.views import ViewSpec, Views
+import softforce
 
 
-def calibrated(ds, config, model: str = "cosserat"):
-    """Dataset + RunConfig -> (views, shared rig calibration, the model's estimate_tip_force, its error model),
-    all fitted on the training split seen through the run's default backends."""
-    train = ds.split("train")
-    views = Views(ViewSpec(), ds.meta, train)
-    shared = physics.calibrate([views.wrap(s) for s in train], ds.meta, config, views.label)
-    estimator, side = MODELS[model]
-    errors = physics.calibrate_model(shared, model, side(shared.robot), estimator, config, views.label)
-    return views, shared, estimator, errors
+def calibrated(ds, quick: bool = False, model: str = "cosserat", frames: dict | None = None) -> softforce.Sensor:
+    """Dataset -> its Sensor for ``model``, calibrated on the training split seen through compare.run's default
+    views (``frames`` {"free", "contact", "check"} counts instead of the mode's)."""
+    return softforce.calibrate(ds, model=model, quick=quick, frames=frames)

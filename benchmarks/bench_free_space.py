@@ -3,10 +3,11 @@
 ``python benchmarks/bench_free_space.py [--data DIR] [--true-tensions]`` generates the ``free400`` rig of
 ``testbed.second_source`` (independent renderer, rod off its datasheet, loads hung on a free tip; 15 x 20
 frames, seed 3, about a minute) unless ``--data`` names one, calibrates the rig model and its error model on
-the training split exactly as ``compare.run`` does, estimates every test frame warm-started along its
-sequence (``compare.physics.estimate_along``), and prints the force error split at the true tip tangent: the perpendicular part as % of Fmax
-(issue #11's target: 5 %), how often the tangential part lies within its reported 2σ (full covariance) and the
-reconstruction's time per frame (the end-face fit included).
+``--frames`` known-load training frames through the library (``softforce.calibrate``: the public noise
+measurement, the coverage check cross-validated over the training sequences), estimates every test frame
+warm-started along its sequence (``softforce.Sensor``), and prints the force error split at the true tip
+tangent (the perpendicular part as % of Fmax), how often the tangential part and each force component lie
+within the reported 2σ, and the reconstruction's time per frame (the end-face fit included).
 ``--true-tensions`` feeds the recorded tensions instead of the calibrated PWM map.
 """
 from __future__ import annotations
@@ -20,8 +21,7 @@ import numpy as np
 
 import testbed
 from _calibrated import calibrated
-from compare import physics
-from compare.method import RunConfig
+from softforce.replay import frames
 
 
 def split_errors(est_force, covariance, force, tangent) -> tuple[float, float, float]:
@@ -38,6 +38,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=None, help="a free-space rig folder (default: generate free400)")
     ap.add_argument("--true-tensions", action="store_true", help="the recorded tensions, not the PWM map")
+    ap.add_argument("--frames", type=int, default=20, help="known-load training frames the calibration and the "
+                    "noise measurement use (default 20; the coverage check is then cross-validated)")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         data = a.data
@@ -48,26 +50,28 @@ def main(argv=None) -> int:
             write_rig(data, "free400", 15, 20, seed=3)
             print(f"generated free400 (15 x 20 frames) in {time.perf_counter() - t0:.0f} s")
         ds = testbed.load_dataset(data)
-        config = RunConfig(progress=False)
         t0 = time.perf_counter()
-        views, shared, est_fn, mc = calibrated(ds, config)
-        print(f"calibration {time.perf_counter() - t0:.0f} s: modulus {shared.robot.youngs_modulus / 1e6:.3f} MPa "
-              f"(declared {ds.meta['robot']['youngs_modulus'] / 1e6:.3f}), error model x{mc.inflation:g}")
-        perp, tang, ok, loads, rec_s = [], [], [], [], []
-        for seq in (views.wrap(s) for s in ds.split("test")):
-            rec = physics.reconstruct_sequence(seq, shared.rig, config, views.label)
-            rec_s.extend(rec.seconds)
-            tau = (np.asarray(seq["tension"], float) if a.true_tensions
-                   else shared.tension_map.tensions(np.asarray(seq["pwm"], float), np.asarray(seq["time"], float)))
-            forces, _, valid, _, _, _, covs = physics.estimate_along(est_fn, shared, mc, tau, rec.points,
-                                                                     rec.tip_observed, progress=False)
-            for k in np.flatnonzero(valid):
+        sensor = calibrated(ds, frames={"free": a.frames, "contact": a.frames, "check": 0})
+        rec = sensor.record["error_model"]
+        print(f"calibration {time.perf_counter() - t0:.0f} s on {a.frames} known-load frames: modulus "
+              f"{sensor.robot.youngs_modulus / 1e6:.3f} MPa (declared {ds.meta['robot']['youngs_modulus'] / 1e6:.3f}), "
+              f"error model x{rec['inflation']:g} ({rec['check']}){'; ' + sensor.uncertainty_note if sensor.uncertainty_note else ''}")
+        perp, tang, ok, loads, rec_s, within = [], [], [], [], [], []
+        for seq in ds.split("test"):
+            sensor.reset()
+            tau_true = np.asarray(seq["tension"], float)
+            for k, frame in enumerate(frames(seq, sensor.depth_kind)):
+                est = sensor.estimate(frame, tensions=tau_true[k] if a.true_tensions else None)
+                rec_s.append(sensor.seconds["reconstruction"])
+                if not est.converged:
+                    continue
                 c = np.asarray(seq["centreline"][k], float)
                 t = c[-1] - c[-3]
-                p, et, st = split_errors(forces[k], covs[k], seq["force"][k], t / np.linalg.norm(t))
+                p, et, st = split_errors(est.force, est.covariance, seq["force"][k], t / np.linalg.norm(t))
                 perp.append(p)
                 tang.append(abs(et))
                 ok.append(abs(et) <= 2.0 * st)
+                within.extend(np.abs(est.force - seq["force"][k]) <= 2.0 * est.std)
                 loads.append(float(np.linalg.norm(seq["force"][k])))
     fmax = max(loads)
     print(f"{'true tensions' if a.true_tensions else 'calibrated PWM map'}: {len(perp)} test frames, "
@@ -76,6 +80,7 @@ def main(argv=None) -> int:
           f"(p90 {100 * np.percentile(perp, 90) / fmax:.1f} %)")
     print(f"  along it: |error| {100 * np.mean(tang) / fmax:.1f} % of Fmax, within the reported 2 sigma "
           f"{np.mean(ok):.2f}")
+    print(f"  force components within the reported 2 sigma: {np.mean(within):.2f}")
     print(f"  reconstruction (end-face fit included): {1e3 * np.median(rec_s):.1f} ms per frame median, "
           f"{1e3 * np.mean(rec_s):.1f} mean")
     return 0

@@ -136,19 +136,26 @@ class Sensor:
         """Start a new sequence: the PWM map's state and the warm start are cleared."""
         self._map_state = None
         self._warm = None
+        self.seconds = {}
 
     def tensions(self, pwm, time=None) -> np.ndarray:
         """The next PWM sample (n,) at ``time`` s -> body tensions (n,) N (advances the map's state)."""
         tau, self._map_state = self.tension_map.step(self._map_state, pwm, time)
         return tau
 
-    def estimate(self, frame) -> cosserat.ForceEstimate:
+    def estimate(self, frame, tensions=None) -> cosserat.ForceEstimate:
         """One frame {"pwm" (n,), "time" s, "depth" (H,W), "mask" (H,W) bool or "rgb" (H,W,3)} -> ForceEstimate
         (force (3,) N in B, covariance, std, converged). A frame whose rod cannot be reconstructed or whose
-        estimate does not converge returns converged False, NaN force and the reason in ``message``."""
-        if "pwm" not in frame:
-            raise ValueError("frame needs 'pwm' (one PWM value per motor)")
-        tau = self.tensions(frame["pwm"], frame.get("time"))
+        estimate does not converge returns converged False, NaN force and the reason in ``message``.
+        ``tensions`` (n,) N replaces the PWM map's (a rig that measures them; "pwm" is then not needed).
+        ``self.seconds`` holds the frame's {"reconstruction", "estimate"} times (s)."""
+        if tensions is None:
+            if "pwm" not in frame:
+                raise ValueError("frame needs 'pwm' (one PWM value per motor)")
+            tau = self.tensions(frame["pwm"], frame.get("time"))
+        else:
+            tau = np.asarray(tensions, float)
+        t0 = time.perf_counter()
         try:
             mask, depth = frame_mask_depth(frame, self.depth_kind, self._anchors, self.seed)
             pts, observed, _ = reconstruct_points(mask, depth, self.rig)
@@ -156,8 +163,12 @@ class Sensor:
             raise
         except ValueError as e:
             self._warm = None
+            self.seconds = {"reconstruction": time.perf_counter() - t0, "estimate": 0.0}
             return _failed(f"no reconstruction: {e}")
-        return self.estimate_points(tau, pts, observed)
+        t1 = time.perf_counter()
+        est = self.estimate_points(tau, pts, observed)
+        self.seconds = {"reconstruction": t1 - t0, "estimate": time.perf_counter() - t1}
+        return est
 
     def estimate_points(self, tensions, points, tip_observed: bool = True) -> cosserat.ForceEstimate:
         """Tensions (n,) N and reconstructed points (M, 3) m in B (base → tip) -> ForceEstimate, warm-started
