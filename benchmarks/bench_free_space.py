@@ -55,7 +55,7 @@ def main(argv=None) -> int:
         rec = sensor.record["error_model"]
         print(f"calibration {time.perf_counter() - t0:.0f} s on {a.frames} known-load frames: modulus "
               f"{sensor.robot.youngs_modulus / 1e6:.3f} MPa (declared {ds.meta['robot']['youngs_modulus'] / 1e6:.3f}), "
-              f"error model x{rec['inflation']:g} ({rec['check']}){'; ' + sensor.uncertainty_note if sensor.uncertainty_note else ''}")
+              f"sigma x{rec['std_scale']:g} ({rec['check']}){'; ' + sensor.uncertainty_note if sensor.uncertainty_note else ''}")
         perp, tang, ok, loads, rec_s, within = [], [], [], [], [], []
         for seq in ds.split("test"):
             sensor.reset()

@@ -4,9 +4,12 @@
   correlated along the rod, end errors) at the calibrated model under the known loads, which holds the
   reconstruction's errors, the map's tension error and the model's own (a model that cannot represent the
   rig shows a larger noise);
-- **coverage check** — the full estimator on frames of known load that the noise was not measured on: if
-  fewer than 95 % of their force components lie within 2σ, the noise (then the force prior) is scaled up
-  until they do, and the factor is reported. Frames that are free and estimated free (F = 0 with σ ≈ 0,
+- **check** — the full estimator on frames of known load that the noise was not measured on. First the
+  noise scale (×1 … ×4 of the measured noise) whose estimates of those frames' known forces are best, where
+  its gain over the measured noise exceeds twice its standard error (else the measured noise); then,
+  if fewer than 95 % of their force components lie within 2σ, the reported standard deviations are scaled
+  up (then the force prior tempered) until they do. Both factors are reported. (Widening σ by inflating
+  the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated free (F = 0 with σ ≈ 0,
   covered by construction) do not count; a contact frame read as free counts as missed. With at least
   ``MIN_CHECK_FRAMES`` held-out check frames those are used; with fewer, the check is cross-validated over
   the training sequences (each fold's noise measured on the other folds' frames). When the target cannot be
@@ -26,8 +29,9 @@ from .calibration import SharedCalibration, rig_converged
 from .rig import resolution
 
 COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
-INFLATION_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)
-PRIOR_INFLATION_STEPS = (1.5, 2.0, 3.0)   # then the force prior's std too, with the noise at its largest
+NOISE_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0)   # of the measured noise, chosen by the check's accuracy
+STD_SCALE_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)   # of the reported standard deviations
+PRIOR_INFLATION_STEPS = (1.5, 2.0, 3.0)   # then the force prior's std too
 MIN_CHECK_FRAMES = 10             # held-out check frames below which the check is cross-validated
 CV_FOLDS = 5                      # folds of the cross-validated check (over training sequences)
 MIN_NOISE_FRAMES = 4              # frames a noise measurement needs
@@ -39,6 +43,23 @@ def scaled_prior(prior: cosserat.ForcePrior, factor: float) -> cosserat.ForcePri
     if factor == 1.0:
         return prior
     return cosserat.ForcePrior(prior.mean, tuple(map(tuple, (np.asarray(prior.covariance) * factor**2).tolist())))
+
+
+def better_noise_scale(norms: dict) -> tuple[float, list]:
+    """{noise factor: {frame: error norm N}} -> (the factor to use, [[factor, mean norm, paired gain's standard
+    error]]): the one with the smallest mean error, if its gain over the measured noise (factor 1) exceeds
+    twice the standard error of the paired per-frame differences; else 1 (the maximum-likelihood noise)."""
+    base = norms[1.0]
+    table, best, best_mean = [], 1.0, float(np.mean(list(base.values()))) if base else np.inf
+    for f, n in norms.items():
+        common = sorted(set(base) & set(n))
+        d = np.array([base[k] - n[k] for k in common])
+        mean = float(np.mean(list(n.values()))) if n else np.inf
+        se = float(np.std(d, ddof=1) / np.sqrt(len(d))) if len(d) > 1 else np.inf
+        table.append([f, mean, se])
+        if f != 1.0 and len(d) > 1 and np.mean(d) > 2 * se and mean < best_mean:
+            best, best_mean = f, mean
+    return best, table
 
 
 def coverage_tolerance(n: int) -> float:
@@ -53,15 +74,17 @@ def trivially_covered(force, std) -> bool:
 
 @dataclass
 class ModelCalibration:
-    """A rod model's error model on this rig: noise, tension error, the coverage check's scale factor, and
-    the plate as this model should see it (its contact term's std includes the model's own tip error)."""
+    """A rod model's error model on this rig: noise, tension error, the noise's scale factor, the plate as this
+    model sees it, the force prior it uses (tempered if it had to be) and ``std_scale``, the factor on the
+    reported standard deviations that the coverage check found (1: the estimator's own covariance)."""
 
     noise: cosserat.PointNoise | None
     tension_prior: cosserat.TensionPrior | None
     inflation: float
     record: dict = field(default_factory=dict)
     plate: cosserat.Plate | None = None
-    prior: cosserat.ForcePrior | None = None     # the force prior this model uses (tempered if it had to be)
+    prior: cosserat.ForcePrior | None = None
+    std_scale: float = 1.0
 
 
 def _measure(side, frames: list, rig) -> cosserat.PointNoise | None:
@@ -133,16 +156,21 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         folds, how = [(noise, check)], f"held out: {len(check)} check frames"
     else:
         folds, how = _cv_folds(side, frames, groups, rig)
-    inflation, prior_inflation, coverage = 1.0, 1.0, float("nan")
-    tried = []
+    scale, inflation, prior_inflation, coverage = 1.0, 1.0, 1.0, float("nan")
+    tried, accuracy = [], []
 
-    def check_coverage(factor, pfactor):
-        pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
+    def check_estimates(factor, pfactor):
+        """Errors (N, 3) N and stds (N, 3) N of the checked frames (trivially covered ones left out), how many
+        were trivially covered, and {frame: error norm (N)} of every check frame (a frame without a trusted
+        estimate counts the prior mean's error)."""
         pr = scaled_prior(shared.prior, pfactor)
-        z, trivial = [], 0
-        for fold_noise, held in folds:
+        pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
+        err, std, trivial, norms = [], [], 0, {}
+        for i, (fold_noise, held) in enumerate(folds):
             nz = fold_noise.scaled(factor)
-            for tau, F, pts, tip_obs, _ in held:
+            for j, (tau, F, pts, tip_obs, _) in enumerate(held):
+                # a frame without a trusted estimate costs what the prior mean would miss by
+                norms[(i, j)] = float(np.linalg.norm(np.asarray(shared.prior.mean) - F))
                 try:
                     est = estimator(robot, tau, pts, noise=nz, tension_prior=None, prior=pr, plate=pl,
                                     contact_probability=shared.contact_probability, tip_observed=tip_obs)
@@ -150,43 +178,50 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                     continue
                 if not est.converged:
                     continue
+                norms[(i, j)] = float(np.linalg.norm(est.force - F))
                 if trivially_covered(F, est.std):
                     trivial += 1
                     continue
-                z.append(np.abs(est.force - F) <= 2 * est.std + 1e-9)
-        cov = float(np.mean(z)) if z else float("nan")
-        tried.append([factor, pfactor, cov, len(z), trivial])
-        return cov
+                err.append(np.abs(est.force - F))
+                std.append(est.std)
+        return np.reshape(err, (-1, 3)), np.reshape(std, (-1, 3)), trivial, norms
 
-    def reached(cov) -> bool:
+    def reached(cov, n) -> bool:
         """The checked coverage is not below the target by more than its sampling error (one binomial
-        standard error over the checked force components): a plateau a step short of 0.95 is not bought
-        with a doubled noise scale, whose only other effect is a worse estimate."""
-        n = 3 * tried[-1][3] if tried else 0
+        standard error over the n checked force components)."""
         return bool(np.isfinite(cov) and n and cov >= COVERAGE_TARGET - coverage_tolerance(n))
 
     if folds:
-        # the measured error model first; if even 8x the noise does not cover the checked errors, what the
-        # data cannot see is mis-stated too: temper the force prior as well
-        steps = [(f, 1.0) for f in INFLATION_STEPS] + [(INFLATION_STEPS[-1], p) for p in PRIOR_INFLATION_STEPS]
-        for factor, pfactor in steps:
-            coverage = check_coverage(factor, pfactor)
-            inflation, prior_inflation = factor, pfactor
-            if reached(coverage) or not tried[-1][3]:
+        # 1. the noise scale that estimates the checked frames' known forces best (the measured one, or wider
+        #    where the model's own error is not the Gaussian it is measured as);
+        # 2. the reported covariance scaled until the checked errors are covered; if even 8x does not cover
+        #    them, what the data cannot see is mis-stated too: the force prior is tempered as well
+        runs = {f: check_estimates(f, 1.0) for f in NOISE_STEPS}
+        inflation, accuracy = better_noise_scale({f: r[3] for f, r in runs.items()})
+        for pfactor in (1.0,) + PRIOR_INFLATION_STEPS:
+            err, std, trivial, _ = runs[inflation] if pfactor == 1.0 else check_estimates(inflation, pfactor)
+            for c in STD_SCALE_STEPS:
+                coverage = float(np.mean(err <= 2 * c * std + 1e-9)) if len(err) else float("nan")
+                tried.append([c, pfactor, coverage, len(err), trivial])
+                scale, prior_inflation = c, pfactor
+                if reached(coverage, 3 * len(err)) or not len(err):
+                    break
+            if reached(coverage, 3 * len(err)) or not len(err):
                 break
         noise = noise.scaled(inflation)
         if plate is not None:
             plate = replace(plate, position_std=plate.position_std * inflation)
     prior = scaled_prior(shared.prior, prior_inflation)
     n_checked = tried[-1][3] if tried else 0
-    record.update(inflation=inflation, prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
+    record.update(inflation=inflation, noise_scale_mean_error_N=accuracy, std_scale=scale,
+                  prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
                   check_frames=len(check), check=how, checked_frames=n_checked,
                   trivially_covered_frames=tried[-1][4] if tried else 0, tried=tried,
                   seconds=time.perf_counter() - t0,
                   coverage_tolerance=coverage_tolerance(3 * n_checked) if n_checked else None,
-                  coverage_target_reached=reached(coverage))
+                  coverage_target_reached=reached(coverage, 3 * n_checked))
     record["uncertainty_note"] = uncertainty_note(shared.record, record)
-    return ModelCalibration(noise, tprior, inflation, record, plate, prior)
+    return ModelCalibration(noise, tprior, inflation, record, plate, prior, scale)
 
 
 def uncertainty_note(rig_record: dict, model_record: dict) -> str:
@@ -201,6 +236,6 @@ def uncertainty_note(rig_record: dict, model_record: dict) -> str:
     if not n or not np.isfinite(cov):
         notes.append(f"coverage check not run: {n} check frames ({model_record.get('check', '')})")
     elif not model_record.get("coverage_target_reached"):
-        notes.append(f"checked coverage {cov:.2f} < {COVERAGE_TARGET} even with the noise x{model_record['inflation']:g}"
+        notes.append(f"checked coverage {cov:.2f} < {COVERAGE_TARGET} even with sigma x{model_record['std_scale']:g}"
                      f" and the prior x{model_record['prior_inflation']:g}")
     return "; ".join(notes)

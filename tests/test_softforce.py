@@ -181,3 +181,13 @@ def test_the_live_loop_example_runs(tiny, capsys, tmp_path):
     assert mod.main(["--data", str(tiny), "--quick", "--sequences", "1", "--sensor", str(tmp_path / "s")]) == 0
     out = capsys.readouterr().out
     assert "saved and loaded" in out and "frames/s" in out and (tmp_path / "s").is_file()
+
+
+def test_the_noise_scale_moves_off_the_measured_noise_only_for_a_significant_gain():
+    from softforce.error_model import better_noise_scale
+    rng = np.random.default_rng(1)
+    base = {k: 0.1 + 0.02 * rng.standard_normal() for k in range(40)}
+    clear = {k: v - 0.03 for k, v in base.items()}                                 # every frame 30 mN better
+    noise = {k: v + 0.05 * rng.standard_normal() - 0.002 for k, v in base.items()}  # 2 mN better on average
+    assert better_noise_scale({1.0: base, 2.0: clear, 4.0: noise})[0] == 2.0
+    assert better_noise_scale({1.0: base, 4.0: noise})[0] == 1.0
