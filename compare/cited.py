@@ -1,4 +1,5 @@
-"""Values cited from the paper (seed-paper.tex): Table I (ablation) and Table II (related work).
+"""Values cited from the seed paper (Zhu, Bu, Li, Xu and Wang, "A three-dimensional force estimation method for
+the cable-driven soft robot based on monocular images"): Table I (ablation) and Table II (related work).
 
 Each row carries its source so that the tables can mark it "cited" and never mix it with measurements.
 """

@@ -5,7 +5,7 @@ a warm start and a reconstruction's systematic errors, so resampling frames woul
 Every metric here is the mean of a per-frame term (:func:`frame_terms`), taken from the one metric function
 (:func:`compare.metrics.force_metrics`) applied to each frame alone with the split's Fmax, so that the mean
 of the terms over a set of frames is exactly the metric of that set (MRE; RMSE is the square root of the mean
-of its squared terms). Fmax stays that of the whole evaluated split in every resample (CONVENTIONS.md: one
+of its squared terms). Fmax stays that of the whole evaluated split in every resample (docs/conventions.md: one
 scalar per split), so a resample changes which errors are averaged, never the normaliser.
 
 Terms may carry several seeds ((n_seeds, N): one row per training / calibration seed); the bootstrap is then

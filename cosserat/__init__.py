@@ -2,7 +2,7 @@
 
 Forward statics and tip-force estimation with a Cosserat rod (Rucker & Webster 2011 tendon coupling),
 a piecewise-constant-curvature model, a pseudo-rigid-body chain (pinocchio), plate contact with friction, and the PWM → tension actuation map.
-Units are SI and frames are those of CONVENTIONS.md.
+Units are SI and frames are those of docs/conventions.md.
 """
 from . import actuation, pcc, prbm
 from .actuation import PWMTensionMap

@@ -141,7 +141,7 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
             continue
         observed[(i, k)] = (pts, tip_obs, np.asarray(frame_of(seq, "force", k), float), bool(contact_of(seq)[k]))
     cal_pairs = [p for p in pick_free + pick_touch if p in observed]
-    # the force is the sensor's reading (CONVENTIONS: frames.csv holds the tip force), also on a frame not
+    # the force is the sensor's reading (docs/conventions.md: frames.csv holds the tip force), also on a frame not
     # flagged as plate contact: a rig may load the tip otherwise (free400 hangs loads on a free tip)
     frames = [CalibrationFrame(int(offset[i] + k), observed[(i, k)][0], observed[(i, k)][2]) for i, k in cal_pairs]
     n = robot.n_tendons

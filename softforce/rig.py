@@ -1,6 +1,6 @@
 """The rig as a dataset describes it: the declared robot (datasheet), camera, contact plate and tip geometry.
 
-Nothing here assumes a particular rig: every value comes from the dataset's meta (CONVENTIONS: ``robot``,
+Nothing here assumes a particular rig: every value comes from the dataset's meta (docs/conventions.md: ``robot``,
 ``camera``, ``plane``, ``tip_cap``). What the datasheet gets wrong is measured by :mod:`softforce.calibration`.
 """
 from __future__ import annotations

@@ -22,7 +22,7 @@ __all__ = ["load_dataset"]
 
 def load_dataset(path, depth_backend: Callable | None = None, mask_backend: Callable | None = None,
                  validate: bool | str = True) -> Dataset:
-    """Open a testbed HDF5 folder or a recorded-real folder (CONVENTIONS.md) as a lazy Dataset.
+    """Open a testbed HDF5 folder or a recorded-real folder (docs/conventions.md) as a lazy Dataset.
 
     ``depth_backend(rgb (H,W,3) uint8) -> (H,W) float m`` and ``mask_backend(rgb) -> (H,W) bool`` fill in
     depth/mask that a recorded folder lacks; without them such a sequence simply has no "depth"/"mask".

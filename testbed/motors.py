@@ -24,7 +24,7 @@ rig deliberately uses a richer one, applied motor by motor:
    tension after a reversal of the motor stays put until the motor has moved through the whole friction
    band, which is the direction-dependent hysteresis seen on real tendon drives.
 
-Only the body tension enters the rod (CONVENTIONS.md: the tension inside the robot is uniform along the
+Only the body tension enters the rod (docs/conventions.md: the tension inside the robot is uniform along the
 tendon). Datasets record the PWM and the body tension (``tension``); the motor-side tension is an extra.
 """
 from __future__ import annotations

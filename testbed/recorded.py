@@ -1,4 +1,4 @@
-"""Recorded-real dataset folders (CONVENTIONS.md "Recorded datasets"): loader and exporter.
+"""Recorded-real dataset folders (docs/conventions.md "Recorded datasets"): loader and exporter.
 
 ::
 

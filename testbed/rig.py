@@ -1,6 +1,6 @@
 """The synthetic rig: robot, contact plate with force sensor, camera, actuation and PWM motion, validated.
 
-Geometry (base frame B, CONVENTIONS.md): the robot hangs from a clamp at the origin, +z (= gravity) points
+Geometry (base frame B, docs/conventions.md): the robot hangs from a clamp at the origin, +z (= gravity) points
 down along the undeformed rod. The plate is a tilted square on the +x/-y side below the tip; bending
 towards it (tendon 0, +x) pushes the tip onto the plate, whose normal (pointing from the plate to the
 robot) has components on all three axes so that the reaction force spans all three. The camera looks at
@@ -21,7 +21,7 @@ from .trajectory import TrajectoryConfig
 
 __all__ = ["Rig", "default_rig", "DEFAULT_ROBOT", "FULL_SIZE", "DEFAULT_SIZE"]
 
-#: The default robot (CONVENTIONS.md), hanging: gravity along +z (down the undeformed rod).
+#: The default robot (docs/conventions.md), hanging: gravity along +z (down the undeformed rod).
 DEFAULT_ROBOT = dict(length=0.15, radius=0.01, youngs_modulus=1.0e6, poisson_ratio=0.49, density=1100.0,
                      tendon_offset=0.007, n_tendons=4, gravity=[0.0, 0.0, 9.81])
 DEFAULT_SIZE = (160, 120)

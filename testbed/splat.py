@@ -36,7 +36,7 @@ from .camera import Camera
 __all__ = ["Rect", "box_faces", "SplatScene", "SplatRenderer", "Surfels", "supersampled_intrinsics",
            "transport_frames", "rod_surfels", "splat_surfels", "TIP_CAPS"]
 
-#: end geometries the renderer draws (CONVENTIONS.md "Tip geometry")
+#: end geometries the renderer draws (docs/conventions.md "Tip geometry")
 TIP_CAPS = ("flat", "round")
 
 

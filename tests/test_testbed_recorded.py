@@ -1,4 +1,4 @@
-"""Recorded-real folder layout (CONVENTIONS.md): loader on a hand-written folder, exporter round trip."""
+"""Recorded-real folder layout (docs/conventions.md): loader on a hand-written folder, exporter round trip."""
 import csv
 import json
 
