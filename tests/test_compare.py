@@ -2,6 +2,8 @@
 import csv
 import json
 import math
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +14,8 @@ from compare.manifest import dataset_hash
 from compare.metrics import Predictions, force_metrics, metrics_from_predictions, read_metrics_csv
 from compare.method import Method, Prediction, RunConfig
 from compare.run import main
+
+pytestmark = pytest.mark.slow     # end-to-end runs of the harness on generated data (deselect: -m 'not slow')
 
 METHODS = "cosserat,cosserat-oracle,pcc,tmcalexpwmnet"
 OUTPUTS = ["metrics.csv", "predictions.csv", "runtime.csv", "manifest.json", "figure_data.npz", "table_ablation.md",
@@ -65,11 +69,15 @@ def test_csv_columns_follow_the_conventions(run):
                                                    "contact", "contact_pred"]
     rows = _read(run / "metrics.csv")
     assert [r["method"] for r in rows] == METHODS.split(",")
+    preds = _read(run / "predictions.csv")
     for r in rows:      # the physics rows report their uncertainty's coverage, the networks none
         is_physics = compare.create_method(r["method"]).family == "physics"
         assert (r["coverage_2sigma"] != "") == is_physics, r["method"]
-        if is_physics:
-            assert 0.0 <= float(r["coverage_2sigma"]) <= 1.0
+        if is_physics:  # the fraction of components within 2 sigma, recomputed here from the predictions
+            inside = [abs(float(p[c]) - float(p[f"{c}_pred"])) <= 2 * float(p[f"{c}_std"])
+                      for p in preds if p["method"] == r["method"] for c in ("fx", "fy", "fz")
+                      if math.isfinite(float(p[f"{c}_pred"])) and math.isfinite(float(p[f"{c}_std"]))]
+            assert inside and float(r["coverage_2sigma"]) == pytest.approx(sum(inside) / len(inside))
 
 
 def test_predictions_cover_the_test_split_with_true_forces(run, tiny):
@@ -155,13 +163,20 @@ def test_manifest_records_the_run(run, tiny):
     assert man["arguments"]["methods"] == METHODS.split(",") and man["arguments"]["quick"] is True
     assert man["seeds"]["run"] == 0
     assert man["packages"]["numpy"] == np.__version__
-    assert "commit" in man["git"]
+    repo = Path(compare.__file__).resolve().parents[1]
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True)
+    assert man["git"]["commit"] == (head.stdout.strip() if head.returncode == 0 else None)
     label = man["records"]["cosserat"]["views"]["label"]
     assert label == "stored+relative"                          # the monocular default on testbed data
     assert man["records"]["calibration"][label]["frames_used"] >= 2
+    import testbed
+    n_test = sum(len(s) for s in testbed.load_dataset(tiny).split("test"))
+    preds = _read(run / "predictions.csv")
     for name in METHODS.split(","):
         entry = man["methods"][name]
-        assert entry["n_frames_total"] == entry["n_valid"] + entry["n_failed"]
+        trusted = sum(all(math.isfinite(float(p[c])) for c in ("fx_pred", "fy_pred", "fz_pred"))
+                      for p in preds if p["method"] == name)
+        assert entry["n_frames_total"] == n_test and entry["n_valid"] == trusted, name
         assert entry["ms_per_frame"] > 0
         assert man["records"][name]["views"]["label"] == label  # networks and physics saw the same inputs
 

@@ -12,6 +12,8 @@ from compare.method import Prediction
 from compare.methods.hybrid import physics_input, training_weights
 from learned.tiny import tiny_dataset
 
+pytestmark = pytest.mark.slow     # end-to-end runs of the harness on generated data (deselect: -m 'not slow')
+
 torch.set_num_threads(1)
 
 
@@ -175,11 +177,14 @@ def _rows(path):
 def test_the_hybrids_run_through_the_harness_and_write_their_rows(hybrid_run):
     metrics = {r["method"]: r for r in _rows(hybrid_run / "metrics.csv")}
     assert set(metrics) == {"hybrid-token", "hybrid-fusion"}
-    for r in metrics.values():            # every frame estimated (untrusted physics handled, not dropped)
-        assert int(r["n_frames"]) == 6 and 0.0 <= float(r["coverage_2sigma"]) <= 1.0
-        assert np.isfinite(float(r["mre_fc"]))
     preds = [r for r in _rows(hybrid_run / "predictions.csv")]
     assert len(preds) == 12 and all(float(r["fz_std"]) > 0 for r in preds)
+    for name, r in metrics.items():       # every frame estimated (untrusted physics handled, not dropped)
+        assert int(r["n_frames"]) == 6 and np.isfinite(float(r["mre_fc"]))
+        mine = [p for p in preds if p["method"] == name]
+        inside = [abs(float(p[c]) - float(p[f"{c}_pred"])) <= 2 * float(p[f"{c}_std"]) for p in mine
+                  for c in ("fx", "fy", "fz")]          # the coverage, recomputed from the predictions
+        assert float(r["coverage_2sigma"]) == pytest.approx(np.mean(inside))
     table1 = (hybrid_run / "table_ablation.md").read_text()
     table2 = (hybrid_run / "table_related_work.md").read_text()
     assert "Hybrid: physics token + residual (ours)" in table1 and "this toolkit's own method" in table1

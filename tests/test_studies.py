@@ -12,6 +12,8 @@ from compare.cells import cell_key, train_subset
 from compare.metrics import force_metrics
 from compare.study import main
 
+pytestmark = pytest.mark.slow     # end-to-end runs of the harness on generated data (deselect: -m 'not slow')
+
 FIGS = lambda stem: [f"{stem}.png", f"{stem}.pdf"]      # noqa: E731
 
 
