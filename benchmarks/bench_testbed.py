@@ -72,7 +72,7 @@ def _throughput(sequences: int, frames: int, workers: int) -> tuple[float, float
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "d"
         cmd = [sys.executable, "-m", "testbed.generate", "--out", str(out), "--sequences", str(sequences),
-               "--frames", str(frames), "--seed", "1", "--workers", str(workers), "--quiet"]
+               "--frames", str(frames), "--seed", "1", "--workers", str(workers), "--no-progress"]
         r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)

@@ -27,7 +27,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=None, help="learning rate (config default)")
     p.add_argument("--stop-after", type=int, default=None,
                    help="run at most this many epochs per stage now (resume later)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's own, one per core)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars or epoch lines")
     return p
 

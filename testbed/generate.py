@@ -460,10 +460,11 @@ def main(argv=None) -> int:
                         f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}")
     p.add_argument("--workers", type=_count("workers (--workers)", 1, MAX_WORKERS), default=None,
                    help="parallel workers (default: min(2, CPUs))")
-    p.add_argument("--backend", choices=("multiprocessing", "ray", "serial"), default="multiprocessing")
+    p.add_argument("--backend", choices=("process", "multiprocessing", "ray", "serial"), default="process",
+                   help="process: a local process pool (default; 'multiprocessing' is the same), ray, or serial")
     p.add_argument("--ray-address", default=None, help="address of a running Ray cluster (backend ray)")
     p.add_argument("--no-degraded", action="store_true", default=None, help="skip depth_relative and mask_noisy")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", "--quiet", dest="quiet", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     try:
         stored = stored_arguments(a.out) if Path(a.out).is_dir() else None
@@ -478,7 +479,8 @@ def main(argv=None) -> int:
     degraded = not a.no_degraded if a.no_degraded is not None else stored.get("degraded", True)
     try:
         out = generate_dataset(a.out, n_sequences, n_frames, seed, width=size[0], height=size[1],
-                               degraded=degraded, workers=a.workers, backend=a.backend,
+                               degraded=degraded, workers=a.workers,
+                               backend="multiprocessing" if a.backend == "process" else a.backend,
                                progress=not a.quiet, ray_address=a.ray_address)
     except ValueError as e:
         p.error(str(e))

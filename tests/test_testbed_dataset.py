@@ -90,7 +90,7 @@ def test_multiprocessing_matches_serial(small, tmp_path):
 def test_resume_after_kill_loses_at_most_one_sequence(tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "testbed.generate", "--out", str(out), "--sequences", "12", "--frames", "3",
-           "--seed", "4", "--size", "32x24", "--backend", "serial", "--quiet"]
+           "--seed", "4", "--size", "32x24", "--backend", "serial", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 60
