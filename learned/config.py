@@ -44,6 +44,8 @@ class NetConfig:
     pretrain_epochs: int = 100     # PWM pre-training stage (Feature-pwm)
     grad_clip: float = 1.0
     val_fraction: float = 0.1      # fraction of training sequences held out for validation
+    patience: int = 0              # early stopping: stop after this many epochs without a lower validation
+    #   loss and keep the best epoch's weights (0: train all epochs, keep the last epoch's)
 
     def __post_init__(self) -> None:
         positive_ints = ("image_size", "stem_stride", "pool_size", "feature_dim", "head_hidden",
@@ -52,7 +54,7 @@ class NetConfig:
             value = getattr(self, key)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{key} must be a positive integer, got {value!r}")
-        for key in ("epochs", "pretrain_epochs", "elevation_epochs"):
+        for key in ("epochs", "pretrain_epochs", "elevation_epochs", "patience"):
             value = getattr(self, key)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{key} must be a non-negative integer, got {value!r}")
@@ -83,6 +85,9 @@ class NetConfig:
         return dataclasses.asdict(self)
 
 
+#: the small config's early-stopping patience (epochs without a lower validation loss; docs/learned.md)
+PATIENCE_SMALL = 6
+
 CONFIGS: dict[str, NetConfig] = {
     # Table I setting: AlexNet at 224x224, 4096-d features, 300 epochs. For a GPU.
     "paper": NetConfig(name="paper"),
@@ -90,7 +95,7 @@ CONFIGS: dict[str, NetConfig] = {
     "small": NetConfig(name="small", image_size=96, width=0.25, stem_stride=4, pool_size=2,
                        feature_dim=256, dropout=0.1, head_hidden=128, attn_heads=4,
                        lstm_hidden=128, seq_len=8, batch_size=32, lr=1e-3, weight_decay=1e-4,
-                       epochs=30, pretrain_epochs=15),
+                       epochs=30, pretrain_epochs=15, patience=PATIENCE_SMALL),
 }
 
 

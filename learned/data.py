@@ -1,16 +1,20 @@
 """In-memory frame store for training and inference: resized views, PWM, targets, batches, stats."""
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import Any, Iterable, Sequence as SequenceT
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["prepare_sequence", "FrameStore", "compute_stats", "resize_views"]
+__all__ = ["prepare_sequence", "FrameStore", "compute_stats", "resize_views", "shared_views", "clear_shared_views"]
 
 N_PWM = 4
 _CHUNK = 64
+#: how many (sequences, view, size) tensors the shared view store keeps (least recently used dropped first)
+SHARED_ENTRIES = 8
+_SHARED: "OrderedDict[tuple, tuple[list, torch.Tensor, dict]]" = OrderedDict()
 
 
 def _array(seq: Any, key: str) -> np.ndarray:
@@ -77,6 +81,38 @@ def prepare_sequence(seq: Any, views: Iterable[str], image_size: int,
     return out
 
 
+def shared_views(sequences: SequenceT[Any], view: str, image_size: int) -> torch.Tensor:
+    """Sequences, one view name and the network size -> that view of all their frames, prepared
+    (prepare_sequence) and concatenated: (N, C, S, S), built once and shared.
+
+    The tensor is kept for the process, keyed by the identity of each sequence's source array, the view and
+    the size, so every network of a run that trains on the same split reads the same tensor instead of
+    resizing the images again. The source arrays are held with it (their identity stays valid) and treated
+    as read-only; at most SHARED_ENTRIES tensors are kept. ``clear_shared_views()`` drops them.
+    """
+    arrays = [_array(s, view) for s in sequences]
+    key = (view, int(image_size), tuple(id(a) for a in arrays))
+    hit = _SHARED.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], arrays)):
+        _SHARED.move_to_end(key)
+        return hit[1]
+    x = torch.cat([prepare_sequence(s, (view,), image_size, targets=())[view] for s in sequences], dim=0)
+    _SHARED[key] = (arrays, x, {})
+    while len(_SHARED) > SHARED_ENTRIES:
+        _SHARED.popitem(last=False)
+    return x
+
+
+def clear_shared_views() -> None:
+    """Forget every tensor of the shared view store (shared_views)."""
+    _SHARED.clear()
+
+
+def _shared_stats(x: torch.Tensor) -> dict | None:
+    """The statistics cache of a tensor made by shared_views (None for any other tensor)."""
+    return next((entry[2] for entry in _SHARED.values() if entry[1] is x), None)
+
+
 class FrameStore:
     """All frames of some sequences, resized, concatenated, with frame and window batching.
 
@@ -92,10 +128,15 @@ class FrameStore:
             raise ValueError(f"target must be 'force' or 'pwm', got {target!r}")
         self.views, self.target, self.image_size = tuple(views), target, image_size
         self.names = [str(getattr(s, "name", i)) for i, s in enumerate(sequences)]
-        parts = [prepare_sequence(s, self.views, image_size, targets=(target,)) for s in sequences]
+        parts = [prepare_sequence(s, (), image_size, targets=(target,)) for s in sequences]
         self.lengths = np.array([p["pwm"].shape[0] for p in parts], dtype=np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(self.lengths)[:-1]]).astype(np.int64)
         self.data = {k: torch.cat([p[k] for p in parts], dim=0) for k in parts[0]}
+        for view in self.views:              # the images: resized once per split and view, shared by all networks
+            x = shared_views(sequences, view, image_size)
+            if x.shape[0] != len(self):
+                raise ValueError(f"view {view!r} has {x.shape[0]} frames, the sequences' pwm {len(self)}")
+            self.data[view] = x
         # hybrid networks: per-frame physics inputs (T, 13) and loss weights (T,), by sequence name
         for key, arrays, width in (("physics", physics, 13), ("weight", loss_weight, None)):
             if arrays is not None:
@@ -161,8 +202,16 @@ class FrameStore:
 
 def compute_stats(store: FrameStore) -> dict[str, np.ndarray]:
     """Normalisation statistics (means and stds of views, PWM and the target) of a FrameStore."""
-    def mean_std(x: torch.Tensor, dims: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-        x = x.double()
+    def mean_std(x: torch.Tensor, dims: tuple[int, ...], scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        cache = _shared_stats(x)                 # a shared view's statistics are computed once too
+        if cache is not None and (dims, scale) in cache:
+            return cache[(dims, scale)][0].copy(), cache[(dims, scale)][1].copy()
+        result = _mean_std((x.float() / scale).double() if scale != 1.0 else x.double(), dims)
+        if cache is not None:
+            cache[(dims, scale)] = result
+        return result[0].copy(), result[1].copy()
+
+    def _mean_std(x: torch.Tensor, dims: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         mean = x.mean(dim=dims)
         std = x.std(dim=dims, unbiased=False)
         std = torch.where(std > 1e-8, std, torch.ones_like(std))
@@ -170,7 +219,7 @@ def compute_stats(store: FrameStore) -> dict[str, np.ndarray]:
 
     stats: dict[str, np.ndarray] = {}
     if "rgb" in store.data:
-        stats["rgb_mean"], stats["rgb_std"] = mean_std(store.data["rgb"].float() / 255.0, (0, 2, 3))
+        stats["rgb_mean"], stats["rgb_std"] = mean_std(store.data["rgb"], (0, 2, 3), 255.0)
     else:
         stats["rgb_mean"], stats["rgb_std"] = np.full(3, 0.5), np.full(3, 0.25)
     for view, default in (("depth", (0.0, 1.0)), ("mask", (0.5, 0.5))):

@@ -6,7 +6,8 @@ encoder and Feature-pwm branch frozen, computes the encoder's view features of e
 and trains the rest (cross-attention with the physics token, LSTM, Gaussian head) on those features. An epoch
 then costs a fraction of a second on the CPU instead of a minute: the encoder is what costs, and the base
 network (a row of the comparison anyway) has trained it on the same split. The epoch with the lowest
-validation loss is kept (early stopping on the base network's held-out validation sequences).
+validation loss is kept, and training stops after the base config's ``patience`` epochs without a lower one
+(early stopping on the base network's held-out validation sequences).
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ from .checkpoint import load_checkpoint, save_checkpoint
 from .config import get_config
 from .data import FrameStore
 from .model import ALL_VIEWS, HYBRID_SPECS, SPECS, ForceNet, build_model
-from .training import _batches, _check_out_dir, _lr, _masked_loss, split_sequences
+from .training import _batches, _check_out_dir, _lr, _masked_loss, split_sequences, stopped_early
 
 __all__ = ["train_hybrid", "encoder_features", "HEAD_LR"]
 
@@ -87,7 +88,7 @@ def _frozen(model: ForceNet) -> None:
         model.pwm_net.requires_grad_(False)
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def _val_loss(model: ForceNet, store: FrameStore, length: int) -> float:
     was = model.training
     model.eval()
@@ -128,7 +129,8 @@ def train_hybrid(name: str, sequences: list, base_checkpoint: str | Path, out_di
     out = Path(out_dir)
     _check_out_dir(out)
     path = out / f"{name}.pt"
-    tag = {"base_digest": base["digest"], "seed": int(seed), "epochs": int(epochs), "lr": float(lr)}
+    tag = {"base_digest": base["digest"], "seed": int(seed), "epochs": int(epochs), "lr": float(lr),
+           "patience": int(base["config"].get("patience", 0))}
     if path.exists():
         done = load_checkpoint(path, expected_name=name)
         if done.get("hybrid") == tag:
@@ -210,5 +212,7 @@ def _train_heads(model: ForceNet, store: FrameStore, val_store: FrameStore | Non
         if progress:
             tqdm.write(f"{name} head epoch {epoch + 1}/{epochs}: train {record['train_loss']:.4f}"
                        + (f" val {record['val_loss']:.4f}" if "val_loss" in record else ""))
+        if stopped_early(history, cfg.patience):     # the base config's patience (0: all epochs)
+            break
     model.load_state_dict(best_state)
     return history, best

@@ -35,14 +35,14 @@ class Predictor:
         self.batch_size, self.lstm_mode = batch_size, lstm_mode
         self.history = (checkpoint or {}).get("history", [])
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_sequence(self, seq: Any, physics: np.ndarray | None = None) -> np.ndarray:
         """A testbed Sequence (or mapping with rgb, depth, mask, pwm) [+ a hybrid's physics (T, 13),
         learned.pack_physics] -> (T, 3) float64 forces in N."""
         return self.predict_gaussian(seq, physics)[0] if self.model.spec.head == "gaussian" else \
             self._predict_prepared(self._prepare(seq, physics))
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_gaussian(self, seq: Any, physics: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Gaussian-head networks: a sequence [+ physics (T, 13)] -> (mean (T, 3) N, variance (T, 3) N^2)."""
         if self.model.spec.head != "gaussian":
@@ -64,7 +64,7 @@ class Predictor:
             data["physics"] = p
         return data
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_arrays(self, rgb: np.ndarray, depth: np.ndarray | None, mask: np.ndarray | None,
                        pwm: np.ndarray) -> np.ndarray:
         """(T,H,W,3) uint8, (T,H,W) m, (T,H,W) bool, (T,4) -> (T, 3) float64 forces in N."""

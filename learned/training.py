@@ -21,10 +21,10 @@ from .data import FrameStore, compute_stats
 from .distributed import DistContext, setup_distributed
 from .model import ALL_VIEWS, HYBRID_SPECS, MODEL_NAMES, ForceNet, build_model, build_pwm_net
 
-__all__ = ["train_model", "split_sequences", "evaluate_store", "fit_elevation"]
+__all__ = ["train_model", "split_sequences", "evaluate_store", "fit_elevation", "best_epoch", "stopped_early"]
 
 # Fields that may change between a run and its resumption (they only extend or shorten it).
-_RESUMABLE = {"epochs", "pretrain_epochs"}
+_RESUMABLE = {"epochs", "pretrain_epochs", "patience"}
 # Fields the PWM pre-training network (time-discrete, concat fusion) does not depend on.
 _NOT_PWM_NET = {"seq_len", "lstm_hidden", "lstm_layers", "attn_heads", "pwm_query"}
 
@@ -53,6 +53,25 @@ def _train_sequences(dataset: Any) -> list[Any]:
     if not seqs:
         raise ValueError("dataset has no training sequences")
     return seqs
+
+
+def best_epoch(history: list[dict[str, Any]]) -> int:
+    """A training history -> the 1-based epoch of its lowest validation loss (train loss without validation), 0 if empty."""
+    scores = [h.get("val_loss", h["train_loss"]) for h in history]
+    return int(np.argmin(scores)) + 1 if scores else 0
+
+
+def stopped_early(history: list[dict[str, Any]], patience: int) -> bool:
+    """True when early stopping ends this history: ``patience`` > 0 epochs with validation and none of the last
+    ``patience`` epochs lowered the validation loss."""
+    if patience <= 0 or not history or "val_loss" not in history[-1]:
+        return False
+    return len(history) - best_epoch(history) >= patience
+
+
+def _finished(ckpt: dict[str, Any], epochs: int, patience: int) -> bool:
+    """A checkpoint's run is over: all ``epochs`` trained, or stopped early with this ``patience``."""
+    return ckpt["epoch"] >= epochs or stopped_early(list(ckpt.get("history", [])), patience)
 
 
 def _lr(cfg: NetConfig, epoch: int) -> float:
@@ -125,7 +144,7 @@ def _run(net, model: ForceNet, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
     return net(inputs["rgb"], inputs.get("depth"), inputs.get("mask"), inputs["pwm"])
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def evaluate_store(model: ForceNet, store: FrameStore, device: torch.device,
                    batch_size: int = 64) -> dict[str, Any]:
     """Mean standardised MSE and per-axis RMSE (target units) of ``model`` on a FrameStore."""
@@ -155,17 +174,19 @@ def evaluate_store(model: ForceNet, store: FrameStore, device: torch.device,
 def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: NetConfig,
          path: Path, ctx: DistContext, seed: int, stop_after: int | None, progress: bool,
          extra: dict[str, Any]) -> dict[str, Any]:
-    """Train ``model`` for cfg.epochs (resuming from ``path`` if present); checkpoint every epoch."""
+    """Train ``model`` for cfg.epochs or until early stopping (resuming from ``path`` if present); checkpoint
+    every epoch (``path``: the last epoch, ``.best.pt``: the best). A finished run with ``cfg.patience`` > 0 ends
+    with the best epoch's weights in ``path`` (``state``; the last epoch's in ``last_state``, for resuming)."""
     model.to(ctx.device)
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
     start, history, best = 0, [], math.inf
     if path.exists():
         ckpt = load_checkpoint(path, expected_name=model.name)       # verified: digest, finite weights, name
         _check_resumable(ckpt, cfg, seed, path)
         check_optimizer_state(ckpt, str(path))
         try:
-            model.load_state_dict(ckpt["state"])
+            model.load_state_dict(ckpt.get("last_state", ckpt["state"]))
             opt.load_state_dict(ckpt["optimizer"])
         except (RuntimeError, ValueError, KeyError) as exc:
             raise CheckpointError(f"checkpoint {str(path)!r} does not resume this run: "
@@ -183,7 +204,7 @@ def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: 
     per_batch = max(1, cfg.batch_size // length)
     done_here = 0
     for epoch in range(start, cfg.epochs):
-        if stop_after is not None and done_here >= stop_after:
+        if (stop_after is not None and done_here >= stop_after) or stopped_early(history, cfg.patience):
             break
         torch.manual_seed(_epoch_seed(seed, epoch))          # dropout: a function of (seed, epoch)
         lr = _lr(cfg, epoch)
@@ -209,7 +230,7 @@ def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: 
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip, foreach=True)
             if not math.isfinite(loss.item()):
                 raise ValueError(f"{model.name}: the training loss became {loss.item()} in epoch {epoch + 1} "
                                  f"(diverged: lower the learning rate, or check the data for NaN/inf); "
@@ -225,21 +246,29 @@ def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: 
         record = {"epoch": epoch + 1, "lr": lr, "train_loss": float(total[0] / total[1]),
                   "seconds": seconds}
         if val_store is not None:
+            t1 = time.perf_counter()
             val = evaluate_store(model, val_store, ctx.device)
-            record.update(val_loss=val["loss"], val_rmse=val["rmse"])
+            record.update(val_loss=val["loss"], val_rmse=val["rmse"], val_seconds=time.perf_counter() - t1)
         history.append(record)
         score = record.get("val_loss", record["train_loss"])
         improved = score < best
         best = min(best, score)
         if ctx.is_main:
+            t1 = time.perf_counter()
             payload = {"name": model.name, "spec": dataclasses.asdict(model.spec),
                        "config": cfg.to_dict(), "state": _cpu_state(model),
                        "optimizer": opt.state_dict(), "epoch": epoch + 1, "seed": seed,
                        "rng": _rng_state(), "normalisation": model.normalisation(),
-                       "history": history, "best_val": best, **extra}
-            save_checkpoint(path, payload)
+                       "history": history, "best_val": best, "best_epoch": best_epoch(history),
+                       "stopped_early": stopped_early(history, cfg.patience), **extra}
             if improved:
                 save_checkpoint(path.with_suffix(".best.pt"), payload)
+            finished = payload["stopped_early"] or epoch + 1 >= cfg.epochs
+            if cfg.patience > 0 and "val_loss" in record and finished and not improved:
+                best_ckpt = load_checkpoint(path.with_suffix(".best.pt"), expected_name=model.name)
+                payload.update(state=best_ckpt["state"], last_state=payload["state"])   # finished: keep the best
+            save_checkpoint(path, payload)
+            record["checkpoint_seconds"] = time.perf_counter() - t1
             if progress:
                 val_txt = f" val {record['val_loss']:.4f}" if "val_loss" in record else ""
                 tqdm.write(f"{model.name} epoch {epoch + 1}/{cfg.epochs}: train "
@@ -297,7 +326,7 @@ def train_model(name: str, dataset: Any, config: Any = "small", epochs: int | No
     if final.exists():                      # finished already: no data loading at all
         done = load_checkpoint(final, expected_name=name)
         _check_resumable(done, cfg, seed, final)
-        if done["epoch"] >= cfg.epochs:
+        if _finished(done, cfg.epochs, cfg.patience):
             return final
     ctx = setup_distributed(device)
     if ctx.device.type == "cuda":
@@ -354,7 +383,7 @@ def _pretrained_pwm(cfg: NetConfig, seed: int, store: FrameStore, val_store: Fra
             raise ValueError(f"pwm_checkpoint {str(path)!r} has a different config (fields {diff})")
         if list(ckpt.get("train_names", [])) != list(names["train_names"]):
             raise ValueError(f"pwm_checkpoint {str(path)!r} was trained on other sequences")
-        if ckpt["epoch"] < ckpt["config"]["epochs"] or "elevation" not in ckpt:
+        if not _finished(ckpt, ckpt["config"]["epochs"], ckpt["config"].get("patience", 0)) or "elevation" not in ckpt:
             raise ValueError(f"pwm_checkpoint {str(path)!r} is unfinished "
                              f"({ckpt['epoch']}/{ckpt['config']['epochs']} epochs)")
         return dict(ckpt, path=path)
@@ -367,7 +396,7 @@ def _pretrained_pwm(cfg: NetConfig, seed: int, store: FrameStore, val_store: Fra
     _fit(pwm_net, _retarget(store, "pwm"), pwm_val, pwm_cfg, path, ctx, seed, stop_after,
          progress, names)
     ckpt = load_checkpoint(path, expected_name=pwm_net.name)
-    if ckpt["epoch"] < pwm_cfg.epochs:
+    if not _finished(ckpt, pwm_cfg.epochs, pwm_cfg.patience):
         return None
     if "elevation" not in ckpt:                      # stage 1b: PWM -> Feature-pwm
         pwm_net.load_state_dict(ckpt["state"])

@@ -70,6 +70,7 @@ class NetworkMethod(Method):
                 raise ValueError(f"checkpoint {path} does not load as {self.name}: {str(e).splitlines()[0]}") from e
         history = getattr(self.predictor, "history", []) or []
         self.record("epochs_trained", len(history))
+        self.record("best_epoch", learned.training.best_epoch(history))
         self.record("training_epoch_seconds", float(sum(h.get("seconds", 0.0) for h in history)))
         if history and "val_rmse" in history[-1]:
             self.record("final_val_rmse_N", history[-1]["val_rmse"])
