@@ -6,7 +6,11 @@ training milliseconds per frame and seconds per epoch for a 1500-frame epoch (me
 a short generated run and scaled). Figures are the best of several repeats (shared machine);
 "per CPU-s" is the Predictor's frames per CPU-second of this process (all its threads), which
 other processes on the machine disturb much less than wall-clock time.
-Usage: ``python benchmarks/bench_learned.py [--threads 2]``.
+``--profile`` prints instead where one training epoch of each network goes on the default-run setting (the
+default testbed dataset's training split, small config, the run's 2 threads): building the frame store and
+its statistics, batching, forward, backward, gradient clipping, the optimiser step, validation and the
+checkpoint, in seconds, for the second of two epochs.
+Usage: ``python benchmarks/bench_learned.py [--threads 2] [--profile]``.
 """
 from __future__ import annotations
 
@@ -14,11 +18,15 @@ import argparse
 import tempfile
 import time
 
+import numpy as np
 import torch
 
 import learned
+from learned.data import FrameStore, compute_stats
+from learned.model import ALL_VIEWS
 from learned.predict import Predictor
 from learned.tiny import tiny_dataset
+from learned.training import _batches, _masked_loss, _run, evaluate_store, split_sequences
 
 EPOCH_FRAMES = 1500
 
@@ -51,13 +59,85 @@ def _predictor_fps(model, seq, repeats: int) -> tuple[float, float]:
     return len(seq) / min(times), len(seq) / min(cpu)
 
 
+def _profile_epoch(name: str, train: list, cfg) -> dict:
+    """One network (or "pwmnet") on the training sequences: seconds of each part of its second epoch."""
+    t0 = time.perf_counter()
+    tr, va = split_sequences(train, cfg.val_fraction, 0)
+    model = learned.build_pwm_net(cfg) if name == "pwmnet" else learned.build_model(name, cfg)
+    views = ALL_VIEWS if name == "pwmnet" or model.spec.needs_pretraining else model.spec.views
+    target = "pwm" if name == "pwmnet" else "force"
+    store, val = FrameStore(tr, views, cfg.image_size, target), FrameStore(va, views, cfg.image_size, target)
+    t1 = time.perf_counter()
+    stats = compute_stats(store)
+    model.set_normalisation(dict(stats, out_mean=stats["pwm_mean"], out_std=stats["pwm_std"])
+                            if name == "pwmnet" else stats)
+    out = {"store": t1 - t0, "stats": time.perf_counter() - t1}
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
+    length = cfg.seq_len if model.spec.temporal else 1
+    parts = dict.fromkeys(("batch", "forward", "backward", "clip", "step"), 0.0)
+    for epoch in range(2):
+        rng = np.random.default_rng(epoch)
+        samples = store.window_samples(length, rng) if model.spec.temporal else store.frame_samples()
+        order = rng.permutation(len(samples))
+        model.train()
+        t_epoch = time.perf_counter()
+        for i, j in _batches(len(order), max(1, cfg.batch_size // length), length):
+            t = [time.perf_counter()]
+            inputs, target_, valid = store.batch(samples[order[i:j]], length)
+            t.append(time.perf_counter())
+            loss, _ = _masked_loss(model, _run(model, model, inputs), target_, valid)
+            t.append(time.perf_counter())
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            t.append(time.perf_counter())
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip, foreach=True)
+            t.append(time.perf_counter())
+            loss.item()
+            opt.step()
+            t.append(time.perf_counter())
+            if epoch == 1:
+                for k, a, b in zip(parts, t, t[1:]):
+                    parts[k] += b - a
+        out["epoch"] = time.perf_counter() - t_epoch
+    t2 = time.perf_counter()
+    evaluate_store(model, val, torch.device("cpu"))
+    out["validation"] = time.perf_counter() - t2
+    with tempfile.TemporaryDirectory() as d:
+        t3 = time.perf_counter()
+        learned.checkpoint.save_checkpoint(f"{d}/c.pt", {
+            "name": model.name, "state": model.state_dict(), "optimizer": opt.state_dict(),
+            "normalisation": model.normalisation()})
+        out["checkpoint"] = time.perf_counter() - t3
+    return {**out, **parts, "frames": len(store)}
+
+
+def profile(threads: int) -> None:
+    """Print the per-epoch profile of the five networks and the PWM pre-training network (default run data)."""
+    import testbed
+    ds = testbed.load_dataset(testbed.default_dataset(progress=False))
+    train = list(ds.split("train"))
+    cfg = learned.get_config("small")
+    print(f"per-epoch profile, default dataset training split, small config, {threads} threads "
+          f"(seconds; store = frame store incl. resizing, shared between networks in one process)")
+    cols = ("store", "stats", "epoch", "batch", "forward", "backward", "clip", "step", "validation", "checkpoint")
+    print(f"{'network':14s} " + " ".join(f"{c:>10s}" for c in cols))
+    for name in ["pwmnet", *learned.MODEL_NAMES]:
+        r = _profile_epoch(name, train, cfg)
+        print(f"{name:14s} " + " ".join(f"{r[c]:10.2f}" for c in cols), flush=True)
+
+
 def main() -> None:
     """Run the benchmark and print a table."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--profile", action="store_true", help="per-epoch profile of training on the default dataset")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
+    if args.profile:
+        profile(args.threads)
+        return
     ds = tiny_dataset(n_sequences=6, frames=40, height=120, width=160, seed=0)
     seq = ds.split("test")[0]
     n_train_frames = 0

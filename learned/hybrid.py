@@ -25,7 +25,7 @@ from .checkpoint import load_checkpoint, save_checkpoint
 from .config import get_config
 from .data import FrameStore
 from .model import ALL_VIEWS, HYBRID_SPECS, SPECS, ForceNet, build_model
-from .training import _batches, _check_out_dir, _lr, _masked_loss, split_sequences, stopped_early
+from .training import _batches, _check_out_dir, _lr, _masked_loss, one_thread, split_sequences, stopped_early
 
 __all__ = ["train_hybrid", "encoder_features", "HEAD_LR"]
 
@@ -152,12 +152,8 @@ def train_hybrid(name: str, sequences: list, base_checkpoint: str | Path, out_di
                             physics=physics, loss_weight=loss_weight)
         stores.append(_feature_store(images, encoder_features(model, images)))
     store, val_store = stores
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)            # the heads' small ops: more threads only spin (measured 18x slower with 2)
-    try:
+    with one_thread():                  # the heads' small ops: more threads only spin (measured 18x slower with 2)
         history, best = _train_heads(model, store, val_store, cfg, epochs, seed, lr, name, progress)
-    finally:
-        torch.set_num_threads(threads)
     save_checkpoint(path, {"name": name, "spec": dataclasses.asdict(spec), "config": cfg.to_dict(),
                            "state": {k: v.cpu() for k, v in model.state_dict().items()},
                            "epoch": int(np.argmin([h.get("val_loss", h["train_loss"]) for h in history])) + 1,

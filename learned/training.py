@@ -1,6 +1,7 @@
 """Training: the PWM pre-training stage, the force stage, validation, checkpoints and resume."""
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -67,6 +68,19 @@ def stopped_early(history: list[dict[str, Any]], patience: int) -> bool:
     if patience <= 0 or not history or "val_loss" not in history[-1]:
         return False
     return len(history) - best_epoch(history) >= patience
+
+
+@contextlib.contextmanager
+def one_thread():
+    """Run the block with one torch CPU thread, then restore the count: small layers' many tiny ops (the PWM
+    elevation MLP, the hybrid heads) only wait on each other with more (the elevation fit measured 4-5x slower with
+    2 threads on a loaded 2-core machine)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _finished(ckpt: dict[str, Any], epochs: int, patience: int) -> bool:
@@ -433,14 +447,15 @@ def fit_elevation(pwm_net: ForceNet, store: FrameStore, cfg: NetConfig, seed: in
     opt = torch.optim.Adam(elev.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(seed)
     batch = 128
-    for _ in range(cfg.elevation_epochs):
-        order = torch.randperm(len(pwm), generator=gen).to(device)
-        for i in range(0, len(order), batch):
-            idx = order[i:i + batch]
-            loss = ((pwm_net.elevate(pwm[idx]) - target[idx]) ** 2).mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+    with one_thread() if device.type == "cpu" else contextlib.nullcontext():
+        for _ in range(cfg.elevation_epochs):
+            order = torch.randperm(len(pwm), generator=gen).to(device)
+            for i in range(0, len(order), batch):
+                idx = order[i:i + batch]
+                loss = ((pwm_net.elevate(pwm[idx]) - target[idx]) ** 2).mean()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
     elev.requires_grad_(False)
     with torch.no_grad():
         mse = float(((pwm_net.elevate(pwm) - target) ** 2).mean())

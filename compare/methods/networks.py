@@ -16,9 +16,10 @@ import learned
 from ..method import InputTypes, Method, Prediction
 from ..registry import register
 
-# Training length (the paper: 300 epochs on a GPU). The default run trains the small config's own 30 epochs
-# (PWM pre-training 15): about 10 s per epoch for all five networks together on an idle 2-core machine,
-# several times more on a loaded one. --quick trains 3 (2) epochs: a smoke run. --epochs overrides both.
+# Training length (the paper: 300 epochs on a GPU). The default run trains the small config's own at most 30 epochs
+# (PWM pre-training 15), each network stopping early after the config's `patience` epochs without a lower
+# validation loss and keeping its best epoch: about 10 s per epoch for all five networks together on an idle 2-core
+# machine, several times more on a loaded one. --quick trains 3 (2) epochs: a smoke run. --epochs overrides both.
 RUN_EPOCHS = {False: {}, True: {"epochs": 3, "pretrain_epochs": 2}}
 
 
@@ -57,7 +58,8 @@ class NetworkMethod(Method):
                 reused = False
                 path = self._train(train, out)
                 self.predictor = learned.load_predictor(path, device="cpu", expected_name=self.model_name)
-            self.record("trained", {"config": "small", **self._epochs(), "checkpoint": str(path),
+            self.record("trained", {"config": "small", **self._epochs(), "patience": learned.get_config("small").patience,
+                                    "checkpoint": str(path),
                                     "seconds_this_run": time.perf_counter() - t0,
                                     "reused_finished_checkpoint": reused})
         else:
