@@ -20,6 +20,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default="small", choices=("small", "paper"))
     p.add_argument("--epochs", type=int, default=None, help="force-stage epochs (config default)")
     p.add_argument("--pretrain-epochs", type=int, default=None, help="PWM pre-training epochs")
+    p.add_argument("--patience", type=int, default=None,
+                   help="early stopping: epochs without a lower validation loss (0: off; config default)")
     p.add_argument("--out", required=True, help="output folder for checkpoints")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: CUDA if present)")
@@ -36,7 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     """Parse arguments, load the dataset, train; prints the final checkpoint path."""
     args = _parser().parse_args(argv)
     for flag, value, lo in (("--epochs", args.epochs, 0), ("--pretrain-epochs", args.pretrain_epochs, 0),
-                            ("--batch-size", args.batch_size, 1), ("--stop-after", args.stop_after, 0)):
+                            ("--batch-size", args.batch_size, 1), ("--stop-after", args.stop_after, 0),
+                            ("--patience", args.patience, 0)):
         if value is not None and value < lo:
             _parser().error(f"{flag} must be >= {lo}, got {value}")
     import torch
@@ -54,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     path = train_model(args.model, dataset, config=args.config, epochs=args.epochs,
                        out_dir=args.out, seed=args.seed, device=args.device,
                        progress=not args.no_progress, pretrain_epochs=args.pretrain_epochs,
-                       stop_after=args.stop_after, batch_size=args.batch_size, lr=args.lr)
+                       stop_after=args.stop_after, batch_size=args.batch_size, lr=args.lr,
+                       patience=args.patience)
     print(path)
     return 0
 
