@@ -16,10 +16,10 @@ import learned
 from ..method import InputTypes, Method, Prediction
 from ..registry import register
 
-# Training length (the paper: 300 epochs on a GPU). The default run trains the small config's own at most 30 epochs
-# (PWM pre-training 15), each network stopping early after the config's `patience` epochs without a lower
-# validation loss and keeping its best epoch: about 10 s per epoch for all five networks together on an idle 2-core
-# machine, several times more on a loaded one. --quick trains 3 (2) epochs: a smoke run. --epochs overrides both.
+# Training length (the paper: 300 epochs on a GPU). The default run trains the small config's own 30 epochs
+# (PWM pre-training 15; the config's early stopping is off, docs/learned.md says why): about 10 s per epoch for all
+# five networks together on an idle 2-core machine, several times more on a loaded one. --quick trains 3 (2)
+# epochs: a smoke run. --epochs overrides both.
 RUN_EPOCHS = {False: {}, True: {"epochs": 3, "pretrain_epochs": 2}}
 
 
