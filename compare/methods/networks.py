@@ -17,8 +17,9 @@ from ..method import InputTypes, Method, Prediction
 from ..registry import register
 
 # Training length (the paper: 300 epochs on a GPU). The default run trains the small config's own 30 epochs
-# (PWM pre-training 15): about 10 s per epoch for all five networks together on an idle 2-core machine,
-# several times more on a loaded one. --quick trains 3 (2) epochs: a smoke run. --epochs overrides both.
+# (PWM pre-training 15; the config's early stopping is off, docs/learned.md says why): about 10 s per epoch for all
+# five networks together on an idle 2-core machine, several times more on a loaded one. --quick trains 3 (2)
+# epochs: a smoke run. --epochs overrides both.
 RUN_EPOCHS = {False: {}, True: {"epochs": 3, "pretrain_epochs": 2}}
 
 
@@ -57,7 +58,8 @@ class NetworkMethod(Method):
                 reused = False
                 path = self._train(train, out)
                 self.predictor = learned.load_predictor(path, device="cpu", expected_name=self.model_name)
-            self.record("trained", {"config": "small", **self._epochs(), "checkpoint": str(path),
+            self.record("trained", {"config": "small", **self._epochs(), "patience": learned.get_config("small").patience,
+                                    "checkpoint": str(path),
                                     "seconds_this_run": time.perf_counter() - t0,
                                     "reused_finished_checkpoint": reused})
         else:
@@ -70,6 +72,7 @@ class NetworkMethod(Method):
                 raise ValueError(f"checkpoint {path} does not load as {self.name}: {str(e).splitlines()[0]}") from e
         history = getattr(self.predictor, "history", []) or []
         self.record("epochs_trained", len(history))
+        self.record("best_epoch", learned.training.best_epoch(history))
         self.record("training_epoch_seconds", float(sum(h.get("seconds", 0.0) for h in history)))
         if history and "val_rmse" in history[-1]:
             self.record("final_val_rmse_N", history[-1]["val_rmse"])
