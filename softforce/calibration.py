@@ -4,7 +4,8 @@
   held-out check frames (the check frames never enter the fit; :mod:`softforce.error_model` uses them);
 - **rig model** — ``cosserat.calibrate_rig`` on the frames whose tip force is known (contact-free frames,
   F = 0, and contact frames with the force sensor's reading): the PWM → tension map and Young's modulus
-  (priors at the declared values);
+  (priors at the declared values); :func:`refit_rig` repeats that fit on a subset of those frames (the
+  cross-validated check's folds);
 - **priors** — the force prior is the training contact forces' mean and covariance; the prior probability
   of contact their frequency.
 """
@@ -25,6 +26,9 @@ from .rig import Rig
 #: training frames of each kind used by the calibration (default, quick)
 CALIBRATION_FRAMES = {False: {"free": 50, "contact": 50, "check": 80}, True: {"free": 24, "contact": 24, "check": 40}}
 CALIBRATION_ITERATIONS = {False: 15, True: 8}
+FOLD_ITERATIONS = 8               # the rig fit's iteration limit when refitted on a cross-validation fold
+#: what ``cosserat.calibrate_rig`` fits (beside the modulus, fitted when some frame has a known force)
+RIG_FIT = {"fit_hysteresis": True, "fit_time_constant": True, "fit_exponent": True, "fit_tendon_offset": False}
 
 
 def contact_of(seq) -> np.ndarray:
@@ -94,6 +98,8 @@ class SharedCalibration:
     record: dict = field(default_factory=dict)
     frame_ids: dict = field(default_factory=dict)   # kind -> [(sequence name, frame)] of the frames used
     groups: dict = field(default_factory=dict)
+    fit_data: dict = field(default_factory=dict)    # what refit_rig needs (the fit's inputs); empty: no refit
+    refits: dict = field(default_factory=dict)      # refit_rig's results, by the frames it kept
 
 
 def rig_converged(record: dict) -> tuple[bool, str]:
@@ -165,19 +171,12 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
               "declared_robot": {"youngs_modulus": robot.youngs_modulus, "tendon_offset": robot.tendon_offset}}
     if progress:
         print(f"calibrating the rig model on {len(frames)} training frames ({label}) ...", flush=True)
-    has_forces = any(np.any(f.force) for f in frames)
-    try:
-        cal = calibrate_rig(robot, pwm, frames, initial, time=times, sequence=labels, camera_B=rig.camera_B,
-                            fit_hysteresis=True, fit_time_constant=True, fit_modulus=has_forces,
-                            fit_exponent=True,
-                            fit_tendon_offset=False, measure_noise=True,
-                            max_iterations=max_iterations)
-        robot_c, tmap = cal.robot, cal.tension_map
-        record.update(cal.as_dict())
-        record.pop("noise", None)              # each rod model measures its own (softforce.error_model)
-    except ValueError as e:
-        robot_c, tmap = robot, initial
-        record.update(converged=False, message=f"calibration failed, nominal model used: {e}")
+    fit_data = {"robot": robot, "pwm": pwm, "time": times, "sequence": labels, "frames": frames,
+                "initial": initial, "camera_B": rig.camera_B,
+                "history": {i: (np.asarray(train[i]["pwm"], float), np.asarray(train[i]["time"], float))
+                            for i in used}}
+    robot_c, tmap, fit = _fit_rig(fit_data, frames, max_iterations, measure_noise=True)
+    record.update(fit)
     # priors from the training split: contact forces (mean, covariance) and how often the tip touches
     # (with a plate, the prior is the contact hypothesis's: contact frames; without one, every frame's load)
     F = np.concatenate([np.asarray(s["force"], float)[contact_of(s) if rig.plate is not None else slice(None)]
@@ -189,14 +188,54 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
     pc = float(np.clip(np.mean(np.concatenate([contact_of(s) for s in train])), 0.02, 0.98))
     record.update(force_prior={"mean_N": list(prior.mean), "std_N": prior.std.tolist()}, contact_probability=pc,
                   seconds=time.perf_counter() - t0)
-    tau_all = {}
-    for i in used:
-        tau_all[i] = tmap.tensions(np.asarray(train[i]["pwm"], float), np.asarray(train[i]["time"], float))
     groups, seq_of = {}, {}
-    for kind, pairs in (("calibration", cal_pairs), ("check", [p for p in pick_check if p in observed])):
-        groups[kind] = [(tau_all[i][k], observed[(i, k)][2],
-                         observed[(i, k)][0], observed[(i, k)][1], observed[(i, k)][3]) for i, k in pairs]
+    fit_data["pairs"] = {"calibration": cal_pairs, "check": [p for p in pick_check if p in observed]}
+    for kind, pairs in fit_data["pairs"].items():
+        groups[kind] = frames_under(tmap, fit_data, kind, observed)
         seq_of[kind] = [int(i) for i, _ in pairs]
+    fit_data["observed"] = observed
     ids = {kind: [(str(train[i].name), int(k)) for i, k in pairs]
            for kind, pairs in (("calibration", pick_free + pick_touch), ("check", pick_check))}
-    return SharedCalibration(rig, robot_c, tmap, prior, pc, groups, record, ids, seq_of)
+    return SharedCalibration(rig, robot_c, tmap, prior, pc, groups, record, ids, seq_of, fit_data)
+
+
+def _fit_rig(data: dict, frames: list, max_iterations: int, measure_noise: bool = False):
+    """``cosserat.calibrate_rig`` on ``frames`` (CalibrationFrame) with a calibration's inputs ``data`` ->
+    (robot, tension map, record); a failed fit gives the declared robot and the initial map, and says so."""
+    try:
+        cal = calibrate_rig(data["robot"], data["pwm"], frames, data["initial"], time=data["time"],
+                            sequence=data["sequence"], camera_B=data["camera_B"],
+                            fit_modulus=any(np.any(f.force) for f in frames), measure_noise=measure_noise,
+                            max_iterations=max_iterations, **RIG_FIT)
+    except ValueError as e:
+        return data["robot"], data["initial"], {"converged": False,
+                                                "message": f"calibration failed, nominal model used: {e}"}
+    record = cal.as_dict()
+    record.pop("noise", None)              # each rod model measures its own (softforce.error_model)
+    return cal.robot, cal.tension_map, record
+
+
+def frames_under(tmap: cosserat.PWMTensionMap, data: dict, kind: str, observed: dict | None = None) -> list:
+    """A calibration's frames of ``kind`` ("calibration" | "check") as (tensions, force, points, tip_observed,
+    contact) tuples, their tensions under the map ``tmap`` (each frame's whole sequence mapped)."""
+    observed = data["observed"] if observed is None else observed
+    pairs = data["pairs"][kind]
+    tau = {i: tmap.tensions(*data["history"][i]) for i in sorted({i for i, _ in pairs})}
+    return [(tau[i][k], observed[(i, k)][2], observed[(i, k)][0], observed[(i, k)][1], observed[(i, k)][3])
+            for i, k in pairs]
+
+
+def refit_rig(shared: SharedCalibration, keep, max_iterations: int = FOLD_ITERATIONS):
+    """The rig fit repeated on the calibration frames at positions ``keep`` (of shared.frames["calibration"])
+    only -> (robot, tension map, record with "frames_used": the kept frames' (sequence index, frame)); cached
+    on ``shared``. Raises ValueError when the calibration holds no fit inputs (a loaded or hand-made one)."""
+    data = shared.fit_data
+    if not data:
+        raise ValueError("this rig calibration holds no fit inputs (fit_data) to refit on")
+    keep = tuple(sorted(int(j) for j in keep))
+    key = (keep, int(max_iterations))
+    if key not in shared.refits:
+        robot, tmap, record = _fit_rig(data, [data["frames"][j] for j in keep], max_iterations)
+        record["frames_used"] = [tuple(map(int, data["pairs"]["calibration"][j])) for j in keep]
+        shared.refits[key] = (robot, tmap, record)
+    return shared.refits[key]

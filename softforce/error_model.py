@@ -25,7 +25,7 @@ import numpy as np
 import cosserat
 from cosserat.calibration import contact_gap_std
 
-from .calibration import SharedCalibration, rig_converged
+from .calibration import FOLD_ITERATIONS, SharedCalibration, frames_under, refit_rig, rig_converged
 from .rig import resolution
 
 COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
@@ -35,6 +35,7 @@ PRIOR_INFLATION_STEPS = (1.5, 2.0, 3.0)   # then the force prior's std too
 MIN_CHECK_FRAMES = 10             # held-out check frames below which the check is cross-validated
 CV_FOLDS = 5                      # folds of the cross-validated check (over training sequences)
 MIN_NOISE_FRAMES = 4              # frames a noise measurement needs
+MAX_CHECK_TOLERANCE = 0.05        # a check whose binomial tolerance exceeds this cannot resolve its target
 TRIVIAL_STD = 1e-9                # N: an estimate this certain of F = 0 is the free hypothesis
 
 
@@ -67,6 +68,12 @@ def coverage_tolerance(n: int) -> float:
     return float(np.sqrt(COVERAGE_TARGET * (1.0 - COVERAGE_TARGET) / max(int(n), 1)))
 
 
+def resolves_target(n: int) -> bool:
+    """True when a coverage measured on n force components can tell the target from a coverage 2 binomial
+    standard errors lower, with those errors at most MAX_CHECK_TOLERANCE (n ≥ 19 components)."""
+    return bool(n) and coverage_tolerance(n) <= MAX_CHECK_TOLERANCE
+
+
 def trivially_covered(force, std) -> bool:
     """True for a free frame (true force (3,) N zero) estimated as free with certainty (std (3,) N ≈ 0)."""
     return bool(not np.any(np.asarray(force, float)) and np.all(np.asarray(std, float) <= TRIVIAL_STD))
@@ -94,9 +101,10 @@ def _measure(side, frames: list, rig) -> cosserat.PointNoise | None:
                                   [c[2] for c in frames], rig.camera_B, min_std=resolution(rig))
 
 
-def _cv_folds(side, frames: dict, groups: dict, rig) -> tuple[list, str]:
-    """Cross-validation folds [(noise measured without the fold, the fold's frames)] over training sequences
-    (over contiguous blocks of frames when all come from one sequence), and how they were made."""
+def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:
+    """Cross-validation folds [(positions of the calibration frames to fit on, positions of the held-out
+    calibration frames, positions of the held-out check frames)] over training sequences (over contiguous
+    blocks of calibration frames when all come from one sequence), and how they were made."""
     cal, check = frames["calibration"], frames["check"]
     labels_cal = list(groups.get("calibration") or [])
     labels_chk = list(groups.get("check") or [])
@@ -110,15 +118,38 @@ def _cv_folds(side, frames: dict, groups: dict, rig) -> tuple[list, str]:
     seqs = sorted(set(labels_cal + labels_chk))
     n_folds = min(CV_FOLDS, len(seqs))
     fold_of = {s: j % n_folds for j, s in enumerate(seqs)}
-    folds = []
-    for f in range(n_folds):
-        train = [c for c, s in zip(cal, labels_cal) if fold_of[s] != f]
-        held = [c for c, s in zip(cal, labels_cal) if fold_of[s] == f] + \
-               [c for c, s in zip(check, labels_chk) if fold_of[s] == f]
-        noise = _measure(side, train, rig)
+    parts = [([j for j, s in enumerate(labels_cal) if fold_of[s] != f],
+              [j for j, s in enumerate(labels_cal) if fold_of[s] == f],
+              [j for j, s in enumerate(labels_chk) if fold_of[s] == f]) for f in range(n_folds)]
+    return parts, f"cross-validated over {how} ({n_folds} folds)"
+
+
+def _cv_folds(shared: SharedCalibration, name: str, side, frames: dict, groups: dict, robot,
+              refit: bool) -> tuple[list, str, list]:
+    """Cross-validation folds [(noise, the fold's held-out frames, robot)], how they were made, and each fold's
+    rig refit record. With ``refit`` the rig model (map, modulus) is refitted on the other folds' calibration
+    frames only (softforce.calibration.refit_rig), the held-out frames' tensions are those of that fold's map,
+    and the noise is measured at that fold's model: nothing a held-out frame's estimate uses has seen it.
+    Without (frames that are not the rig calibration's, or a rod model given as a side) only the noise is."""
+    parts, how = _cv_partition(frames, groups)
+    folds, refits = [], []
+    for train_j, held_j, check_j in parts:
+        cal, check, fold_robot, fold_side = frames["calibration"], frames["check"], robot, side
+        if refit:
+            fold_robot, tmap, rec = refit_rig(shared, train_j, FOLD_ITERATIONS)
+            fold_side = cosserat.model_side(name, fold_robot)
+            cal, check = (frames_under(tmap, shared.fit_data, k) for k in ("calibration", "check"))
+            refits.append({k: rec.get(k) for k in ("converged", "message", "frames_used")} |
+                          {"youngs_modulus_Pa": fold_robot.youngs_modulus})
+        noise = _measure(fold_side, [cal[j] for j in train_j], shared.rig)
+        held = [cal[j] for j in held_j] + [check[j] for j in check_j]
         if noise is not None and held:
-            folds.append((noise, held))
-    return folds, f"cross-validated over {how} ({n_folds} folds)"
+            folds.append((noise, held, fold_robot))
+    if refit:
+        stopped = sum(not r.get("converged") for r in refits)
+        how += (f", rig model refitted per fold (at most {FOLD_ITERATIONS} iterations"
+                + (f"; {stopped} of {len(refits)} fits not converged)" if stopped else ")"))
+    return folds, how, refits
 
 
 def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator, *, frames: dict | None = None,
@@ -132,6 +163,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     could not promise (empty when it ran and reached its target).
     """
     t0 = time.perf_counter()
+    own = frames is None                 # the rig calibration's own frames: the cross-validation refits it
     if frames is None:
         frames, groups = shared.frames, shared.groups if groups is None else groups
     groups = groups or {}
@@ -153,9 +185,10 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     if noise is None:
         folds, how = [], "not run: fewer than 4 calibration frames"
     elif len(check) >= MIN_CHECK_FRAMES:
-        folds, how = [(noise, check)], f"held out: {len(check)} check frames"
+        folds, how = [(noise, check, robot)], f"held out: {len(check)} check frames"
     else:
-        folds, how = _cv_folds(side, frames, groups, rig)
+        refit = own and bool(shared.fit_data) and name in cosserat.MODEL_NAMES
+        folds, how, record["fold_refits"] = _cv_folds(shared, name, side, frames, groups, robot, refit)
     scale, inflation, prior_inflation, coverage = 1.0, 1.0, 1.0, float("nan")
     tried, accuracy = [], []
 
@@ -166,13 +199,13 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         pr = scaled_prior(shared.prior, pfactor)
         pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
         err, std, trivial, norms = [], [], 0, {}
-        for i, (fold_noise, held) in enumerate(folds):
+        for i, (fold_noise, held, fold_robot) in enumerate(folds):
             nz = fold_noise.scaled(factor)
             for j, (tau, F, pts, tip_obs, _) in enumerate(held):
                 # a frame without a trusted estimate costs what the prior mean would miss by
                 norms[(i, j)] = float(np.linalg.norm(np.asarray(shared.prior.mean) - F))
                 try:
-                    est = estimator(robot, tau, pts, noise=nz, tension_prior=None, prior=pr, plate=pl,
+                    est = estimator(fold_robot, tau, pts, noise=nz, tension_prior=None, prior=pr, plate=pl,
                                     contact_probability=shared.contact_probability, tip_observed=tip_obs)
                 except ValueError:
                     continue
@@ -219,7 +252,8 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                   trivially_covered_frames=tried[-1][4] if tried else 0, tried=tried,
                   seconds=time.perf_counter() - t0,
                   coverage_tolerance=coverage_tolerance(3 * n_checked) if n_checked else None,
-                  coverage_target_reached=reached(coverage, 3 * n_checked))
+                  checked_components=3 * n_checked,
+                  coverage_target_reached=reached(coverage, 3 * n_checked) and resolves_target(3 * n_checked))
     record["uncertainty_note"] = uncertainty_note(shared.record, record)
     return ModelCalibration(noise, tprior, inflation, record, plate, prior, scale)
 
@@ -233,8 +267,12 @@ def uncertainty_note(rig_record: dict, model_record: dict) -> str:
         notes.append(f"rig calibration did not converge ({why})")
     cov = model_record.get("check_coverage_2sigma", float("nan"))
     n = model_record.get("checked_frames", 0)
+    m = model_record.get("checked_components", 3 * n)
     if not n or not np.isfinite(cov):
         notes.append(f"coverage check not run: {n} check frames ({model_record.get('check', '')})")
+    elif not resolves_target(m):
+        notes.append(f"coverage check on {m} components only (checked coverage {cov:.2f} ± "
+                     f"{coverage_tolerance(m):.2f}: cannot resolve the {COVERAGE_TARGET} target)")
     elif not model_record.get("coverage_target_reached"):
         notes.append(f"checked coverage {cov:.2f} < {COVERAGE_TARGET} even with sigma x{model_record['std_scale']:g}"
                      f" and the prior x{model_record['prior_inflation']:g}")

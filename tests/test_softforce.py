@@ -151,11 +151,50 @@ def test_a_check_that_cannot_run_warns_on_the_console(tiny, capsys):
     assert "warning: cosserat" in capsys.readouterr().err
 
 
-def test_few_check_frames_are_replaced_by_cross_validation_over_training_sequences(tiny):
-    s = softforce.calibrate(softforce.load_dataset(tiny), model="pcc", frames={"free": 8, "contact": 8, "check": 2})
-    rec = s.record["error_model"]
+@pytest.fixture(scope="module")
+def few_check(tiny):
+    """A rig calibration with 2 check frames (the check is cross-validated) and its training split."""
+    from softforce.calibration import calibrate_shared
+    train = softforce.load_dataset(tiny).split("train")
+    return calibrate_shared(train, softforce.load_dataset(tiny).meta, counts={"free": 8, "contact": 8, "check": 2},
+                            max_iterations=4), train
+
+
+def _pcc_check(shared):
+    from softforce.error_model import calibrate_error_model
+    return calibrate_error_model(shared, "pcc", cosserat.model_side("pcc", shared.robot),
+                                 cosserat.estimator_of("pcc")).record
+
+
+def test_few_check_frames_are_cross_validated_with_the_rig_refitted_without_each_fold(few_check):
+    shared, train = few_check
+    rec = _pcc_check(shared)
     assert rec["check"].startswith("cross-validated over 3 training sequences")
+    assert "rig model refitted per fold" in rec["check"]
     assert rec["checked_frames"] > 2                       # the calibration frames, each checked out of its fold
+    cal = shared.fit_data["pairs"]["calibration"]
+    assert len(rec["fold_refits"]) == 3
+    for fold in rec["fold_refits"]:
+        used = {tuple(f) for f in fold["frames_used"]}
+        held = {s for s in range(len(train))} - {i for i, _ in used}
+        assert len(held) == 1                              # one training sequence held out per fold ...
+        assert used == {p for p in cal if p[0] not in held}   # ... and every other one's frames fitted on
+    assert len({f["youngs_modulus_Pa"] for f in rec["fold_refits"]}) == 3   # each fold's own fit
+
+
+def test_a_check_on_too_few_components_cannot_pass_and_says_so(few_check, monkeypatch):
+    from softforce import error_model
+    from softforce.error_model import resolves_target, uncertainty_note
+    assert not resolves_target(12) and resolves_target(30)
+    rec = {"check_coverage_2sigma": 1.0, "checked_frames": 4, "checked_components": 12, "std_scale": 1.0,
+           "prior_inflation": 1.0, "coverage_target_reached": False, "check": "held out: 4 check frames"}
+    assert uncertainty_note({}, rec).startswith("coverage check on 12 components only")
+    assert uncertainty_note({}, {**rec, "checked_frames": 10, "checked_components": 30,
+                                 "coverage_target_reached": True}) == ""
+    monkeypatch.setattr(error_model, "MAX_CHECK_TOLERANCE", 0.005)      # as if the tiny check were a handful
+    rec = _pcc_check(few_check[0])
+    assert rec["checked_components"] < 1900 and not rec["coverage_target_reached"]
+    assert f"coverage check on {rec['checked_components']} components only" in rec["uncertainty_note"]
 
 
 def test_a_public_noise_measurement_for_every_model():
