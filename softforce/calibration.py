@@ -177,15 +177,8 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
                             for i in used}}
     robot_c, tmap, fit = _fit_rig(fit_data, frames, max_iterations, measure_noise=True)
     record.update(fit)
-    # priors from the training split: contact forces (mean, covariance) and how often the tip touches
-    # (with a plate, the prior is the contact hypothesis's: contact frames; without one, every frame's load)
-    F = np.concatenate([np.asarray(s["force"], float)[contact_of(s) if rig.plate is not None else slice(None)]
-                        for s in train] + [np.zeros((0, 3))])
-    if len(F) >= 5:
-        prior = cosserat.ForcePrior(tuple(F.mean(0)), tuple(map(tuple, (np.cov(F.T) + 1e-6 * np.eye(3)).tolist())))
-    else:
-        prior = cosserat.ForcePrior.for_robot(robot_c)
-    pc = float(np.clip(np.mean(np.concatenate([contact_of(s) for s in train])), 0.02, 0.98))
+    fit_data["loads"] = [(np.asarray(s["force"], float), contact_of(s)) for s in train]
+    prior, pc = priors_of(fit_data["loads"], rig.plate is not None, robot_c)
     record.update(force_prior={"mean_N": list(prior.mean), "std_N": prior.std.tolist()}, contact_probability=pc,
                   seconds=time.perf_counter() - t0)
     groups, seq_of = {}, {}
@@ -197,6 +190,19 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
     ids = {kind: [(str(train[i].name), int(k)) for i, k in pairs]
            for kind, pairs in (("calibration", pick_free + pick_touch), ("check", pick_check))}
     return SharedCalibration(rig, robot_c, tmap, prior, pc, groups, record, ids, seq_of, fit_data)
+
+
+def priors_of(loads: list, plate: bool, robot: cosserat.TendonRobot) -> tuple[cosserat.ForcePrior, float]:
+    """The force prior and the prior probability of contact of training sequences ``loads`` [(forces (T, 3) N,
+    contact (T,) bool)]: with a plate the contact forces' mean and covariance (the contact hypothesis's), without
+    one every frame's; the robot's default prior below 5 forces. The probability is clipped to 0.02 … 0.98."""
+    F = np.concatenate([f[c] if plate else f for f, c in loads] + [np.zeros((0, 3))])
+    if len(F) >= 5:
+        prior = cosserat.ForcePrior(tuple(F.mean(0)), tuple(map(tuple, (np.cov(F.T) + 1e-6 * np.eye(3)).tolist())))
+    else:
+        prior = cosserat.ForcePrior.for_robot(robot)
+    pc = float(np.clip(np.mean(np.concatenate([c for _, c in loads] + [np.zeros(0, bool)])), 0.02, 0.98))
+    return prior, pc
 
 
 def _fit_rig(data: dict, frames: list, max_iterations: int, measure_noise: bool = False):

@@ -12,8 +12,10 @@
   the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated free (F = 0 with σ ≈ 0,
   covered by construction) do not count; a contact frame read as free counts as missed. With at least
   ``MIN_CHECK_FRAMES`` held-out check frames those are used; with fewer, the check is cross-validated over
-  the training sequences (each fold's noise measured on the other folds' frames). When the target cannot be
-  reached or checked, :func:`uncertainty_note` says so, and so does every table and console that shows it.
+  the training sequences, each fold calibrated without its frames (rig model, noise, priors: see
+  :func:`_cv_folds`). A check on too few force components to resolve its target never counts as reached.
+  When the target cannot be reached, resolved or checked, :func:`uncertainty_note` says so, and so does
+  every table and console that shows it.
 """
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ import numpy as np
 import cosserat
 from cosserat.calibration import contact_gap_std
 
-from .calibration import FOLD_ITERATIONS, SharedCalibration, frames_under, refit_rig, rig_converged
+from .calibration import FOLD_ITERATIONS, SharedCalibration, frames_under, priors_of, refit_rig, rig_converged
 from .rig import resolution
 
 COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
@@ -103,8 +105,9 @@ def _measure(side, frames: list, rig) -> cosserat.PointNoise | None:
 
 def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:
     """Cross-validation folds [(positions of the calibration frames to fit on, positions of the held-out
-    calibration frames, positions of the held-out check frames)] over training sequences (over contiguous
-    blocks of calibration frames when all come from one sequence), and how they were made."""
+    calibration frames, positions of the held-out check frames, the held-out training sequences or None)] over
+    training sequences (over contiguous blocks of calibration frames when all come from one sequence), and how
+    they were made."""
     cal, check = frames["calibration"], frames["check"]
     labels_cal = list(groups.get("calibration") or [])
     labels_chk = list(groups.get("check") or [])
@@ -112,39 +115,46 @@ def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:
         blocks = min(CV_FOLDS, max(2, len(cal) // MIN_NOISE_FRAMES))
         labels_cal = [int(j * blocks // max(len(cal), 1)) for j in range(len(cal))]
         labels_chk = [j % blocks for j in range(len(check))]
-        how = f"{blocks} blocks of calibration frames"
+        how, by_sequence = f"{blocks} blocks of calibration frames", False
     else:
+        by_sequence = True
         how = f"{len(set(labels_cal + labels_chk))} training sequences"
     seqs = sorted(set(labels_cal + labels_chk))
     n_folds = min(CV_FOLDS, len(seqs))
     fold_of = {s: j % n_folds for j, s in enumerate(seqs)}
     parts = [([j for j, s in enumerate(labels_cal) if fold_of[s] != f],
               [j for j, s in enumerate(labels_cal) if fold_of[s] == f],
-              [j for j, s in enumerate(labels_chk) if fold_of[s] == f]) for f in range(n_folds)]
+              [j for j, s in enumerate(labels_chk) if fold_of[s] == f],
+              {s for s in seqs if fold_of[s] == f} if by_sequence else None) for f in range(n_folds)]
     return parts, f"cross-validated over {how} ({n_folds} folds)"
 
 
 def _cv_folds(shared: SharedCalibration, name: str, side, frames: dict, groups: dict, robot,
               refit: bool) -> tuple[list, str, list]:
-    """Cross-validation folds [(noise, the fold's held-out frames, robot)], how they were made, and each fold's
-    rig refit record. With ``refit`` the rig model (map, modulus) is refitted on the other folds' calibration
-    frames only (softforce.calibration.refit_rig), the held-out frames' tensions are those of that fold's map,
-    and the noise is measured at that fold's model: nothing a held-out frame's estimate uses has seen it.
-    Without (frames that are not the rig calibration's, or a rod model given as a side) only the noise is."""
+    """Cross-validation folds [(noise, the fold's held-out frames, robot, force prior, contact probability)], how
+    they were made, and each fold's rig refit record. With ``refit`` the rig model (map, modulus) is refitted
+    on the other folds' calibration frames only (softforce.calibration.refit_rig), the held-out frames'
+    tensions are those of that fold's map, the noise is measured at that fold's model and (folds by sequence)
+    the priors are the other sequences': nothing a held-out frame's estimate uses has seen it. Without
+    (frames that are not the rig calibration's, or a rod model not given by name) only the noise is."""
     parts, how = _cv_partition(frames, groups)
     folds, refits = [], []
-    for train_j, held_j, check_j in parts:
+    for train_j, held_j, check_j, held_seqs in parts:
         cal, check, fold_robot, fold_side = frames["calibration"], frames["check"], robot, side
+        prior, pc = shared.prior, shared.contact_probability
         if refit:
             fold_robot, tmap, rec = refit_rig(shared, train_j, FOLD_ITERATIONS)
             fold_side = cosserat.model_side(name, fold_robot)
             cal, check = (frames_under(tmap, shared.fit_data, k) for k in ("calibration", "check"))
+            if held_seqs is not None:
+                prior, pc = priors_of([x for i, x in enumerate(shared.fit_data["loads"]) if i not in held_seqs],
+                                      shared.rig.plate is not None, fold_robot)
             refits.append({k: rec.get(k) for k in ("converged", "message", "frames_used")} |
                           {"youngs_modulus_Pa": fold_robot.youngs_modulus})
         noise = _measure(fold_side, [cal[j] for j in train_j], shared.rig)
         held = [cal[j] for j in held_j] + [check[j] for j in check_j]
         if noise is not None and held:
-            folds.append((noise, held, fold_robot))
+            folds.append((noise, held, fold_robot, prior, pc))
     if refit:
         stopped = sum(not r.get("converged") for r in refits)
         how += (f", rig model refitted per fold (at most {FOLD_ITERATIONS} iterations"
@@ -185,7 +195,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     if noise is None:
         folds, how = [], "not run: fewer than 4 calibration frames"
     elif len(check) >= MIN_CHECK_FRAMES:
-        folds, how = [(noise, check, robot)], f"held out: {len(check)} check frames"
+        folds, how = [(noise, check, robot, shared.prior, shared.contact_probability)], f"held out: {len(check)} check frames"
     else:
         refit = own and bool(shared.fit_data) and name in cosserat.MODEL_NAMES
         folds, how, record["fold_refits"] = _cv_folds(shared, name, side, frames, groups, robot, refit)
@@ -196,17 +206,16 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         """Errors (N, 3) N and stds (N, 3) N of the checked frames (trivially covered ones left out), how many
         were trivially covered, and {frame: error norm (N)} of every check frame (a frame without a trusted
         estimate counts the prior mean's error)."""
-        pr = scaled_prior(shared.prior, pfactor)
         pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
         err, std, trivial, norms = [], [], 0, {}
-        for i, (fold_noise, held, fold_robot) in enumerate(folds):
-            nz = fold_noise.scaled(factor)
+        for i, (fold_noise, held, fold_robot, fold_prior, pc) in enumerate(folds):
+            nz, pr = fold_noise.scaled(factor), scaled_prior(fold_prior, pfactor)
             for j, (tau, F, pts, tip_obs, _) in enumerate(held):
                 # a frame without a trusted estimate costs what the prior mean would miss by
-                norms[(i, j)] = float(np.linalg.norm(np.asarray(shared.prior.mean) - F))
+                norms[(i, j)] = float(np.linalg.norm(np.asarray(fold_prior.mean) - F))
                 try:
                     est = estimator(fold_robot, tau, pts, noise=nz, tension_prior=None, prior=pr, plate=pl,
-                                    contact_probability=shared.contact_probability, tip_observed=tip_obs)
+                                    contact_probability=pc, tip_observed=tip_obs)
                 except ValueError:
                     continue
                 if not est.converged:
