@@ -26,7 +26,6 @@ from .rig import Rig
 #: training frames of each kind used by the calibration (default, quick)
 CALIBRATION_FRAMES = {False: {"free": 50, "contact": 50, "check": 80}, True: {"free": 24, "contact": 24, "check": 40}}
 CALIBRATION_ITERATIONS = {False: 15, True: 8}
-FOLD_ITERATIONS = 8               # the rig fit's iteration limit when refitted on a cross-validation fold
 #: what ``cosserat.calibrate_rig`` fits (beside the modulus, fitted when some frame has a known force)
 RIG_FIT = {"fit_hysteresis": True, "fit_time_constant": True, "fit_exponent": True, "fit_tendon_offset": False}
 
@@ -172,7 +171,7 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
     if progress:
         print(f"calibrating the rig model on {len(frames)} training frames ({label}) ...", flush=True)
     fit_data = {"robot": robot, "pwm": pwm, "time": times, "sequence": labels, "frames": frames,
-                "initial": initial, "camera_B": rig.camera_B,
+                "initial": initial, "camera_B": rig.camera_B, "max_iterations": int(max_iterations),
                 "history": {i: (np.asarray(train[i]["pwm"], float), np.asarray(train[i]["time"], float))
                             for i in used}}
     robot_c, tmap, fit = _fit_rig(fit_data, frames, max_iterations, measure_noise=True)
@@ -231,13 +230,15 @@ def frames_under(tmap: cosserat.PWMTensionMap, data: dict, kind: str, observed: 
             for i, k in pairs]
 
 
-def refit_rig(shared: SharedCalibration, keep, max_iterations: int = FOLD_ITERATIONS):
+def refit_rig(shared: SharedCalibration, keep, max_iterations: int | None = None):
     """The rig fit repeated on the calibration frames at positions ``keep`` (of shared.frames["calibration"])
-    only -> (robot, tension map, record with "frames_used": the kept frames' (sequence index, frame)); cached
-    on ``shared``. Raises ValueError when the calibration holds no fit inputs (a loaded or hand-made one)."""
+    only, with the rig fit's iteration limit unless ``max_iterations`` -> (robot, tension map, record with
+    "frames_used": the kept frames' (sequence index, frame)); cached on ``shared``. Raises ValueError when the
+    calibration holds no fit inputs (a loaded or hand-made one)."""
     data = shared.fit_data
     if not data:
         raise ValueError("this rig calibration holds no fit inputs (fit_data) to refit on")
+    max_iterations = data["max_iterations"] if max_iterations is None else max_iterations
     keep = tuple(sorted(int(j) for j in keep))
     key = (keep, int(max_iterations))
     if key not in shared.refits:

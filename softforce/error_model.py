@@ -27,7 +27,7 @@ import numpy as np
 import cosserat
 from cosserat.calibration import contact_gap_std
 
-from .calibration import FOLD_ITERATIONS, SharedCalibration, frames_under, priors_of, refit_rig, rig_converged
+from .calibration import SharedCalibration, frames_under, priors_of, refit_rig, rig_converged
 from .rig import resolution
 
 COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
@@ -143,7 +143,7 @@ def _cv_folds(shared: SharedCalibration, name: str, side, frames: dict, groups: 
         cal, check, fold_robot, fold_side = frames["calibration"], frames["check"], robot, side
         prior, pc = shared.prior, shared.contact_probability
         if refit:
-            fold_robot, tmap, rec = refit_rig(shared, train_j, FOLD_ITERATIONS)
+            fold_robot, tmap, rec = refit_rig(shared, train_j)
             fold_side = cosserat.model_side(name, fold_robot)
             cal, check = (frames_under(tmap, shared.fit_data, k) for k in ("calibration", "check"))
             if held_seqs is not None:
@@ -157,7 +157,7 @@ def _cv_folds(shared: SharedCalibration, name: str, side, frames: dict, groups: 
             folds.append((noise, held, fold_robot, prior, pc))
     if refit:
         stopped = sum(not r.get("converged") for r in refits)
-        how += (f", rig model refitted per fold (at most {FOLD_ITERATIONS} iterations"
+        how += (f", rig model refitted per fold (at most {shared.fit_data['max_iterations']} iterations"
                 + (f"; {stopped} of {len(refits)} fits not converged)" if stopped else ")"))
     return folds, how, refits
 
