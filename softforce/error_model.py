@@ -169,8 +169,10 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     ``side`` is the model's estimator side at ``robot`` (default the calibrated one), ``estimator`` its
     estimate_tip_force; ``frames`` {"calibration": [...], "check": [...]} of (tensions, force, points,
     tip_observed, contact) tuples (default: the shared calibration's) and ``groups`` their training
-    sequence indices (for the cross-validated check). The record's ``uncertainty_note`` says what the check
-    could not promise (empty when it ran and reached its target).
+    sequence indices (for the cross-validated check). A cross-validated check on the shared calibration's own
+    frames, robot and a model ``name`` of cosserat.MODEL_NAMES refits the rig model per fold (else only the
+    noise). The record's ``uncertainty_note`` says what the check could not promise (empty when it ran,
+    resolved and reached its target).
     """
     t0 = time.perf_counter()
     own = frames is None                 # the rig calibration's own frames: the cross-validation refits it
@@ -195,9 +197,10 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     if noise is None:
         folds, how = [], "not run: fewer than 4 calibration frames"
     elif len(check) >= MIN_CHECK_FRAMES:
-        folds, how = [(noise, check, robot, shared.prior, shared.contact_probability)], f"held out: {len(check)} check frames"
+        folds = [(noise, check, robot, shared.prior, shared.contact_probability)]
+        how = f"held out: {len(check)} check frames"
     else:
-        refit = own and bool(shared.fit_data) and name in cosserat.MODEL_NAMES
+        refit = own and robot is shared.robot and bool(shared.fit_data) and name in cosserat.MODEL_NAMES
         folds, how, record["fold_refits"] = _cv_folds(shared, name, side, frames, groups, robot, refit)
     scale, inflation, prior_inflation, coverage = 1.0, 1.0, 1.0, float("nan")
     tried, accuracy = [], []
