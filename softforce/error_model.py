@@ -71,8 +71,8 @@ def coverage_tolerance(n: int) -> float:
 
 
 def resolves_target(n: int) -> bool:
-    """True when a coverage measured on n force components can tell the target from a coverage 2 binomial
-    standard errors lower, with those errors at most MAX_CHECK_TOLERANCE (n ≥ 19 components)."""
+    """True when a coverage measured on n force components resolves the target: its binomial standard error
+    is at most MAX_CHECK_TOLERANCE (n ≥ 19), so that 0.95 is told from 0.85 at two standard errors."""
     return bool(n) and coverage_tolerance(n) <= MAX_CHECK_TOLERANCE
 
 
