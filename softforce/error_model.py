@@ -12,8 +12,10 @@
   the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated free (F = 0 with σ ≈ 0,
   covered by construction) do not count; a contact frame read as free counts as missed. With at least
   ``MIN_CHECK_FRAMES`` held-out check frames those are used; with fewer, the check is cross-validated over
-  the training sequences (each fold's noise measured on the other folds' frames). When the target cannot be
-  reached or checked, :func:`uncertainty_note` says so, and so does every table and console that shows it.
+  the training sequences, each fold calibrated without its frames (rig model, noise, priors: see
+  :func:`_cv_folds`). A check on too few force components to resolve its target never counts as reached.
+  When the target cannot be reached, resolved or checked, :func:`uncertainty_note` says so, and so does
+  every table and console that shows it.
 """
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ import numpy as np
 import cosserat
 from cosserat.calibration import contact_gap_std
 
-from .calibration import SharedCalibration, rig_converged
+from .calibration import SharedCalibration, frames_under, priors_of, refit_rig, rig_converged
 from .rig import resolution
 
 COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
@@ -35,6 +37,7 @@ PRIOR_INFLATION_STEPS = (1.5, 2.0, 3.0)   # then the force prior's std too
 MIN_CHECK_FRAMES = 10             # held-out check frames below which the check is cross-validated
 CV_FOLDS = 5                      # folds of the cross-validated check (over training sequences)
 MIN_NOISE_FRAMES = 4              # frames a noise measurement needs
+MAX_CHECK_TOLERANCE = 0.05        # a check whose binomial tolerance exceeds this cannot resolve its target
 TRIVIAL_STD = 1e-9                # N: an estimate this certain of F = 0 is the free hypothesis
 
 
@@ -67,6 +70,12 @@ def coverage_tolerance(n: int) -> float:
     return float(np.sqrt(COVERAGE_TARGET * (1.0 - COVERAGE_TARGET) / max(int(n), 1)))
 
 
+def resolves_target(n: int) -> bool:
+    """True when a coverage measured on n force components resolves the target: its binomial standard error
+    is at most MAX_CHECK_TOLERANCE (n ≥ 19), so that 0.95 is told from 0.85 at two standard errors."""
+    return bool(n) and coverage_tolerance(n) <= MAX_CHECK_TOLERANCE
+
+
 def trivially_covered(force, std) -> bool:
     """True for a free frame (true force (3,) N zero) estimated as free with certainty (std (3,) N ≈ 0)."""
     return bool(not np.any(np.asarray(force, float)) and np.all(np.asarray(std, float) <= TRIVIAL_STD))
@@ -94,9 +103,11 @@ def _measure(side, frames: list, rig) -> cosserat.PointNoise | None:
                                   [c[2] for c in frames], rig.camera_B, min_std=resolution(rig))
 
 
-def _cv_folds(side, frames: dict, groups: dict, rig) -> tuple[list, str]:
-    """Cross-validation folds [(noise measured without the fold, the fold's frames)] over training sequences
-    (over contiguous blocks of frames when all come from one sequence), and how they were made."""
+def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:
+    """Cross-validation folds [(positions of the calibration frames to fit on, positions of the held-out
+    calibration frames, positions of the held-out check frames, the held-out training sequences or None)] over
+    training sequences (over contiguous blocks of calibration frames when all come from one sequence), and how
+    they were made."""
     cal, check = frames["calibration"], frames["check"]
     labels_cal = list(groups.get("calibration") or [])
     labels_chk = list(groups.get("check") or [])
@@ -104,21 +115,51 @@ def _cv_folds(side, frames: dict, groups: dict, rig) -> tuple[list, str]:
         blocks = min(CV_FOLDS, max(2, len(cal) // MIN_NOISE_FRAMES))
         labels_cal = [int(j * blocks // max(len(cal), 1)) for j in range(len(cal))]
         labels_chk = [j % blocks for j in range(len(check))]
-        how = f"{blocks} blocks of calibration frames"
+        how, by_sequence = f"{blocks} blocks of calibration frames", False
     else:
+        by_sequence = True
         how = f"{len(set(labels_cal + labels_chk))} training sequences"
     seqs = sorted(set(labels_cal + labels_chk))
     n_folds = min(CV_FOLDS, len(seqs))
     fold_of = {s: j % n_folds for j, s in enumerate(seqs)}
-    folds = []
-    for f in range(n_folds):
-        train = [c for c, s in zip(cal, labels_cal) if fold_of[s] != f]
-        held = [c for c, s in zip(cal, labels_cal) if fold_of[s] == f] + \
-               [c for c, s in zip(check, labels_chk) if fold_of[s] == f]
-        noise = _measure(side, train, rig)
+    parts = [([j for j, s in enumerate(labels_cal) if fold_of[s] != f],
+              [j for j, s in enumerate(labels_cal) if fold_of[s] == f],
+              [j for j, s in enumerate(labels_chk) if fold_of[s] == f],
+              {s for s in seqs if fold_of[s] == f} if by_sequence else None) for f in range(n_folds)]
+    return parts, f"cross-validated over {how} ({n_folds} folds)"
+
+
+def _cv_folds(shared: SharedCalibration, name: str, side, frames: dict, groups: dict, robot,
+              refit: bool) -> tuple[list, str, list]:
+    """Cross-validation folds [(noise, the fold's held-out frames, robot, force prior, contact probability)], how
+    they were made, and each fold's rig refit record. With ``refit`` the rig model (map, modulus) is refitted
+    on the other folds' calibration frames only (softforce.calibration.refit_rig), the held-out frames'
+    tensions are those of that fold's map, the noise is measured at that fold's model and (folds by sequence)
+    the priors are the other sequences': nothing a held-out frame's estimate uses has seen it. Without
+    (frames that are not the rig calibration's, or a rod model not given by name) only the noise is."""
+    parts, how = _cv_partition(frames, groups)
+    folds, refits = [], []
+    for train_j, held_j, check_j, held_seqs in parts:
+        cal, check, fold_robot, fold_side = frames["calibration"], frames["check"], robot, side
+        prior, pc = shared.prior, shared.contact_probability
+        if refit:
+            fold_robot, tmap, rec = refit_rig(shared, train_j)
+            fold_side = cosserat.model_side(name, fold_robot)
+            cal, check = (frames_under(tmap, shared.fit_data, k) for k in ("calibration", "check"))
+            if held_seqs is not None:
+                prior, pc = priors_of([x for i, x in enumerate(shared.fit_data["loads"]) if i not in held_seqs],
+                                      shared.rig.plate is not None, fold_robot)
+            refits.append({k: rec.get(k) for k in ("converged", "message", "frames_used")} |
+                          {"youngs_modulus_Pa": fold_robot.youngs_modulus})
+        noise = _measure(fold_side, [cal[j] for j in train_j], shared.rig)
+        held = [cal[j] for j in held_j] + [check[j] for j in check_j]
         if noise is not None and held:
-            folds.append((noise, held))
-    return folds, f"cross-validated over {how} ({n_folds} folds)"
+            folds.append((noise, held, fold_robot, prior, pc))
+    if refit:
+        stopped = sum(not r.get("converged") for r in refits)
+        how += (f", rig model refitted per fold (at most {shared.fit_data['max_iterations']} iterations"
+                + (f"; {stopped} of {len(refits)} fits not converged)" if stopped else ")"))
+    return folds, how, refits
 
 
 def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator, *, frames: dict | None = None,
@@ -128,10 +169,13 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     ``side`` is the model's estimator side at ``robot`` (default the calibrated one), ``estimator`` its
     estimate_tip_force; ``frames`` {"calibration": [...], "check": [...]} of (tensions, force, points,
     tip_observed, contact) tuples (default: the shared calibration's) and ``groups`` their training
-    sequence indices (for the cross-validated check). The record's ``uncertainty_note`` says what the check
-    could not promise (empty when it ran and reached its target).
+    sequence indices (for the cross-validated check). A cross-validated check on the shared calibration's own
+    frames, robot and a model ``name`` of cosserat.MODEL_NAMES refits the rig model per fold (else only the
+    noise). The record's ``uncertainty_note`` says what the check could not promise (empty when it ran,
+    resolved and reached its target).
     """
     t0 = time.perf_counter()
+    own = frames is None                 # the rig calibration's own frames: the cross-validation refits it
     if frames is None:
         frames, groups = shared.frames, shared.groups if groups is None else groups
     groups = groups or {}
@@ -153,9 +197,11 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     if noise is None:
         folds, how = [], "not run: fewer than 4 calibration frames"
     elif len(check) >= MIN_CHECK_FRAMES:
-        folds, how = [(noise, check)], f"held out: {len(check)} check frames"
+        folds = [(noise, check, robot, shared.prior, shared.contact_probability)]
+        how = f"held out: {len(check)} check frames"
     else:
-        folds, how = _cv_folds(side, frames, groups, rig)
+        refit = own and robot is shared.robot and bool(shared.fit_data) and name in cosserat.MODEL_NAMES
+        folds, how, record["fold_refits"] = _cv_folds(shared, name, side, frames, groups, robot, refit)
     scale, inflation, prior_inflation, coverage = 1.0, 1.0, 1.0, float("nan")
     tried, accuracy = [], []
 
@@ -163,17 +209,16 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         """Errors (N, 3) N and stds (N, 3) N of the checked frames (trivially covered ones left out), how many
         were trivially covered, and {frame: error norm (N)} of every check frame (a frame without a trusted
         estimate counts the prior mean's error)."""
-        pr = scaled_prior(shared.prior, pfactor)
         pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
         err, std, trivial, norms = [], [], 0, {}
-        for i, (fold_noise, held) in enumerate(folds):
-            nz = fold_noise.scaled(factor)
+        for i, (fold_noise, held, fold_robot, fold_prior, pc) in enumerate(folds):
+            nz, pr = fold_noise.scaled(factor), scaled_prior(fold_prior, pfactor)
             for j, (tau, F, pts, tip_obs, _) in enumerate(held):
                 # a frame without a trusted estimate costs what the prior mean would miss by
-                norms[(i, j)] = float(np.linalg.norm(np.asarray(shared.prior.mean) - F))
+                norms[(i, j)] = float(np.linalg.norm(np.asarray(fold_prior.mean) - F))
                 try:
-                    est = estimator(robot, tau, pts, noise=nz, tension_prior=None, prior=pr, plate=pl,
-                                    contact_probability=shared.contact_probability, tip_observed=tip_obs)
+                    est = estimator(fold_robot, tau, pts, noise=nz, tension_prior=None, prior=pr, plate=pl,
+                                    contact_probability=pc, tip_observed=tip_obs)
                 except ValueError:
                     continue
                 if not est.converged:
@@ -219,7 +264,8 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                   trivially_covered_frames=tried[-1][4] if tried else 0, tried=tried,
                   seconds=time.perf_counter() - t0,
                   coverage_tolerance=coverage_tolerance(3 * n_checked) if n_checked else None,
-                  coverage_target_reached=reached(coverage, 3 * n_checked))
+                  checked_components=3 * n_checked,
+                  coverage_target_reached=reached(coverage, 3 * n_checked) and resolves_target(3 * n_checked))
     record["uncertainty_note"] = uncertainty_note(shared.record, record)
     return ModelCalibration(noise, tprior, inflation, record, plate, prior, scale)
 
@@ -233,8 +279,12 @@ def uncertainty_note(rig_record: dict, model_record: dict) -> str:
         notes.append(f"rig calibration did not converge ({why})")
     cov = model_record.get("check_coverage_2sigma", float("nan"))
     n = model_record.get("checked_frames", 0)
+    m = model_record.get("checked_components", 3 * n)
     if not n or not np.isfinite(cov):
         notes.append(f"coverage check not run: {n} check frames ({model_record.get('check', '')})")
+    elif not resolves_target(m):
+        notes.append(f"coverage check on {m} components only (checked coverage {cov:.2f} ± "
+                     f"{coverage_tolerance(m):.2f}: cannot resolve the {COVERAGE_TARGET} target)")
     elif not model_record.get("coverage_target_reached"):
         notes.append(f"checked coverage {cov:.2f} < {COVERAGE_TARGET} even with sigma x{model_record['std_scale']:g}"
                      f" and the prior x{model_record['prior_inflation']:g}")
