@@ -25,12 +25,16 @@ import numpy as np
 
 import learned
 from learned.training import split_sequences
+from softforce.calibration import contact_of
 
 from .. import fusion
 from ..method import InputTypes, Prediction
 from ..registry import register
 from .networks import NetworkMethod
 from .physics import CosseratMethod
+
+#: validation frames in contact below which the variance scale is set on all validation frames
+MIN_CONTACT_FRAMES = 10
 
 
 #: epochs of the hybrid heads on the frozen encoder (default run, --quick); --epochs overrides both
@@ -91,7 +95,7 @@ class HybridMethod(NetworkMethod):
             "not_trusted": int(sum((~p.valid).sum() for p in self.estimates.values())),
             "excluded_calibration_frames": int(sum((w == 0).sum() for w in self.weights.values()))})
         super().fit(train, meta)
-        self.scale = np.ones(3)
+        self.scale, self.fused_scale = np.ones(3), np.ones(3)
         self._calibrate_variance(train)
 
     def _train(self, train, out):
@@ -112,18 +116,25 @@ class HybridMethod(NetworkMethod):
         mean, var = self.predictor.predict_gaussian(seq, physics_input(phys) if self.design == "token" else None)
         return mean, var * self.scale
 
-    def _combine(self, phys: Prediction, mean, var) -> tuple[np.ndarray, np.ndarray]:
-        """This design's estimate: force (T,3) N and std (T,3) N."""
+    def _combine(self, phys: Prediction, mean, var, fused_scale=None) -> tuple[np.ndarray, np.ndarray]:
+        """This design's estimate: force (T,3) N and std (T,3) N (the fusion's std times ``fused_scale``, default
+        the calibrated one)."""
         if self.design == "fusion":
             force, cov = fusion.fuse_gaussian(phys.forces, phys.covariance, phys.valid, mean, var)
-            return force, np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+            return force, np.sqrt(np.diagonal(cov, axis1=1, axis2=2)) * (
+                self.fused_scale if fused_scale is None else fused_scale)
         return mean, np.sqrt(var)
 
     def _calibrate_variance(self, train) -> None:
-        """Scale the network's variance per axis on the validation sequences (frames outside the calibration)."""
+        """Scale the network's variance per axis on the validation sequences (frames outside the calibration).
+
+        The scale is set on the validation frames in contact, where the covariance's promise is counted: free
+        frames are estimated near zero with small errors and would set a scale too small for contact (all the
+        validation frames are used when fewer than MIN_CONTACT_FRAMES are in contact).
+        """
         cfg = learned.get_config("small")
         _, val = split_sequences(list(train), cfg.val_fraction, int(self.config.seed))
-        err, var, cal, truth = [], [], [], []
+        err, var, cal, truth, touch = [], [], [], [], []
         for seq in val:
             phys = self.estimates[str(seq.name)]
             mean, v = self._gaussian(seq, phys)
@@ -131,20 +142,32 @@ class HybridMethod(NetworkMethod):
             F = np.asarray(seq["force"], float)
             err.append((F - mean)[keep])
             var.append(v[keep])
+            touch.append(contact_of(seq)[keep])
             cal.append((phys, mean, v, keep))
             truth.append(F[keep])
         record = {"validation_sequences": [str(s.name) for s in val]}
         try:
-            self.scale = fusion.variance_scale(np.concatenate(err), np.concatenate(var))
+            e, v, c = np.concatenate(err), np.concatenate(var), np.concatenate(touch)
+            on = c if c.sum() >= MIN_CONTACT_FRAMES else np.ones(len(c), bool)
+            record["scaled_on"] = "contact frames" if c.sum() >= MIN_CONTACT_FRAMES else "all frames (few in contact)"
+            self.scale = fusion.variance_scale(e[on], v[on])
+            if self.design == "fusion":
+                # the fused covariance assumes the two errors independent, and they are not: its std is
+                # scaled too, on the same frames, so that the reported 2 sigma covers them
+                fused = [self._combine(ph, m, w * self.scale, np.ones(3)) for ph, m, w, _ in cal]
+                fe = np.concatenate([F - f[k] for (f, _), (_, _, _, k), F in zip(fused, cal, truth)])
+                fs = np.concatenate([sd[k] for (_, sd), (_, _, _, k) in zip(fused, cal)])
+                self.fused_scale = np.sqrt(fusion.variance_scale(fe[on], fs[on] ** 2))
+                record["fused_std_scale"] = self.fused_scale.tolist()
         except (ValueError, IndexError) as e:
             record["skipped"] = str(e)
             self.record("variance_calibration", record)
             return
         out = {}
-        for label, scale in (("raw", np.ones(3)), ("calibrated", self.scale)):
+        for label, scale, fscale in (("raw", np.ones(3), np.ones(3)), ("calibrated", self.scale, None)):
             e_all, s_all = [], []
             for (phys, mean, v, keep), F in zip(cal, truth):
-                f, s = self._combine(phys, mean, v * scale)        # v: the raw variance (scale 1 above)
+                f, s = self._combine(phys, mean, v * scale, fscale)   # v: the raw variance (scale 1 above)
                 e_all.append(F - f[keep])
                 s_all.append(s[keep])
             out[label] = fusion.coverage_2sigma(np.concatenate(e_all), np.concatenate(s_all))
