@@ -5,7 +5,7 @@ Each :class:`Perturbation` has a name, a unit, its magnitudes (default and ``--q
 methods it applies to and one function applying it:
 
 * ``kind="declared"``: ``apply(meta, m) -> meta'`` changes the rig declaration that
-  :meth:`compare.physics.Rig.from_meta` and the depth alignment read (camera K and R_CB, robot modulus and
+  :meth:`softforce.rig.Rig.from_meta` and the depth alignment read (camera K and R_CB, robot modulus and
   tendon offset, tip cap, the actuation datasheet's gain). The whole pipeline runs on it: calibration on the
   training split included, so a wrong modulus or gain may be absorbed there (docs/studies.md). Networks never
   read the declaration (only through the depth alignment, and they are not retrained per cell), so these rows

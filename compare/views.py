@@ -32,6 +32,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import shape
+from softforce.reconstruction import alignment_anchors   # the pipeline's anchors, kept public here
 from testbed.dataset import Sequence
 
 SEGMENTATION = ("auto", "stored", "fcn", "classical", "oracle")
@@ -202,17 +203,6 @@ class Views:
             except ValueError:
                 self.failed_alignments += 1           # the frame's reconstruction then fails, and is counted
         return out
-
-
-def alignment_anchors(meta: dict) -> dict:
-    """Keyword arguments of shape.align_relative_depth from a dataset's calibration (K, plate, base pose, radius)."""
-    cam = meta["camera"]
-    K, R, t = (np.asarray(cam[k], float) for k in ("K", "R_CB", "t_CB"))
-    plane = meta.get("plane")
-    plane_C = None
-    if plane and "point" in plane and "normal" in plane:
-        plane_C = shape.plane_to_camera(plane["point"], plane["normal"], R, t)
-    return {"K": K, "plane": plane_C, "R_CB": R, "t_CB": t.reshape(3), "rod_radius": float(meta["robot"]["radius"])}
 
 
 class ViewedSequence(Sequence):

@@ -22,10 +22,15 @@ class FrameError(ValueError):
 
 
 def alignment_anchors(meta: dict) -> dict:
-    """Keyword arguments of shape.align_relative_depth from a dataset's calibration (K, plate, base pose, radius):
-    the same anchors as compare.run's depth views."""
-    from compare.views import alignment_anchors as anchors
-    return anchors(meta)
+    """Keyword arguments of shape.align_relative_depth from a dataset's calibration (K, plate, base pose, radius);
+    compare.run's depth views use the same (``compare.views.alignment_anchors``)."""
+    cam = meta["camera"]
+    K, R, t = (np.asarray(cam[k], float) for k in ("K", "R_CB", "t_CB"))
+    plane = meta.get("plane")
+    plane_C = None
+    if plane and "point" in plane and "normal" in plane:
+        plane_C = shape.plane_to_camera(plane["point"], plane["normal"], R, t)
+    return {"K": K, "plane": plane_C, "R_CB": R, "t_CB": t.reshape(3), "rod_radius": float(meta["robot"]["radius"])}
 
 
 def reconstruct_points(mask, depth, rig: Rig, n_points: int = N_POINTS):
