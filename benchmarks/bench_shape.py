@@ -165,7 +165,7 @@ def full_size(ds, frames, width=640, height=480, repeats=15):
 def end_to_end(ds, rig: Rig, frames, kept: dict) -> None:
     """Force error of cosserat.estimate_tip_force on reconstructed vs true centrelines."""
     import cosserat
-    robot = cosserat.TendonRobot(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in ds.meta["robot"].items()})
+    robot = cosserat.TendonRobot.from_dict(ds.meta["robot"])
     err_rec, err_true, times, fmag, nconv, lat, ax, err_nolen = [], [], [], [], 0, [], [], []
     for seq, i in frames:
         rec = kept.get((seq.name, i))

@@ -1,4 +1,6 @@
-"""Damped Newton / Levenberg–Marquardt for the small nonlinear systems of the rod models.
+"""Damped least squares: the Levenberg–Marquardt step (:func:`damped_step`, shared by every damped fit of
+the project: the rod solves here, the end-face fit of :mod:`shape.tip`) and the solver of the rod models'
+small nonlinear systems (:func:`levenberg_marquardt`).
 
 Undamped Gauss–Newton from a cold start diverges on some rod problems, so every step is
 damped: Levenberg–Marquardt with Nielsen's update of the damping, and a step is only taken if it lowers
@@ -26,6 +28,28 @@ class SolveReport:
     message: str
     iterations: int
     residual_norm: float
+
+
+def damped_step(H, g, lam, scale=None, jitter: float = 0.0) -> np.ndarray:
+    """The Levenberg–Marquardt step d solving (H + λ diag(scale) + jitter I) d = g (subtract it from x).
+
+    Takes the Gauss–Newton matrix H = JᵀWJ (..., n, n), the gradient g = JᵀWr (..., n) or (..., n, k) and the
+    damping λ (a number, or one per leading index of H); batched over H's leading axes. ``scale`` (n,) is
+    Levenberg's damping scale; None is Marquardt's, H's own diagonal: diag(H) (1 + λ). Raises
+    numpy.linalg.LinAlgError for a singular damped matrix.
+    """
+    A = np.array(H, dtype=float)
+    d = np.arange(A.shape[-1])
+    lam = np.asarray(lam, dtype=float)
+    if lam.ndim:
+        lam = lam[..., None]
+    if scale is None:
+        A[..., d, d] *= 1.0 + lam
+    else:
+        A[..., d, d] += lam * np.asarray(scale, dtype=float)
+    if jitter:
+        A[..., d, d] += jitter
+    return np.linalg.solve(A, g)
 
 
 CHORD_STEPS = 4          # simplified-Newton steps with a given Jacobian before the damped solver
@@ -61,7 +85,7 @@ def levenberg_marquardt(residual: Callable, jacobian: Callable, x0: np.ndarray, 
         scale = np.maximum(np.diag(A), 1e-12)
         while True:
             try:
-                dx = -np.linalg.solve(A + lam * np.diag(scale), g)
+                dx = -damped_step(A, g, lam, scale)
             except np.linalg.LinAlgError:
                 lam, nu = lam * nu, nu * 2.0
                 continue

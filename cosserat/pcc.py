@@ -21,17 +21,18 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .estimation import ForcePrior, TensionPrior, estimate
-from .inverse import checked_inputs
+from .forward import check_solver_options
+from .models import RodModel, as_model
 from .newton import SolveReport, levenberg_marquardt
 from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
 from .tendons import skew
-from .validation import as_count, as_tensions, as_tolerance, as_vector
+from .validation import as_count, as_tensions, as_vector
 
 DEFAULT_SEGMENTS = 4
 MAX_SEGMENTS = 64   # the symbolic problem's build time grows as ~n^1.5..2: 32 segments ~1.3 s, 64 ~3.5 s
 MAX_TOL = 1e-3      # N
+FORWARD_TOL = 1e-10  # N: the virtual-work balance of a forward solve
 
 
 def segments_cost(n: int) -> str:
@@ -138,52 +139,49 @@ def _warm_state(warm_start, n_segments):
     return None
 
 
-def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), n_segments: int = DEFAULT_SEGMENTS,
-                  warm_start=None, tol: float = 1e-10, max_iterations: int = 60) -> Shape:
-    """PCC equilibrium Shape for tensions (n,) N and tip force (3,) N in B (``shape.model == "pcc"``).
+class PCCModel(RodModel):
+    """The PCC model of ``robot`` with ``n_segments`` constant-curvature arcs (1 … 64, default 4).
 
-    ``n_segments`` 1 … 64, ``tol`` in [1e-12, 1e-3] N, ``max_iterations`` 1 … 10 000 (ValueError otherwise).
-
-    Example
-    -------
-    >>> robot = TendonRobot()
-    >>> shape = solve_forward(robot, [1.0, 0, 0, 0])
-    >>> round(float(shape.strains[-1, 4]), 4) == round(1.0 * robot.tendon_offset / robot.EI, 4)
-    True
+    As the estimator's model side its internal unknowns are x = q (2 n_segments) = L u_j. It carries no
+    tip moment (its arcs have no torsion and its potential no moment work).
     """
-    if not isinstance(robot, TendonRobot):
-        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
-    n_segments = as_count("n_segments", n_segments, 1, MAX_SEGMENTS, segments_cost)
-    tol = as_tolerance("tol", tol, MAX_TOL)
-    max_iterations = as_count("max_iterations", max_iterations, 1, 10_000)
-    tau = as_tensions(tensions, robot.n_tendons)
-    F = as_vector("tip_force", tip_force, 3)
-    problem = pcc_problem(robot, n_segments)
-    warm = _warm_state(warm_start, problem.n_segments)
-    q0 = warm.state if warm is not None else np.zeros(2 * problem.n_segments)
-    rep = levenberg_marquardt(
-        lambda q: np.asarray(problem.evaluate(q, tau, F)[0]).ravel(),
-        lambda q: _residual_and_jacobian(problem, q, tau, F),
-        q0, tol=tol, max_iterations=max_iterations)
-    rep.x = np.asarray(rep.x)
-    return _shape(problem, rep.x, tau, F, rep)
-
-
-def _residual_and_jacobian(problem, q, tau, F):
-    c, J = problem.residual_jacobian(q, tau, F)
-    return np.asarray(c).ravel(), np.asarray(J)
-
-
-class PCCSide:
-    """The PCC statics as an estimator model side: internal unknowns x = q (2 n_segments) = L u_j."""
 
     name = "pcc"
+    options = ("n_segments",)
 
-    def __init__(self, problem: PCCProblem):
-        self.problem, self.robot = problem, problem.robot
-        self.s_nodes = problem.s
-        self.n_internal = 2 * problem.n_segments
+    def __init__(self, robot: TendonRobot, n_segments: int = DEFAULT_SEGMENTS):
+        super().__init__(robot)
+        self.n_segments = as_count("n_segments", n_segments, 1, MAX_SEGMENTS, segments_cost)
+        self.problem = pcc_problem(robot, self.n_segments)
+        self.s_nodes = self.problem.s
+        self.n_internal = 2 * self.n_segments
+        self._freeze()
 
+    def solve(self, tensions, tip_force=(0.0, 0.0, 0.0), tip_moment=None, *, warm_start=None,
+              tol: float | None = None, max_iterations: int = 60) -> Shape:
+        """PCC equilibrium Shape for tensions (n,) N and tip force (3,) N in B (``shape.model == "pcc"``).
+
+        ``tip_moment`` must be None or zero; ``warm_start`` a previous Shape or estimate (another model's or
+        segment count's is a cold start); ``tol`` in [1e-12, 1e-3] N (default 1e-10), ``max_iterations``
+        1 … 10 000 (ValueError otherwise).
+        """
+        tol, max_iterations = check_solver_options(FORWARD_TOL if tol is None else tol, max_iterations, MAX_TOL)
+        tau = as_tensions(tensions, self.robot.n_tendons)
+        F = as_vector("tip_force", tip_force, 3)
+        if tip_moment is not None and np.any(as_vector("tip_moment", tip_moment, 3) != 0.0):
+            raise ValueError("tip_moment: the PCC model carries no tip moment (torsion-free arcs); use the "
+                             "cosserat or prbm model")
+        problem = self.problem
+        warm = _warm_state(warm_start, problem.n_segments)
+        q0 = warm.state if warm is not None else np.zeros(2 * problem.n_segments)
+        rep = levenberg_marquardt(
+            lambda q: np.asarray(problem.evaluate(q, tau, F)[0]).ravel(),
+            lambda q: _residual_and_jacobian(problem, q, tau, F),
+            q0, tol=tol, max_iterations=max_iterations)
+        rep.x = np.asarray(rep.x)
+        return _shape(problem, rep.x, tau, F, rep)
+
+    # --- the estimator's model side ---------------------------------------------------------------------
     def rest(self, force, tensions) -> np.ndarray:
         """The straight rod (q = 0)."""
         return np.zeros(self.n_internal)
@@ -218,14 +216,34 @@ class PCCSide:
         return None if warm is None else np.asarray(warm.state, float)
 
 
-def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *, noise=None,
-                       prior: ForcePrior | None = None, tension_prior: TensionPrior | None = None, plate=None,
-                       contact_probability: float = 0.5, tip_observed: bool = False, max_iterations: int = 40,
-                       n_segments: int = DEFAULT_SEGMENTS) -> ForceEstimate:
+def _residual_and_jacobian(problem, q, tau, F):
+    c, J = problem.residual_jacobian(q, tau, F)
+    return np.asarray(c).ravel(), np.asarray(J)
+
+
+def solve_forward(model: PCCModel | TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_moment=None, *,
+                  warm_start=None, tol: float | None = None, max_iterations: int = 60,
+                  n_segments: int | None = None) -> Shape:
+    """PCC equilibrium Shape of ``model`` (a PCCModel, or a TendonRobot with ``n_segments`` arcs, default 4)
+    for tensions (n,) N and tip force (3,) N in B; see :meth:`PCCModel.solve`.
+
+    Example
+    -------
+    >>> robot = TendonRobot()
+    >>> shape = solve_forward(robot, [1.0, 0, 0, 0])
+    >>> round(float(shape.strains[-1, 4]), 4) == round(1.0 * robot.tendon_offset / robot.EI, 4)
+    True
+    """
+    return as_model(model, "pcc", n_segments=n_segments).solve(
+        tensions, tip_force, tip_moment, warm_start=warm_start, tol=tol, max_iterations=max_iterations)
+
+
+def estimate_tip_force(model: PCCModel | TendonRobot, tensions, points, *, warm_start=None,
+                       n_segments: int | None = None, **options) -> ForceEstimate:
     """PCC tip force (3,) N in B matching ordered points (M, 3) m under tensions (n,) N.
 
-    Same arguments and result as ``cosserat.estimate_tip_force`` (the shared estimator of
-    cosserat.estimation); ``n_segments`` constant-curvature arcs.
+    ``model`` a PCCModel, or a TendonRobot with ``n_segments`` arcs (default 4); the rest as
+    :func:`cosserat.estimate_tip_force` (the shared estimator of cosserat.estimation).
 
     Example
     -------
@@ -235,8 +253,4 @@ def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *,
     >>> bool(est.converged and np.allclose(est.force[:2], (0.05, 0.02), atol=1e-5))
     True
     """
-    tau, pts = checked_inputs(robot, tensions, points, warm_start, "pcc")
-    side = PCCSide(pcc_problem(robot, int(n_segments)))
-    return estimate(side, tau, pts, warm_start=warm_start, noise=noise, prior=prior, tension_prior=tension_prior,
-                    plate=plate, contact_probability=contact_probability, tip_observed=tip_observed,
-                    max_iterations=max_iterations)
+    return as_model(model, "pcc", n_segments=n_segments).estimate(tensions, points, warm_start=warm_start, **options)

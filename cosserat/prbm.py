@@ -22,33 +22,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from .estimation import ForcePrior, TensionPrior, estimate
-from .inverse import checked_inputs
+from .forward import check_solver_options
+from .models import RodModel, as_model
 from .newton import SolveReport, levenberg_marquardt
-from .prbm_chain import DEFAULT_JOINTS, DEFAULT_ROUTING_GAP, PRBChain, prb_chain
+from .prbm_chain import DEFAULT_JOINTS, DEFAULT_ROUTING_GAP, MAX_JOINTS, PRBChain, joints_cost, prb_chain
 from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
-from .validation import as_count, as_tensions, as_tolerance, as_vector
+from .validation import as_count, as_flag, as_number, as_tensions, as_vector
 
-__all__ = ["solve_forward", "estimate_tip_force", "PRBSide", "PRBChain", "prb_chain", "DEFAULT_JOINTS",
+__all__ = ["PRBModel", "solve_forward", "estimate_tip_force", "PRBChain", "prb_chain", "DEFAULT_JOINTS",
            "DEFAULT_ROUTING_GAP"]
 
 FORWARD_TOL = 1e-9            # N: generalised-force balance (joint moments / L)
-BASE_TOLERANCE_FRACTION = 0.2  # the first observed point must lie within 0.2 L of the base
-
-
-def _chain(robot, n_joints, torsion, routing_gap) -> PRBChain:
-    if not isinstance(robot, TendonRobot):
-        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
-    if isinstance(n_joints, bool) or not isinstance(n_joints, (int, np.integer)) or n_joints < 1:
-        raise ValueError(f"n_joints must be a positive integer, got {n_joints!r}")
-    if not isinstance(torsion, (bool, np.bool_)):
-        raise ValueError(f"torsion must be True or False, got {torsion!r}")
-    try:
-        gap = float(routing_gap)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"routing_gap must be a number in (0, 1], got {routing_gap!r}") from exc
-    return prb_chain(robot, int(n_joints), bool(torsion), gap)
 
 
 def _warm_shape(warm_start, chain: PRBChain):
@@ -88,38 +73,6 @@ def _shape(chain: PRBChain, q, tau, F, M, report, residual) -> Shape:
                  model="prbm", state=np.asarray(q, float).copy())
 
 
-def solve_forward(robot: TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_moment=None, warm_start=None,
-                  n_joints: int = DEFAULT_JOINTS, torsion: bool = True,
-                  routing_gap: float = DEFAULT_ROUTING_GAP, tol: float = FORWARD_TOL,
-                  max_iterations: int = 60) -> Shape:
-    """PRB equilibrium Shape for tensions (n,) N, tip force (3,) N and tip moment (3,) N m in B.
-
-    Damped Newton (Levenberg–Marquardt) on the joint-space balance, from the straight rod or ``warm_start``
-    (a previous PRB Shape or estimate, or joint angles (nv,) rad). ``n_joints`` spring joints, 3 DOF each with
-    ``torsion`` else 2; ``routing_gap`` places the tendon routing points gap·h/2 before and after each joint.
-    The Shape's nodes are the link midpoints s = 0, h, …, L with the link axes as tangents; ``shape.state``
-    holds the joint angles. ``n_joints`` 1 … 100 (memory grows as n³), ``tol`` in [1e-12, 1e-3] N and
-    ``max_iterations`` 1 … 10 000 are checked (ValueError otherwise).
-
-    Example
-    -------
-    >>> shape = solve_forward(TendonRobot(), [1.0, 0.0, 0.0, 0.0], n_joints=12)
-    >>> bool(shape.converged and shape.tip_position[0] > 0)    # tendon 0 bends the rod toward +x
-    True
-    """
-    chain = _chain(robot, n_joints, torsion, routing_gap)
-    tol = as_tolerance("tol", tol, 1e-3)
-    max_iterations = as_count("max_iterations", max_iterations, 1, 10_000)
-    tau = as_tensions(tensions, robot.n_tendons)
-    F = as_vector("tip_force", tip_force, 3)
-    M = None if tip_moment is None else as_vector("tip_moment", tip_moment, 3)
-    q0 = _warm_angles(warm_start, chain, strict=False)
-    report = _newton(chain, tau, F, M, q0, tol, max_iterations)
-    if not report.converged:
-        report = _continuation(chain, tau, F, M, tol, max_iterations, report)
-    return _shape(chain, report.x, tau, F, M, report, report.residual_norm)
-
-
 def _newton(chain: PRBChain, tau, F, M, q0, tol, max_iterations, chord_jacobian=None):
     """Levenberg–Marquardt on the joint-space balance c(q) = 0 from q0 (chord steps first with
     ``chord_jacobian`` when given); a SolveReport."""
@@ -154,16 +107,49 @@ def _continuation(chain: PRBChain, tau, F, M, tol, max_iterations, failed, steps
     return rep
 
 
-class PRBSide:
-    """The PRB statics as an estimator model side: internal unknowns x = joint angles q (nv,) rad."""
+class PRBModel(RodModel):
+    """The PRB chain of ``robot``: ``n_joints`` spring joints (1 … 100, default 10), 3 DOF each with
+    ``torsion`` else 2, tendon routing points ``routing_gap``·h/2 (0 < gap <= 1) before and after each joint.
+
+    As the estimator's model side its internal unknowns are the joint angles q (nv,) rad.
+    """
 
     name = "prbm"
+    options = ("n_joints", "torsion", "routing_gap")
 
-    def __init__(self, chain: PRBChain):
-        self.chain, self.robot = chain, chain.robot
-        self.s_nodes = chain.s_nodes
-        self.n_internal = chain.nv
+    def __init__(self, robot: TendonRobot, n_joints: int = DEFAULT_JOINTS, torsion: bool = True,
+                 routing_gap: float = DEFAULT_ROUTING_GAP):
+        super().__init__(robot)
+        self.n_joints = as_count("n_joints", n_joints, 1, MAX_JOINTS, joints_cost)
+        self.torsion = as_flag("torsion", torsion)
+        self.routing_gap = as_number("routing_gap", routing_gap)
+        self.chain = prb_chain(robot, self.n_joints, self.torsion, self.routing_gap)
+        self.s_nodes = self.chain.s_nodes
+        self.n_internal = self.chain.nv
+        self._freeze()
 
+    def solve(self, tensions, tip_force=(0.0, 0.0, 0.0), tip_moment=None, *, warm_start=None,
+              tol: float | None = None, max_iterations: int = 60) -> Shape:
+        """PRB equilibrium Shape for tensions (n,) N, tip force (3,) N and tip moment (3,) N m in B.
+
+        Damped Newton (Levenberg–Marquardt) on the joint-space balance, from the straight rod or
+        ``warm_start`` (a previous PRB Shape or estimate, or joint angles (nv,) rad; another model's Shape is
+        a straight start), then load continuation if it stalls. The Shape's nodes are the link midpoints
+        s = 0, h, …, L with the link axes as tangents; ``shape.state`` holds the joint angles. ``tol`` in
+        [1e-12, 1e-3] N (default 1e-9) and ``max_iterations`` 1 … 10 000 are checked (ValueError otherwise).
+        """
+        chain = self.chain
+        tol, max_iterations = check_solver_options(FORWARD_TOL if tol is None else tol, max_iterations, 1e-3)
+        tau = as_tensions(tensions, self.robot.n_tendons)
+        F = as_vector("tip_force", tip_force, 3)
+        M = None if tip_moment is None else as_vector("tip_moment", tip_moment, 3)
+        q0 = _warm_angles(warm_start, chain, strict=False)
+        report = _newton(chain, tau, F, M, q0, tol, max_iterations)
+        if not report.converged:
+            report = _continuation(chain, tau, F, M, tol, max_iterations, report)
+        return _shape(chain, report.x, tau, F, M, report, report.residual_norm)
+
+    # --- the estimator's model side ---------------------------------------------------------------------
     def rest(self, force, tensions) -> np.ndarray:
         """The straight chain (q = 0)."""
         return np.zeros(self.n_internal)
@@ -208,16 +194,46 @@ class PRBSide:
         warm = _warm_shape(shape, self.chain)
         return None if warm is None else np.asarray(warm.state, float)
 
+    def estimate_warm_start(self, warm_start, tensions):
+        """A warm start for the estimator: a PRB Shape or estimate as given, joint angles (nv,) rad as the
+        Shape at them; another model's Shape is a ValueError saying why."""
+        chain = self.chain
+        if warm_start is not None and not isinstance(warm_start, np.ndarray):
+            shape = getattr(warm_start, "shape", warm_start)
+            if _warm_shape(shape, chain) is None:
+                _warm_angles(warm_start, chain, strict=True)          # raises with the reason
+        elif isinstance(warm_start, np.ndarray):
+            q = as_vector("warm_start", warm_start, chain.nv)
+            warm_start = _shape(chain, q, tensions, np.zeros(3), None, SolveReport(q, True, "", 0, 0.0), 0.0)
+        return warm_start
 
-def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *, noise=None,
-                       prior: ForcePrior | None = None, tension_prior: TensionPrior | None = None, plate=None,
-                       contact_probability: float = 0.5, tip_observed: bool = False, max_iterations: int = 40,
-                       n_joints: int = DEFAULT_JOINTS, torsion: bool = True,
-                       routing_gap: float = DEFAULT_ROUTING_GAP) -> ForceEstimate:
+
+def solve_forward(model: PRBModel | TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_moment=None, *,
+                  warm_start=None, tol: float | None = None, max_iterations: int = 60,
+                  n_joints: int | None = None, torsion: bool | None = None,
+                  routing_gap: float | None = None) -> Shape:
+    """PRB equilibrium Shape of ``model`` (a PRBModel, or a TendonRobot with the chain options ``n_joints``
+    (default 10), ``torsion`` (True), ``routing_gap`` (0.2)) for tensions (n,) N, tip force (3,) N and tip
+    moment (3,) N m in B; see :meth:`PRBModel.solve`.
+
+    Example
+    -------
+    >>> shape = solve_forward(TendonRobot(), [1.0, 0.0, 0.0, 0.0], n_joints=12)
+    >>> bool(shape.converged and shape.tip_position[0] > 0)    # tendon 0 bends the rod toward +x
+    True
+    """
+    return as_model(model, "prbm", n_joints=n_joints, torsion=torsion, routing_gap=routing_gap).solve(
+        tensions, tip_force, tip_moment, warm_start=warm_start, tol=tol, max_iterations=max_iterations)
+
+
+def estimate_tip_force(model: PRBModel | TendonRobot, tensions, points, *, warm_start=None,
+                       n_joints: int | None = None, torsion: bool | None = None, routing_gap: float | None = None,
+                       **options) -> ForceEstimate:
     """PRB tip force (3,) N in B making the chain under tensions (n,) N match ordered points (M, 3) m in B.
 
-    Same arguments and result as ``cosserat.estimate_tip_force`` (the shared estimator of
-    cosserat.estimation); ``n_joints``, ``torsion`` and ``routing_gap`` describe the chain.
+    ``model`` a PRBModel, or a TendonRobot with the chain options of :func:`solve_forward`; ``warm_start``
+    also takes joint angles (nv,) rad; the rest as :func:`cosserat.estimate_tip_force` (the shared
+    estimator of cosserat.estimation).
 
     Example
     -------
@@ -227,15 +243,5 @@ def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *,
     >>> bool(est.converged and np.allclose(est.force, (0.1, -0.05, 0.0), atol=1e-6))
     True
     """
-    chain = _chain(robot, n_joints, torsion, routing_gap)
-    tau, pts = checked_inputs(robot, tensions, points, warm_start, "prbm")
-    if warm_start is not None and not isinstance(warm_start, np.ndarray):
-        shape = getattr(warm_start, "shape", warm_start)
-        if _warm_shape(shape, chain) is None:
-            _warm_angles(warm_start, chain, strict=True)          # raises with the reason
-    elif isinstance(warm_start, np.ndarray):
-        q = as_vector("warm_start", warm_start, chain.nv)
-        warm_start = _shape(chain, q, tau, np.zeros(3), None, SolveReport(q, True, "", 0, 0.0), 0.0)
-    return estimate(PRBSide(chain), tau, pts, warm_start=warm_start, noise=noise, prior=prior,
-                    tension_prior=tension_prior, plate=plate, contact_probability=contact_probability,
-                    tip_observed=tip_observed, max_iterations=max_iterations)
+    model = as_model(model, "prbm", n_joints=n_joints, torsion=torsion, routing_gap=routing_gap)
+    return model.estimate(tensions, points, warm_start=warm_start, **options)

@@ -35,7 +35,7 @@ import numpy as np
 import pinocchio as pin
 
 from .robot import TendonRobot
-from .validation import as_count
+from .validation import as_count, as_flag, as_number
 
 DEFAULT_JOINTS = 10
 MAX_JOINTS = 100    # memory and time of one statics evaluation grow as n^3 (dense (n m, 3, nv) Jacobians)
@@ -127,16 +127,14 @@ class PRBChain:
         if not isinstance(robot, TendonRobot):
             raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
         n_joints = as_count("n_joints", n_joints, 1, MAX_JOINTS, joints_cost)
-        if not isinstance(torsion, (bool, np.bool_)):
-            raise ValueError(f"torsion must be True or False, got {torsion!r}")
         self.robot = robot
         self.n_joints = int(n_joints)
-        self.torsion = bool(torsion)
+        self.torsion = as_flag("torsion", torsion)
         self.dofs = 3 if self.torsion else 2
         self.nv = self.n_joints * self.dofs
         self.h = robot.length / self.n_joints
-        gap = float(routing_gap)
-        if not np.isfinite(gap) or not 0.0 < gap <= 1.0:
+        gap = as_number("routing_gap", routing_gap)
+        if not 0.0 < gap <= 1.0:
             raise ValueError(f"routing_gap must lie in (0, 1] (fraction of half a link), got {routing_gap!r}")
         self.routing_gap = 0.5 * gap * self.h                          # δ (m)
         self.s_nodes = np.linspace(0.0, robot.length, self.n_joints + 1)

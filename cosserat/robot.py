@@ -7,13 +7,16 @@ caches of compiled CasADi functions.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from .validation import as_number, as_vector
 
 __all__ = ["TendonRobot"]
+
+#: the fields a robot description must give (the others have defaults: see TendonRobot)
+REQUIRED_FIELDS = ("length", "radius", "youngs_modulus")
 
 
 def _positive(name: str, value) -> float:
@@ -72,6 +75,26 @@ class TendonRobot:
         except ValueError as exc:
             raise ValueError(f"gravity must be 3 finite numbers (m/s^2, base frame), got {self.gravity!r}") from exc
         set_("gravity", tuple(float(c) for c in g))
+
+    @classmethod
+    def from_dict(cls, robot) -> "TendonRobot":
+        """The TendonRobot of a description {field: value} (what datasets store as meta["robot"], the inverse
+        of :meth:`kwargs`): ``length``, ``radius`` and ``youngs_modulus`` are required, the other fields
+        default; ValueError names missing or unknown keys and bad values.
+
+        >>> TendonRobot.from_dict({"length": 0.2, "radius": 0.01, "youngs_modulus": 2e6}).length
+        0.2
+        """
+        if not isinstance(robot, dict):
+            raise ValueError(f"robot must be a dict of TendonRobot fields, got {type(robot).__name__}")
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(str(k) for k in robot if k not in known)
+        missing = [k for k in REQUIRED_FIELDS if k not in robot]
+        if unknown or missing:
+            what = "; ".join(([f"unknown key(s) {', '.join(unknown)}"] if unknown else [])
+                             + ([f"missing key(s) {', '.join(missing)}"] if missing else []))
+            raise ValueError(f"{what} (TendonRobot fields: {', '.join(known)}; required: {', '.join(REQUIRED_FIELDS)})")
+        return cls(**robot)
 
     # --- derived section properties (SI) -------------------------------------------------------------
     @property

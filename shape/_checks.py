@@ -1,8 +1,8 @@
 """Image and camera checks of the shape package: each raises ValueError naming the argument.
 
-The generic checks (numbers, counts, vectors, flags, point arrays) are those of :mod:`cosserat.validation`,
-the package's one validation layer, with the same meanings; this module adds only what is about images
-(masks, depth maps, RGB) and cameras (intrinsics, rotations).
+The generic checks (numbers, counts, vectors, flags, point arrays) live in :mod:`cosserat.validation`, which
+the shape modules import directly; this module holds only what is about images (masks, depth maps, RGB)
+and cameras (intrinsics, rotations, fields of view).
 
 **Float images**: an RGB image of floats must hold 0..1 (as image libraries write floats); one with values
 above 1 (0..255 floats), NaN or negative values is refused with a message saying so. Integer images
@@ -13,11 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosserat.validation import (as_count, as_flag, as_float_array, as_image_uint8, as_number, as_point_array,
-                                 as_positive, as_vector)
+from cosserat.validation import as_float_array, as_image_uint8
 
-__all__ = ["as_count", "as_flag", "as_float_array", "as_number", "as_positive", "as_vector", "as_points", "as_mask",
-           "as_depth", "check_depth", "as_intrinsics", "check_field_of_view", "as_rotation", "as_rgb"]
+__all__ = ["as_mask", "as_depth", "check_depth", "as_intrinsics", "check_field_of_view", "as_rotation", "as_rgb"]
 
 
 def as_mask(name: str, mask) -> np.ndarray:
@@ -107,11 +105,6 @@ def as_rotation(name: str, R) -> np.ndarray:
     if not np.allclose(arr @ arr.T, np.eye(3), atol=1e-6) or np.linalg.det(arr) < 0:
         raise ValueError(f"{name} is not a proper rotation (R R^T != I or det < 0)")
     return arr
-
-
-def as_points(name: str, points) -> np.ndarray:
-    """Return `points` as an (N, 3) finite float array or raise ValueError."""
-    return as_point_array(name, points)
 
 
 def as_rgb(name: str, rgb) -> np.ndarray:

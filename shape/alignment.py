@@ -15,7 +15,9 @@ import numpy as np
 
 from testbed.render import ray_capsule
 
-from ._checks import as_depth, as_intrinsics, as_mask, as_positive, as_rotation, as_vector
+from cosserat.validation import as_positive, as_vector
+
+from ._checks import as_depth, as_intrinsics, as_mask, as_rotation
 from .camera import pixel_rays
 
 

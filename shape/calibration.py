@@ -6,7 +6,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ._checks import as_count, as_float_array, as_image_uint8, as_intrinsics, as_point_array, as_positive, as_rgb
+from cosserat.validation import as_count, as_float_array, as_image_uint8, as_point_array, as_positive
+
+from ._checks import as_intrinsics, as_rgb
 
 
 def chessboard_points(board: tuple[int, int], square: float) -> np.ndarray:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._checks import as_count, as_float_array, as_intrinsics, as_points, as_rotation, as_vector
+from cosserat.validation import as_count, as_float_array, as_point_array, as_vector
+
+from ._checks import as_intrinsics, as_rotation
 
 
 def camera_to_base(points_C, R_CB, t_CB) -> np.ndarray:
@@ -13,7 +15,7 @@ def camera_to_base(points_C, R_CB, t_CB) -> np.ndarray:
     >>> camera_to_base([[0.0, 0.0, 0.5]], np.eye(3), [0.0, 0.0, 0.5])
     array([[0., 0., 0.]])
     """
-    P = as_points("points_C", points_C)
+    P = as_point_array("points_C", points_C)
     R = as_rotation("R_CB", R_CB)
     t = as_vector("t_CB", t_CB, 3)
     return (P - t) @ R
@@ -21,7 +23,7 @@ def camera_to_base(points_C, R_CB, t_CB) -> np.ndarray:
 
 def base_to_camera(points_B, R_CB, t_CB) -> np.ndarray:
     """Map (N, 3) points from base frame B to camera frame C (m): x_C = R_CB x_B + t_CB."""
-    P = as_points("points_B", points_B)
+    P = as_point_array("points_B", points_B)
     R = as_rotation("R_CB", R_CB)
     t = as_vector("t_CB", t_CB, 3)
     return P @ R.T + t
@@ -29,7 +31,7 @@ def base_to_camera(points_B, R_CB, t_CB) -> np.ndarray:
 
 def project(points_C, K) -> np.ndarray:
     """Project (N, 3) camera-frame points (m, z > 0) to (N, 2) pixel coordinates (u, v)."""
-    P = as_points("points_C", points_C)
+    P = as_point_array("points_C", points_C)
     K = as_intrinsics("K", K)
     if np.any(P[:, 2] <= 0):
         raise ValueError("points_C must lie in front of the camera (z > 0)")

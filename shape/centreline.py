@@ -6,8 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cosserat.validation import as_count, as_positive, as_vector
+
 from . import spline
-from ._checks import as_count, as_intrinsics, as_mask, as_positive, as_vector, check_depth, check_field_of_view
+from ._checks import as_intrinsics, as_mask, check_depth, check_field_of_view
 from .camera import camera_to_base, pixel_rays, project
 from .skeleton import SkeletonPath, trace_skeleton
 from .tip import EndFace, fit_end_face, locate_tip

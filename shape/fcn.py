@@ -9,7 +9,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ._checks import as_count, as_image_uint8, as_rgb
+from cosserat.validation import as_count, as_image_uint8
+
+from ._checks import as_rgb
 
 
 def _block(cin: int, cout: int) -> nn.Sequential:

@@ -5,7 +5,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ._checks import as_count, as_mask, as_positive, as_rgb, as_vector
+from cosserat.validation import as_count, as_positive, as_vector
+
+from ._checks import as_mask, as_rgb
 from .skeleton import largest_component
 
 BACKENDS = ("classical", "fcn", "oracle")

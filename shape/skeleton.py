@@ -10,7 +10,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from skimage.morphology import skeletonize
 
-from ._checks import as_mask, as_vector
+from cosserat.validation import as_vector
+
+from ._checks import as_mask
 
 _OFFSETS = np.array([(0, 1), (1, -1), (1, 0), (1, 1)])  # half of the 8-neighbourhood (row, col)
 MIN_ROD_ELONGATION = 8.0   # area / (inscribed radius)² of a rod region: 2 length / radius (a disc: π, a square: 4)

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cosserat.newton import damped_step
+
 
 def _unit_sphere(n: int = 192) -> np.ndarray:
     """Return (n, 3) nearly uniform unit vectors (Fibonacci lattice)."""
@@ -125,7 +127,6 @@ _FACE_STARTS = ([(k * np.pi / 4, q) for k in range(8) for q in (0.3, 0.8)]      
 _FACE_ITER = 30
 _FACE_RTOL = 1e-4    # a step that lowers the cost by less than this fraction ends the fit (sub-0.01 px moves)
 _FACE_PRUNE, _FACE_KEEP = 3, 3     # after this many steps only the best few starts go on
-_DIAG = np.arange(5)
 
 
 @dataclass(frozen=True)
@@ -248,15 +249,11 @@ def _face_descend(P, p, cost, lam, a_range, loss: str):
 
 
 def _face_step(P, p, cost, lam, a_range, loss: str = "huber"):
-    """One Levenberg-Marquardt step (IRLS under `loss`) of every start; a start whose cost does not drop keeps its
-    parameters and raises its damping. The semi-major stays in a_range, the semi-minor in [0.02, 1] of it."""
+    """One Levenberg-Marquardt step (IRLS under `loss`, Marquardt's scaling: cosserat.newton.damped_step) of every
+    start; a start whose cost does not drop keeps its parameters and raises its damping. The semi-major stays in a_range, the semi-minor in [0.02, 1] of it."""
     r, J = outline_distance(P, p, jacobian=True)
     JWt = (J * _face_weights(r, loss)[..., None]).transpose(0, 2, 1)
-    H = JWt @ J
-    g = JWt @ r[..., None]
-    H[:, _DIAG, _DIAG] *= 1.0 + lam[:, None]
-    H[:, _DIAG, _DIAG] += 1e-9
-    trial = p - np.linalg.solve(H, g)[..., 0]
+    trial = p - damped_step(JWt @ J, JWt @ r[..., None], lam, jitter=1e-9)[..., 0]
     trial[:, 4] = np.clip(trial[:, 4], *a_range)
     trial[:, 3] = np.clip(trial[:, 3], 0.02 * trial[:, 4], trial[:, 4])
     c_new = _face_cost(outline_distance(P, trial), loss)

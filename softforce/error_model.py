@@ -144,7 +144,7 @@ def _cv_folds(shared: SharedCalibration, name: str, side, frames: dict, groups: 
         prior, pc = shared.prior, shared.contact_probability
         if refit:
             fold_robot, tmap, rec = refit_rig(shared, train_j)
-            fold_side = cosserat.model_side(name, fold_robot)
+            fold_side = cosserat.build_model(name, fold_robot)
             cal, check = (frames_under(tmap, shared.fit_data, k) for k in ("calibration", "check"))
             if held_seqs is not None:
                 prior, pc = priors_of([x for i, x in enumerate(shared.fit_data["loads"]) if i not in held_seqs],

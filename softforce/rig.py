@@ -37,7 +37,7 @@ class Rig:
         """The Rig of a dataset's meta (robot, camera, optional plane, tip_cap); ValueError names what is missing."""
         if "robot" not in meta:
             raise ValueError("meta must hold 'robot' (TendonRobot keyword arguments)")
-        robot = cosserat.TendonRobot(**{k: (tuple(v) if k == "gravity" else v) for k, v in dict(meta["robot"]).items()})
+        robot = cosserat.TendonRobot.from_dict(dict(meta["robot"]))
         cam = meta.get("camera")
         if not cam or any(k not in cam for k in ("K", "R_CB", "t_CB")):
             raise ValueError("meta must hold 'camera' with K, R_CB and t_CB")

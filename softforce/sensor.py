@@ -57,7 +57,7 @@ def estimate_one(estimator, robot, stats: Statistics, tau, points, tip_observed:
     (converged, finite). None: the estimator refused the points (the message says why). The covariance is the
     estimator's times ``stats.std_scale``² (the coverage check's factor)."""
     try:
-        est = estimator(robot, tau, points, warm, noise=stats.noise, tension_prior=stats.tension_prior,
+        est = estimator(robot, tau, points, warm_start=warm, noise=stats.noise, tension_prior=stats.tension_prior,
                         prior=stats.prior, plate=stats.plate, contact_probability=stats.contact_probability,
                         tip_observed=bool(tip_observed))
     except ValueError as e:                 # points the estimator refuses (it says why)
@@ -207,7 +207,7 @@ class Sensor:
         """The Sensor saved at ``path``; ValueError names the file and what is wrong with it."""
         p, a = sensor_io.read_archive(path)
         try:
-            robot = cosserat.TendonRobot(**{k: tuple(v) if k == "gravity" else v for k, v in p["robot"].items()})
+            robot = cosserat.TendonRobot.from_dict(p["robot"])
             tmap = cosserat.PWMTensionMap(a["deadband"], a["gain"], a["saturation"], **p["tension_map"])
             noise = None if p["noise"] is None else cosserat.PointNoise(
                 **{k: tuple(v) if k == "camera_B" and v is not None else v for k, v in p["noise"].items()})
@@ -267,7 +267,7 @@ def calibrate(dataset, model: str = "cosserat", *, sequences=None, views=None, q
     shared = calibrate_shared([v.wrap(s) for s in train], meta, counts=frames or CALIBRATION_FRAMES[bool(quick)],
                               seed=seed, max_iterations=CALIBRATION_ITERATIONS[bool(quick)], progress=progress,
                               label=v.label)
-    errors = calibrate_error_model(shared, model, cosserat.model_side(model, shared.robot),
+    errors = calibrate_error_model(shared, model, cosserat.build_model(model, shared.robot),
                                    cosserat.estimator_of(model), progress=progress)
     sensor = from_calibration(model, meta, shared, errors, v.spec.depth, seed)
     if sensor.uncertainty_note:

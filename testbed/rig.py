@@ -138,7 +138,7 @@ class Rig:
         """The cosserat.TendonRobot built from ``robot`` (default: the declared ``self.robot``)."""
         import cosserat
         robot = self.robot if robot is None else robot
-        return cosserat.TendonRobot(**{**robot, "gravity": tuple(robot["gravity"])})
+        return cosserat.TendonRobot.from_dict(robot)
 
     def true_robot(self, rng: np.random.Generator) -> dict:
         """The robot as manufactured: ``robot`` with the toleranced parameters drawn uniformly within tolerance."""

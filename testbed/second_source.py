@@ -269,7 +269,7 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
         truth["youngs_modulus"] = float(declared["youngs_modulus"]) * float(modulus_factor)
     if offset_shift is not None:
         truth["tendon_offset"] = float(declared["tendon_offset"]) + float(offset_shift)
-    robot = cosserat.TendonRobot(**{**truth, "gravity": tuple(truth["gravity"])})
+    robot = cosserat.TendonRobot.from_dict(truth)
     camera = build_camera(spec)
     # the renderer draws the true rod (radius and tendon holes of the real one)
     renderer = SplatRenderer(camera, build_scene(spec, truth))

@@ -286,7 +286,7 @@ def _robot_problems(robot: dict, key: str) -> list[str]:
     from cosserat import TendonRobot
     out = []
     try:
-        r = TendonRobot(**{k: (tuple(v) if k == "gravity" else v) for k, v in robot.items()})
+        r = TendonRobot.from_dict(robot)
     except (TypeError, ValueError) as e:
         return [f"{key}: {e}"]
     if r.length > MAX_LENGTH_M:

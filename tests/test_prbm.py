@@ -222,7 +222,7 @@ def test_lateral_force_from_cosserat_points():
 
 # --- bad input -----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("kwargs, match", [
-    ({"robot": "rod"}, "robot"),
+    ({"model": "rod"}, "robot"),
     ({"tensions": [1.0, 0.0, 0.0]}, "tensions"),
     ({"tensions": [1.0, -0.1, 0.0, 0.0]}, "tensions"),
     ({"tensions": [np.nan, 0.0, 0.0, 0.0]}, "tensions"),
@@ -238,7 +238,7 @@ def test_lateral_force_from_cosserat_points():
     ({"warm_start": np.zeros(5)}, "warm_start"),
 ])
 def test_forward_rejects_bad_input(kwargs, match):
-    args = {"robot": ROBOT, "tensions": [1.0, 0.0, 0.0, 0.0]} | kwargs
+    args = {"model": ROBOT, "tensions": [1.0, 0.0, 0.0, 0.0]} | kwargs
     with pytest.raises(ValueError, match=match):
         prbm.solve_forward(**args)
 
@@ -272,12 +272,13 @@ def test_inverse_rejects_foreign_warm_starts_and_bad_chains():
 # --- compare registry ----------------------------------------------------------------------------------
 def test_registered_as_the_prbm_compare_method():
     from compare import registry
-    from compare.methods.physics import MODELS, PhysicsMethod
+    from compare.methods.physics import PhysicsMethod
     assert "prbm" in registry.available_methods()
     method = registry.create_method("prbm")
     assert isinstance(method, PhysicsMethod) and method.family == "physics"
     tau, F = np.array([1.0, 0.0, 0.2, 0.0]), np.array([0.02, 0.03, 0.0])
     truth = prbm.solve_forward(ROBOT, tau, tip_force=F)
-    est = MODELS[method.model][0](ROBOT, tau, truth.at(np.linspace(0, ROBOT.length, 20)), None)
+    est = cosserat.estimate_tip_force(cosserat.build_model(method.model, ROBOT), tau,
+                                      truth.at(np.linspace(0, ROBOT.length, 20)))
     assert est.converged and est.shape.model == "prbm"
     np.testing.assert_allclose(est.force, F, atol=1e-6)

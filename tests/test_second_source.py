@@ -226,7 +226,7 @@ def test_contact_rigs_obey_the_plate_and_coulomb(rigs):
 def test_free_space_rig_is_the_forward_model_under_its_tip_force(rigs):
     ds = testbed.load_dataset(rigs["free400"])
     true = ds.meta["true_robot"]
-    robot = cosserat.TendonRobot(**{**true, "gravity": tuple(true["gravity"])})
+    robot = cosserat.TendonRobot.from_dict(true)
     for seq in ds:
         assert not seq["contact"].any()
         assert np.all(np.linalg.norm(seq["force"], axis=1) <= 0.5 + 1e-9)

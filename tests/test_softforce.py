@@ -162,7 +162,7 @@ def few_check(tiny):
 
 def _pcc_check(shared):
     from softforce.error_model import calibrate_error_model
-    return calibrate_error_model(shared, "pcc", cosserat.model_side("pcc", shared.robot),
+    return calibrate_error_model(shared, "pcc", cosserat.build_model("pcc", shared.robot),
                                  cosserat.estimator_of("pcc")).record
 
 

@@ -24,14 +24,12 @@ from ..method import InputTypes, Method, Prediction
 from ..registry import register
 from ..views import ORACLE
 
-#: rod model name -> (its estimate_tip_force, robot -> its estimator side)
-MODELS = {name: (rod.estimator_of(name), partial(rod.model_side, name)) for name in rod.MODEL_NAMES}
-
 
 class PhysicsMethod(Method):
     """A rod model's tip-force estimate on a rig calibrated from the training split.
 
-    Class switches: ``model`` ("cosserat" | "pcc" | "prbm"), ``shape_source`` ("reconstruction" | "truth"),
+    Class switches: ``model`` (a name ``cosserat.build_model`` takes: "cosserat" | "pcc" | "prbm" | one
+    registered with ``cosserat.register_model``), ``shape_source`` ("reconstruction" | "truth"),
     ``tension_source`` ("map" | "truth"), ``robot_source`` ("calibrated" | "declared"), ``views`` (None:
     the run's backends; a ViewSpec otherwise).
     """
@@ -55,7 +53,7 @@ class PhysicsMethod(Method):
                 raise ValueError(f"{self.name} needs ground-truth {missing} arrays; the dataset has none")
         self.label_views = getattr(getattr(train[0], "views", None), "label", "raw") if train else "raw"
         self.shared = physics.calibrate(train, meta, self.config, self.label_views)
-        estimator, side = MODELS[self.model]
+        estimator, side = rod.estimator_of(self.model), partial(rod.build_model, self.model)
         self.estimator = estimator
         self.robot = self.shared.robot if self.robot_source == "calibrated" else self.shared.rig.robot
         self.errors = physics.calibrate_model(self.shared, self.model, side(self.shared.robot), estimator,
