@@ -3,7 +3,7 @@
     python -m compare.run --methods cosserat,pcc,tmcalexpwmnet [--data DIR] [--quick] [--out DIR]
 
 Library entry points: ``compare.available_methods()``, ``compare.create_method(name, config)``,
-``compare.register`` (decorator for a new method class, see docs/adding_a_method.md),
+``compare.register_method`` (decorator for a new method class, see docs/adding_a_method.md),
 ``compare.force_metrics`` and ``compare.metrics_from_predictions``.
 """
 import os
@@ -15,7 +15,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from .method import InputTypes, Method, Prediction, RunConfig
 from .metrics import force_metrics, metrics_from_predictions
-from .registry import UnknownMethodError, available_methods, create_method, register
+from .registry import UnknownMethodError, available_methods, create_method, register_method
 
-__all__ = ["Method", "Prediction", "RunConfig", "InputTypes", "register", "available_methods",
+__all__ = ["Method", "Prediction", "RunConfig", "InputTypes", "register_method", "available_methods",
            "create_method", "UnknownMethodError", "force_metrics", "metrics_from_predictions"]

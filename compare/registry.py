@@ -4,6 +4,8 @@ from __future__ import annotations
 import importlib
 import pkgutil
 
+from .method import Method
+
 _REGISTRY: dict[str, type] = {}
 _LOADED = False
 
@@ -12,13 +14,15 @@ class UnknownMethodError(ValueError):
     """Raised for a method name that is not registered; the message lists the known names."""
 
 
-def register(cls):
-    """Class decorator: add a Method subclass to the registry under ``cls.name`` (returns the class).
+def register_method(cls):
+    """Add a Method subclass to the registry under ``cls.name`` (a class decorator: returns the class).
 
-    >>> @register                                                   # doctest: +SKIP
-    ... class Zero(Method):
-    ...     name = "zero"
+    The name must be lower case without commas and not taken by another class; ValueError otherwise. Every
+    module of compare/methods registers its classes on import; a class registered from anywhere else is
+    available to :func:`create_method` and ``compare.harness.run_comparison`` in the same process.
     """
+    if not (isinstance(cls, type) and issubclass(cls, Method)):
+        raise ValueError(f"register_method takes a compare.Method subclass, got {cls!r}")
     name = getattr(cls, "name", "")
     if not isinstance(name, str) or not name or name != name.strip().lower() or "," in name:
         raise ValueError(f"method class {cls.__name__} needs a lower-case name without commas, got {name!r}")
@@ -26,6 +30,9 @@ def register(cls):
         raise ValueError(f"method name {name!r} is registered twice ({_REGISTRY[name].__name__}, {cls.__name__})")
     _REGISTRY[name] = cls
     return cls
+
+
+register = register_method      # the decorator's short name, as the modules of compare/methods use it
 
 
 def _load_all() -> None:

@@ -34,7 +34,7 @@ def straight_guess(robot: TendonRobot, tip_force: np.ndarray, tip_moment: np.nda
     return np.concatenate([n0, m0 / L])
 
 
-def warm_start_loads(warm_start) -> np.ndarray | None:
+def warm_start_loads(warm_start, model: str = "cosserat") -> np.ndarray | None:
     """Shooting unknowns from a warm start: a Shape, an estimate holding one (``.shape``), or a (6,) array."""
     if warm_start is None:
         return None
@@ -42,13 +42,13 @@ def warm_start_loads(warm_start) -> np.ndarray | None:
     if isinstance(shape, Shape):
         warm_start = shape
     if isinstance(warm_start, Shape):
-        if warm_start.model != "cosserat" or warm_start.base_loads is None:
+        if warm_start.model != model or warm_start.base_loads is None:
             return None
         return np.asarray(warm_start.base_loads, dtype=float)
     return as_vector("warm_start", warm_start, 6)
 
 
-def shape_from_solution(problem, x, tensions, force, moment, report=None) -> Shape:
+def shape_from_solution(problem, x, tensions, force, moment, report=None, model: str = "cosserat") -> Shape:
     """Evaluate the shooting problem at unknowns x and wrap nodes, frames and strains into a Shape."""
     r, gap, P, T, R, W = (np.asarray(a) for a in problem.evaluate(x, tensions, force, moment))
     K = P.shape[1]
@@ -62,7 +62,7 @@ def shape_from_solution(problem, x, tensions, force, moment, report=None) -> Sha
     return Shape(s=problem.s.copy(), positions=P.T.copy(), rotations=rotations, tangents=T.T.copy(),
                  strains=W.T.copy(), base_loads=np.asarray(x, dtype=float).copy(), tensions=tensions.copy(),
                  tip_force=force.copy(), tip_moment=moment.copy(), converged=converged, message=message,
-                 iterations=iterations, residual_norm=float(np.max(np.abs(r.ravel()))))
+                 iterations=iterations, residual_norm=float(np.max(np.abs(r.ravel()))), model=model)
 
 
 class CosseratModel(RodModel):
@@ -98,7 +98,7 @@ class CosseratModel(RodModel):
         F = as_vector("tip_force", tip_force, 3)
         M = np.zeros(3) if tip_moment is None else as_vector("tip_moment", tip_moment, 3)
         problem = self.problem
-        x0 = warm_start_loads(warm_start)
+        x0 = warm_start_loads(warm_start, self.name)
         if x0 is None:
             x0 = straight_guess(robot, F, M)
         jac = problem.residual_jacobian
@@ -111,7 +111,7 @@ class CosseratModel(RodModel):
             return np.asarray(out[0]).ravel(), np.asarray(out[1])
 
         report = levenberg_marquardt(residual, jacobian, x0, tol=tol, max_iterations=max_iterations)
-        return shape_from_solution(problem, report.x, tau, F, M, report)
+        return shape_from_solution(problem, report.x, tau, F, M, report, self.name)
 
     # --- the estimator's model side ---------------------------------------------------------------------
     def rest(self, force, tensions) -> np.ndarray:
@@ -145,7 +145,7 @@ class CosseratModel(RodModel):
         """The Shape at base loads x, carrying the fit's report."""
         rep = SolveReport(np.asarray(x, float), bool(converged), message, int(iterations), 0.0)
         return shape_from_solution(self.problem, np.asarray(x, float), np.asarray(tensions, float),
-                                   np.asarray(force, float), self._zero, rep)
+                                   np.asarray(force, float), self._zero, rep, self.name)
 
     def internal_from_shape(self, shape: Shape):
         """Base loads of a previous Cosserat Shape of the same discretisation (else None)."""

@@ -110,7 +110,7 @@ def pcc_problem(robot: TendonRobot, n_segments: int = DEFAULT_SEGMENTS) -> PCCPr
     return PCCProblem(robot, n_segments)
 
 
-def _shape(problem: PCCProblem, q, tau, F, report) -> Shape:
+def _shape(problem: PCCProblem, q, tau, F, report, name: str = "pcc") -> Shape:
     c, P, T, R = (np.asarray(a) for a in problem.evaluate(q, tau, F))
     K = P.shape[1]
     L, n = problem.robot.length, problem.n_segments
@@ -122,10 +122,10 @@ def _shape(problem: PCCProblem, q, tau, F, report) -> Shape:
     return Shape(s=problem.s.copy(), positions=P.T.copy(), rotations=R.T.reshape(K, 3, 3), tangents=T.T.copy(),
                  strains=strains, tensions=tau.copy(), tip_force=np.asarray(F, float).copy(),
                  converged=report.converged, message=report.message, iterations=report.iterations,
-                 residual_norm=float(np.max(np.abs(c))), model="pcc", state=np.asarray(q, float).copy())
+                 residual_norm=float(np.max(np.abs(c))), model=name, state=np.asarray(q, float).copy())
 
 
-def _warm_state(warm_start, n_segments):
+def _warm_state(warm_start, n_segments, name: str = "pcc"):
     """The PCC Shape to start from, None (none given, or a Shape of another model or segment count: a cold
     start), or ValueError for anything that is not a Shape or an estimate holding one."""
     if warm_start is None:
@@ -133,7 +133,7 @@ def _warm_state(warm_start, n_segments):
     shape = getattr(warm_start, "shape", warm_start)
     if not isinstance(shape, Shape):
         raise ValueError(f"warm_start must be a previous Shape or ForceEstimate, got {type(warm_start).__name__}")
-    if isinstance(shape, Shape) and shape.model == "pcc" and shape.state is not None \
+    if isinstance(shape, Shape) and shape.model == name and shape.state is not None \
             and shape.state.size == 2 * n_segments:
         return shape
     return None
@@ -172,14 +172,14 @@ class PCCModel(RodModel):
             raise ValueError("tip_moment: the PCC model carries no tip moment (torsion-free arcs); use the "
                              "cosserat or prbm model")
         problem = self.problem
-        warm = _warm_state(warm_start, problem.n_segments)
+        warm = _warm_state(warm_start, problem.n_segments, self.name)
         q0 = warm.state if warm is not None else np.zeros(2 * problem.n_segments)
         rep = levenberg_marquardt(
             lambda q: np.asarray(problem.evaluate(q, tau, F)[0]).ravel(),
             lambda q: _residual_and_jacobian(problem, q, tau, F),
             q0, tol=tol, max_iterations=max_iterations)
         rep.x = np.asarray(rep.x)
-        return _shape(problem, rep.x, tau, F, rep)
+        return _shape(problem, rep.x, tau, F, rep, self.name)
 
     # --- the estimator's model side ---------------------------------------------------------------------
     def rest(self, force, tensions) -> np.ndarray:
@@ -208,11 +208,11 @@ class PCCModel(RodModel):
     def shape(self, x, force, tensions, converged, message, iterations) -> Shape:
         """The PCC Shape at curvatures x."""
         return _shape(self.problem, np.asarray(x, float), np.asarray(tensions, float), np.asarray(force, float),
-                      SolveReport(np.asarray(x, float), bool(converged), message, int(iterations), 0.0))
+                      SolveReport(np.asarray(x, float), bool(converged), message, int(iterations), 0.0), self.name)
 
     def internal_from_shape(self, shape: Shape):
         """Curvatures of a previous PCC Shape with the same segment count (else None)."""
-        warm = _warm_state(shape, self.problem.n_segments)
+        warm = _warm_state(shape, self.problem.n_segments, self.name)
         return None if warm is None else np.asarray(warm.state, float)
 
 

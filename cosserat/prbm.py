@@ -36,7 +36,7 @@ __all__ = ["PRBModel", "solve_forward", "estimate_tip_force", "PRBChain", "prb_c
 FORWARD_TOL = 1e-9            # N: generalised-force balance (joint moments / L)
 
 
-def _warm_shape(warm_start, chain: PRBChain):
+def _warm_shape(warm_start, chain: PRBChain, name: str = "prbm"):
     """The PRB Shape inside a warm start (a Shape or an estimate holding one), or None if it is not one of ours."""
     shape = getattr(warm_start, "shape", warm_start)
     if isinstance(shape, Shape) and shape.model == "prbm" and shape.state is not None \
@@ -45,14 +45,14 @@ def _warm_shape(warm_start, chain: PRBChain):
     return None
 
 
-def _warm_angles(warm_start, chain: PRBChain, strict: bool) -> np.ndarray:
+def _warm_angles(warm_start, chain: PRBChain, strict: bool, name: str = "prbm") -> np.ndarray:
     """Initial joint angles (nv,) rad from a warm start (PRB Shape/estimate or an angle array) or the straight rod.
 
     Another model's Shape is ignored (straight start) unless ``strict``, where it is a ValueError.
     """
     if warm_start is None:
         return np.zeros(chain.nv)
-    shape = _warm_shape(warm_start, chain)
+    shape = _warm_shape(warm_start, chain, name)
     if shape is not None:
         return np.array(shape.state, dtype=float)
     if isinstance(getattr(warm_start, "shape", warm_start), Shape):
@@ -64,13 +64,13 @@ def _warm_angles(warm_start, chain: PRBChain, strict: bool) -> np.ndarray:
     return as_vector("warm_start", warm_start, chain.nv)
 
 
-def _shape(chain: PRBChain, q, tau, F, M, report, residual) -> Shape:
+def _shape(chain: PRBChain, q, tau, F, M, report, residual, name: str = "prbm") -> Shape:
     kin = chain.kinematics(q)
     return Shape(s=chain.s_nodes.copy(), positions=kin.positions, rotations=kin.rotations, tangents=kin.tangents,
                  tensions=tau.copy(), tip_force=np.asarray(F, float).copy(),
                  tip_moment=None if M is None else np.asarray(M, float).copy(), converged=bool(report.converged),
                  message=report.message, iterations=report.iterations, residual_norm=float(residual),
-                 model="prbm", state=np.asarray(q, float).copy())
+                 model=name, state=np.asarray(q, float).copy())
 
 
 def _newton(chain: PRBChain, tau, F, M, q0, tol, max_iterations, chord_jacobian=None):
@@ -143,11 +143,11 @@ class PRBModel(RodModel):
         tau = as_tensions(tensions, self.robot.n_tendons)
         F = as_vector("tip_force", tip_force, 3)
         M = None if tip_moment is None else as_vector("tip_moment", tip_moment, 3)
-        q0 = _warm_angles(warm_start, chain, strict=False)
+        q0 = _warm_angles(warm_start, chain, False, self.name)
         report = _newton(chain, tau, F, M, q0, tol, max_iterations)
         if not report.converged:
             report = _continuation(chain, tau, F, M, tol, max_iterations, report)
-        return _shape(chain, report.x, tau, F, M, report, report.residual_norm)
+        return _shape(chain, report.x, tau, F, M, report, report.residual_norm, self.name)
 
     # --- the estimator's model side ---------------------------------------------------------------------
     def rest(self, force, tensions) -> np.ndarray:
@@ -187,11 +187,11 @@ class PRBModel(RodModel):
         c = self.chain.statics(x, tensions, force, derivatives=False).c
         rep = SolveReport(np.asarray(x, float), bool(converged), message, int(iterations), 0.0)
         return _shape(self.chain, np.asarray(x, float), np.asarray(tensions, float), np.asarray(force, float),
-                      None, rep, float(np.max(np.abs(c))))
+                      None, rep, float(np.max(np.abs(c))), self.name)
 
     def internal_from_shape(self, shape: Shape):
         """Joint angles of a previous PRB Shape of the same chain (else None)."""
-        warm = _warm_shape(shape, self.chain)
+        warm = _warm_shape(shape, self.chain, self.name)
         return None if warm is None else np.asarray(warm.state, float)
 
     def estimate_warm_start(self, warm_start, tensions):
@@ -200,11 +200,11 @@ class PRBModel(RodModel):
         chain = self.chain
         if warm_start is not None and not isinstance(warm_start, np.ndarray):
             shape = getattr(warm_start, "shape", warm_start)
-            if _warm_shape(shape, chain) is None:
-                _warm_angles(warm_start, chain, strict=True)          # raises with the reason
+            if _warm_shape(shape, chain, self.name) is None:
+                _warm_angles(warm_start, chain, True, self.name)          # raises with the reason
         elif isinstance(warm_start, np.ndarray):
             q = as_vector("warm_start", warm_start, chain.nv)
-            warm_start = _shape(chain, q, tensions, np.zeros(3), None, SolveReport(q, True, "", 0, 0.0), 0.0)
+            warm_start = _shape(chain, q, tensions, np.zeros(3), None, SolveReport(q, True, "", 0, 0.0), 0.0, self.name)
         return warm_start
 
 

@@ -251,15 +251,15 @@ def test_registry_takes_one_class_and_rejects_bad_ones():
             return Prediction(np.zeros((len(sequence), 3)))
 
     try:
-        registry.register(Zero)
+        registry.register_method(Zero)
         assert "zero-test" in compare.available_methods()
         assert isinstance(compare.create_method("zero-test"), Zero)
         with pytest.raises(ValueError, match="twice"):
-            registry.register(type("Other", (Method,), {"name": "zero-test"}))
+            registry.register_method(type("Other", (Method,), {"name": "zero-test"}))
     finally:
         registry._REGISTRY.pop("zero-test", None)
     with pytest.raises(ValueError, match="name"):
-        registry.register(type("Bad", (Method,), {"name": "Has,Comma"}))
+        registry.register_method(type("Bad", (Method,), {"name": "Has,Comma"}))
 
 
 def test_prediction_marks_untrusted_frames_nan():

@@ -30,6 +30,9 @@ junk = st.one_of(st.just(float("nan")), st.just(float("inf")), st.just(-float("i
 @FAST
 @given(tol=st.one_of(st.floats(allow_nan=True, allow_infinity=True), junk))
 def test_forward_tol(tol):
+    if tol is None:                                             # None: the model's default, 1e-9 N
+        assert solve_forward(ROBOT, TAU, tip_force=(0.01, 0, 0), tol=None).residual_norm <= 1e-9
+        return
     valid = isinstance(tol, float) and math.isfinite(tol) and 1e-12 <= tol <= 1e-3
     if not valid:
         with pytest.raises(ValueError, match="tol"):
@@ -60,6 +63,7 @@ def test_forward_max_iterations(n):
 @FAST
 @given(n=st.one_of(st.integers(-10**9, 10**9).filter(lambda v: not 2 <= v <= 200), st.floats(allow_nan=True), junk))
 def test_forward_n_steps_out_of_range(n):
+    assume(n is not None)                                       # None: the default (test_none_is_the_default_...)
     assume(not (isinstance(n, float) and n.is_integer() and 2 <= n <= 200))
     with pytest.raises(ValueError, match=r"n_steps") as e:
         solve_forward(ROBOT, TAU, n_steps=n)
@@ -70,6 +74,7 @@ def test_forward_n_steps_out_of_range(n):
 @FAST
 @given(n=st.one_of(st.integers(-10**9, 10**9).filter(lambda v: not 1 <= v <= 64), st.floats(allow_nan=True), junk))
 def test_pcc_n_segments_out_of_range(n):
+    assume(n is not None)
     assume(not (isinstance(n, float) and n.is_integer() and 1 <= n <= 64))
     with pytest.raises(ValueError, match="n_segments") as e:
         pcc.solve_forward(ROBOT, TAU, n_segments=n)
@@ -80,10 +85,25 @@ def test_pcc_n_segments_out_of_range(n):
 @FAST
 @given(n=st.one_of(st.integers(-10**9, 10**9).filter(lambda v: not 1 <= v <= 100), st.floats(allow_nan=True), junk))
 def test_prbm_n_joints_out_of_range(n):
+    assume(n is not None)
+    assume(not (isinstance(n, float) and n.is_integer() and 1 <= n <= 100))   # an integral float is a count
     with pytest.raises(ValueError, match="n_joints") as e:
         prbm.solve_forward(ROBOT, TAU, n_joints=n)
     if isinstance(n, int) and not isinstance(n, bool) and n > 100:
         assert "GB of memory" in str(e.value)
+
+
+def test_none_is_the_default_discretisation_and_a_model_keeps_its_own():
+    assert len(solve_forward(ROBOT, TAU, n_steps=None).s) == 21                     # 20 RK4 steps
+    assert pcc.solve_forward(ROBOT, TAU, n_segments=None).state.shape == (8,)        # 4 arcs
+    assert len(prbm.solve_forward(ROBOT, TAU, n_joints=None).s) == 11                 # 10 joints
+    model = cosserat.build_model("pcc", ROBOT, n_segments=3)
+    assert pcc.solve_forward(model, TAU).state.shape == (6,)
+    with pytest.raises(ValueError, match="n_segments"):
+        pcc.solve_forward(model, TAU, n_segments=5)                                 # the model has its own
+    with pytest.raises(ValueError, match="pcc model"):
+        prbm.solve_forward(model, TAU)                                              # not a PRB model
+    assert solve_forward(model, TAU).model == "pcc"                                  # the generic entry takes any
 
 
 def test_the_reported_blow_ups_are_refused_at_once():
@@ -106,7 +126,10 @@ def test_the_reported_blow_ups_are_refused_at_once():
 def test_pcc_and_prbm_tol(tol, which):
     solve = pcc.solve_forward if which == "pcc" else prbm.solve_forward
     valid = isinstance(tol, float) and math.isfinite(tol) and 1e-12 <= tol <= 1e-3
-    if not valid:
+    if tol is None:                                             # None: the model's default
+        s = solve(ROBOT, TAU, tip_force=(0.01, 0, 0), tol=None)
+        assert s.converged and s.residual_norm <= (1e-10 if which == "pcc" else 1e-9)
+    elif not valid:
         with pytest.raises(ValueError, match="tol"):
             solve(ROBOT, TAU, tip_force=(0.01, 0, 0), tol=tol)
     else:
