@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .models import RodModel, as_model
+from .models import RodModel, as_model, read_only
 from .newton import SolveReport, levenberg_marquardt
 from .robot import TendonRobot
 from .shooting import DEFAULT_STEPS, MAX_STEPS, shooting_problem, steps_cost
@@ -79,9 +79,9 @@ class CosseratModel(RodModel):
         super().__init__(robot)
         self.n_steps = as_count("n_steps", n_steps, 2, MAX_STEPS, steps_cost)
         self.problem = shooting_problem(robot, self.n_steps)
-        self.s_nodes = _read_only(self.problem.s)
+        self.s_nodes = read_only(self.problem.s)
         self._jac = self.problem.jacobian(("x", "force", "tensions"))
-        self._zero = _read_only(np.zeros(3))
+        self._zero = read_only(np.zeros(3))
         self._freeze()
 
     def solve(self, tensions, tip_force=(0.0, 0.0, 0.0), tip_moment=None, *, warm_start=None,
@@ -152,12 +152,6 @@ class CosseratModel(RodModel):
         if shape.model == self.name and shape.base_loads is not None and len(shape.s) == len(self.s_nodes):
             return np.asarray(shape.base_loads, float)
         return None
-
-
-def _read_only(a: np.ndarray) -> np.ndarray:
-    view = np.asarray(a).view()
-    view.flags.writeable = False
-    return view
 
 
 def solve_forward(model: RodModel | TendonRobot, tensions, tip_force=(0.0, 0.0, 0.0), tip_moment=None, *, warm_start=None,

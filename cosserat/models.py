@@ -110,6 +110,13 @@ class RodModel:
         return None
 
 
+def read_only(a) -> np.ndarray:
+    """A read-only view of array ``a`` (what a model exposes of its arrays)."""
+    view = np.asarray(a).view()
+    view.flags.writeable = False
+    return view
+
+
 def check_warm_start(warm_start, model: str) -> None:
     """Raise ValueError unless warm_start is None or a ForceEstimate / Shape of ``model``."""
     if warm_start is None:

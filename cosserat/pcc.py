@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 from .forward import check_solver_options
-from .models import RodModel, as_model
+from .models import RodModel, as_model, read_only
 from .newton import SolveReport, levenberg_marquardt
 from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
@@ -153,7 +153,7 @@ class PCCModel(RodModel):
         super().__init__(robot)
         self.n_segments = as_count("n_segments", n_segments, 1, MAX_SEGMENTS, segments_cost)
         self.problem = pcc_problem(robot, self.n_segments)
-        self.s_nodes = self.problem.s
+        self.s_nodes = read_only(self.problem.s)
         self.n_internal = 2 * self.n_segments
         self._freeze()
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .forward import check_solver_options
-from .models import RodModel, as_model
+from .models import RodModel, as_model, read_only
 from .newton import SolveReport, levenberg_marquardt
 from .prbm_chain import DEFAULT_JOINTS, DEFAULT_ROUTING_GAP, MAX_JOINTS, PRBChain, joints_cost, prb_chain
 from .robot import TendonRobot
@@ -124,7 +124,7 @@ class PRBModel(RodModel):
         self.torsion = as_flag("torsion", torsion)
         self.routing_gap = as_number("routing_gap", routing_gap)
         self.chain = prb_chain(robot, self.n_joints, self.torsion, self.routing_gap)
-        self.s_nodes = self.chain.s_nodes
+        self.s_nodes = read_only(self.chain.s_nodes)
         self.n_internal = self.chain.nv
         self._freeze()
 
