@@ -127,7 +127,8 @@ def check_warm_start(warm_start, model: str) -> None:
                          f"{type(warm_start).__name__}")
 
 
-def _model_class(name: str) -> type:
+def model_class(name: str) -> type:
+    """The RodModel class registered as ``name``; ValueError naming the known names otherwise."""
     if not isinstance(name, str) or name not in _REGISTRY:
         raise ValueError(f"model must be one of {tuple(_REGISTRY)}, got {name!r}")
     entry = _REGISTRY[name]
@@ -148,7 +149,7 @@ def build_model(name: str, robot: TendonRobot, **discretisation) -> RodModel:
     >>> shape.model, bool(shape.converged and shape.tip_position[0] > 0)
     ('pcc', True)
     """
-    cls = _model_class(name)
+    cls = model_class(name)
     unknown = sorted(set(discretisation) - set(cls.options))
     if unknown:
         raise ValueError(f"the {name} model has no option {', '.join(unknown)}; its options are "
@@ -163,7 +164,7 @@ def register_model(cls: type) -> type:
     name = cls.name
     if not isinstance(name, str) or not name or name != name.strip().lower():
         raise ValueError(f"model class {cls.__name__} needs a lower-case name, got {name!r}")
-    if name in _REGISTRY and _model_class(name) is not cls:
+    if name in _REGISTRY and model_class(name) is not cls:
         raise ValueError(f"model name {name!r} is already registered")
     _REGISTRY[name] = cls
     return cls
@@ -196,7 +197,7 @@ def as_model(model, name: str | None = None, **discretisation) -> RodModel:
 def estimator_of(name: str):
     """The tip-force estimator of a model name: ``f(robot, tensions, points, *, warm_start=None, **options)``
     -> ForceEstimate of :func:`cosserat.estimate_tip_force` with ``build_model(name, robot)``."""
-    _model_class(name)
+    model_class(name)
 
     def estimate_tip_force(robot, tensions, points, *, warm_start=None, **options):
         return as_model(robot, name).estimate(tensions, points, warm_start=warm_start, **options)
@@ -210,7 +211,7 @@ def model_side(model, robot=None) -> RodModel:
     ``build_model(model, robot)`` for a model name."""
     if hasattr(model, "equilibrium"):
         return model
-    _model_class(model)
+    model_class(model)
     if not isinstance(robot, TendonRobot):
         raise ValueError(f"robot must be a TendonRobot when model is a name, got {type(robot).__name__}")
     return build_model(model, robot)

@@ -255,7 +255,7 @@ def calibrate(dataset, model: str = "cosserat", *, sequences=None, views=None, q
     Warns (UncertaintyWarning, and a console line) when the covariance cannot keep its promise.
     """
     from compare.views import ViewSpec, Views
-    cosserat.models._check(model)
+    cosserat.models.model_class(model)
     meta = dataset.meta
     if sequences is not None:
         train = [dataset[n] for n in sequences]
