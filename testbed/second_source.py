@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cosserat.robot import TendonRobot
+
 from .camera import Camera, look_at
 from .encodings import DEPTH_ENCODINGS, depth_kind_of
 from .monodepth import MonocularDepthModel
@@ -151,8 +153,9 @@ def _plate_axes(n: np.ndarray) -> np.ndarray:
 
 def build_scene(spec: RigSpec, robot: dict) -> SplatScene:
     """SplatScene of the rig: clamp and mount bar at the base, plate (front face = contact plane) on a
-    sensor block, background wall, light; robot gives the drawn radius and tendon offset (m)."""
-    r = float(robot["radius"])
+    sensor block, background wall, light; robot (TendonRobot keywords) gives the drawn rod's geometry."""
+    rod = TendonRobot(**robot)
+    r = rod.radius
     rects = []
     # clamp: a block above the base (z < 0) whose lower face holds the rod at z = 0, on a horizontal bar
     rects += box_faces((0.0, 0.0, -0.014), np.eye(3), (2.4 * r, 2.4 * r, 0.014), (0.56, 0.57, 0.60), 0.6, 60.0,
@@ -168,10 +171,9 @@ def build_scene(spec: RigSpec, robot: dict) -> SplatScene:
         rects += box_faces(p - 0.5 * th * n, axes, (hu, hv, 0.5 * th), spec.plate_albedo, 0.45, 50.0, "brushed")
         rects += box_faces(p - (th + 0.01) * n, axes, (0.018, 0.018, 0.01), (0.10, 0.10, 0.11), 0.2, 20.0)
     w = spec.wall
-    return SplatScene(rod_radius=r, tip_cap=spec.tip_cap, rod_albedo=spec.rod_albedo,
-                      tendon_offset=float(robot["tendon_offset"]), n_tendons=int(robot["n_tendons"]),
-                      rects=tuple(rects), wall_point=w["point"], wall_normal=w["normal"], wall_up=w["up"],
-                      light_B=spec.light, texture_seed=zlib.crc32(spec.name.encode()) % 1000)
+    return SplatScene.for_robot(rod, tip_cap=spec.tip_cap, rod_albedo=spec.rod_albedo, rects=tuple(rects),
+                                wall_point=w["point"], wall_normal=w["normal"], wall_up=w["up"], light_B=spec.light,
+                                texture_seed=zlib.crc32(spec.name.encode()) % 1000)
 
 
 def _sim_rig(spec: RigSpec, camera: Camera) -> Rig:
