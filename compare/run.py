@@ -34,13 +34,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None, help="testbed or recorded-layout dataset folder "
                    "(default: the embedded testbed dataset, generated and cached on first use)")
     p.add_argument("--quick", action="store_true", help="small default dataset, few epochs, fewer "
-                   "calibration frames: finishes in about 5 minutes on 2 cores")
+                   "calibration frames: finishes in about 5 minutes on 2 cores (default: the full run)")
     p.add_argument("--out", default=None, help="output folder (default results/compare or results/compare-quick)")
     p.add_argument("--seed", type=int, default=0, help="seed of training and subsampling (default 0)")
     p.add_argument("--checkpoint", action="append", default=[], metavar="[NAME=]PATH",
                    help="use a trained network checkpoint instead of training (NAME=PATH; a bare PATH applies "
-                        "to the only network named in --methods); repeatable")
-    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs")
+                        "to the only network named in --methods); repeatable (default: train every network)")
+    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs (default: "
+                   "each network's configured epochs)")
     p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION,
                    help="segmentation backend every method is fed (default auto: the dataset's estimated masks "
                         "- the testbed's FCN-like mask_noisy, a recorded folder's mask/ - else classical)")
@@ -50,13 +51,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fcn-weights", default=None, metavar="FILE", help="trained shape.fcn weights for "
                    "--segmentation fcn (default: train it on the training split's masks)")
     p.add_argument("--dpt-weights", default=None, metavar="DIR", help="local DPT folder (save_pretrained) for "
-                   "--depth dpt")
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
-    p.add_argument("--fresh", action="store_true", help="discard trained networks cached in OUT/work first")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+                   "--depth dpt (default: none; --depth dpt then refuses to run)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads of the whole run (default 2)")
+    p.add_argument("--fresh", action="store_true", help="discard trained networks cached in OUT/work first "
+                   "(default: reuse them)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars (default: bars on)")
     p.add_argument("--figure-methods", default=None, help="comma-separated methods the figures draw (default: "
                    "the best of each family, at most 8; redraw later with python -m compare.figures OUT)")
-    p.add_argument("--list", action="store_true", help="list the known methods and exit")
+    p.add_argument("--list", action="store_true", help="list the known methods and exit (default: run them)")
     return p
 
 

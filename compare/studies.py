@@ -39,7 +39,7 @@ def base_spec(study: str, args) -> dict:
     """The spec fields every cell of a study shares (mode, epochs, views)."""
     return {"study": study, "quick": bool(args.quick), "epochs": args.epochs, "segmentation": args.segmentation,
             "depth": args.depth, "perturbation": perturb.BASELINE, "magnitude": None, "input": False,
-            "seed": 0, "n_train": None, "calibration_frames": None, "max_test_frames": args.max_test_frames}
+            "seed": int(getattr(args, "seed", 0)), "n_train": None, "calibration_frames": None, "max_test_frames": args.max_test_frames}
 
 
 def _split(methods: list) -> tuple[list, list]:

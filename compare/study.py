@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import perturb, studies, study_outputs, views
-from .cells import BACKENDS, run_cells
+from .cell_runner import BACKENDS, cell_threads, run_cells
 from .manifest import build_manifest, dataset_hash, write_manifest
 from .registry import parse_method_list
 from .run import _OutLock, open_dataset
@@ -40,28 +40,36 @@ def _parser() -> argparse.ArgumentParser:
                         "default; paper: 250 sequences, hours)")
     p.add_argument("--methods", default=None, help="comma-separated method names (default depends on the study)")
     p.add_argument("--quick", action="store_true", help="quick mode: quick dataset, few epochs, fewer calibration "
-                   "frames, fewer perturbation magnitudes (each study about 10 minutes or less on 2 cores)")
+                   "frames, fewer perturbation magnitudes (each study about 10 minutes or less on 2 cores; "
+                   "default: the full study)")
     p.add_argument("--out", default=None, help="output folder (default results/study-KIND[-quick])")
     p.add_argument("--backend", default="process", choices=BACKENDS, help="how cells run: a process pool "
                    "(default), Ray (a local instance with --workers CPUs unless one is running), or serial")
     p.add_argument("--workers", type=int, default=None, help="parallel cells (default min(2, CPUs))")
-    p.add_argument("--threads", type=int, default=1, help="torch threads per cell (default 1)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads of the whole study (default 2, as "
+                   "compare.run): each of the --workers parallel cells gets THREADS // workers, at least 1; serial: all")
+    p.add_argument("--seed", type=int, default=0, help="seed of the robustness and data-size studies' cells: "
+                   "training and subsampling (default 0; the seeds study takes --seeds)")
     p.add_argument("--seeds", default="0,1,2", help="seeds study: comma-separated seeds (default 0,1,2)")
     p.add_argument("--sizes", default=None, help="data-size study: training-sequence counts, 'all' for the whole "
                    "split (default 5,10,20,40,all; quick 2,4,all)")
     p.add_argument("--calibration-frames", default=None, help="data-size study: physics calibration frame counts "
                    "(free + contact; default 10,20,50,100; quick 16,48)")
     p.add_argument("--perturbations", default="all", help="robustness study: comma-separated perturbation names "
-                   f"or 'all' ({', '.join(p.name for p in perturb.PERTURBATIONS)})")
+                   f"or 'all' ({', '.join(p.name for p in perturb.PERTURBATIONS)}; default all)")
     p.add_argument("--max-test-frames", type=int, default=None, help="evaluate on the first test sequences up to "
                    "about this many frames (default: the whole test split)")
-    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs")
-    p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION, help="as compare.run")
-    p.add_argument("--depth", default="auto", choices=views.DEPTH, help="as compare.run")
+    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs (default: "
+                   "each network's configured epochs)")
+    p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION,
+                   help="segmentation backend every method is fed, as compare.run (default auto)")
+    p.add_argument("--depth", default="auto", choices=views.DEPTH,
+                   help="depth backend every method is fed, as compare.run (default auto)")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples (default 2000)")
     p.add_argument("--report-only", action="store_true", help="compute nothing: write the outputs from the cells "
-                   "already finished (e.g. of an interrupted study) and list the missing ones in the manifest")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+                   "already finished (e.g. of an interrupted study) and list the missing ones in the manifest "
+                   "(default: compute the missing cells)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars (default: bars on)")
     return p
 
 
@@ -106,6 +114,8 @@ def main(argv=None) -> int:
             raise ValueError(f"--workers must be >= 1, got {workers}")
         if not 1 <= a.threads <= 256:
             raise ValueError(f"--threads must be between 1 and 256, got {a.threads}")
+        if a.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {a.seed}")
         if a.epochs is not None and not 1 <= a.epochs <= 100_000:
             raise ValueError(f"--epochs must be between 1 and 100000, got {a.epochs}")
         if a.max_test_frames is not None and a.max_test_frames < 1:
@@ -156,7 +166,8 @@ def _run(a, parser, out: Path, names: list, workers: int, seeds: list, sizes: li
     t0 = time.perf_counter()
     for phase in phases:
         if phase:
-            records += run_cells(phase, data, digest, root, a.backend, workers, a.threads, progress,
+            records += run_cells(phase, data, digest, root, a.backend, workers,
+                                 cell_threads(a.threads, workers, a.backend), progress,
                                  compute=not a.report_only)
             specs += phase
     timings["cells_s"] = time.perf_counter() - t0

@@ -96,8 +96,15 @@ def resolve(spec: ViewSpec, meta: dict, sample: Sequence, dpt_weights=None) -> V
                              "(depth_kind relative_inverse): a metric-depth diagnostic, skipped on this folder")
         raise ValueError("--depth oracle: the dataset has no metric depth frames")
     if dep == "dpt" and dpt_weights is None:
-        raise ValueError("--depth dpt needs --dpt-weights DIR (a local DPT folder saved with save_pretrained): "
-                         "the recorded folder has no depth/ frames")
+        if spec.depth == "auto":
+            why = "--depth auto chose dpt because the folder has no depth/ frames"
+        elif meta.get("depth_kind") == "relative_inverse" or "depth_relative" in keys:
+            why = "or use the folder's own relative depth with --depth relative"
+        elif "depth" in keys:
+            why = "or use the folder's own metric depth with --depth oracle"
+        else:
+            why = "the dataset holds no depth frames of its own"
+        raise ValueError(f"--depth dpt needs --dpt-weights DIR (a local DPT folder saved with save_pretrained); {why}")
     return ViewSpec(seg, dep)
 
 

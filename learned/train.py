@@ -23,7 +23,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--patience", type=int, default=None,
                    help="early stopping: epochs without a lower validation loss (0: off; config default)")
     p.add_argument("--out", required=True, help="output folder for checkpoints")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of initialisation, split and batch order (default 0)")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: CUDA if present)")
     p.add_argument("--batch-size", type=int, default=None, help="frames per step (config default)")
     p.add_argument("--lr", type=float, default=None, help="learning rate (config default)")

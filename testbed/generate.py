@@ -1,7 +1,7 @@
 """Generate a synthetic testbed dataset: ``python -m testbed.generate --out DIR --sequences N --frames T --seed S``.
 
 Every sequence depends only on (seed, sequence index, rig, frames), so generation is deterministic,
-parallel (multiprocessing by default, ``--backend ray`` for a Ray cluster, ``--backend serial``) and
+parallel (a local process pool by default, ``--backend ray`` for a Ray cluster, ``--backend serial``) and
 resumable: rerunning the command on the same folder (``--out DIR`` alone is enough: the arguments are
 stored in its meta.json) skips finished sequence files whose checksum verifies, removes stale temporary
 files and regenerates any corrupt file. Options that change the data (seed, frames, size, ...) must match
@@ -25,7 +25,7 @@ from .render import Renderer
 from .rig import DEFAULT_SIZE, FULL_SIZE, Rig, default_rig
 from .simulate import SequenceFailed, simulate_sequence
 
-__all__ = ["GENERATOR_VERSION", "generate_dataset", "make_sequence", "sequence_name", "main"]
+__all__ = ["GENERATOR_VERSION", "BACKENDS", "generate_dataset", "make_sequence", "sequence_name", "main"]
 
 from .version import GENERATOR_VERSION
 _MAX_ATTEMPTS = 6
@@ -179,13 +179,13 @@ def _run_jobs(jobs, backend: str, workers: int, progress: bool, ray_address: str
                     dynamic_ncols=True)
 
     checksums = {}
-    if backend == "serial" or (backend == "multiprocessing" and workers == 1):
+    if backend == "serial" or (backend == "process" and workers == 1):
         with bar() as b:
             for job in jobs:
                 index, n, digest = _work(job)
                 checksums[sequence_name(index)] = digest
                 b.update(n)
-    elif backend == "multiprocessing":
+    elif backend == "process":
         with _pool(jobs[0][0], workers) as pool, bar() as b:     # fork before tqdm starts its thread
             for index, n, digest in pool.imap_unordered(_work, jobs, chunksize=1):
                 checksums[sequence_name(index)] = digest
@@ -194,7 +194,7 @@ def _run_jobs(jobs, backend: str, workers: int, progress: bool, ray_address: str
         with bar() as b:
             checksums.update(_run_ray(jobs, workers, b, ray_address))
     else:
-        raise ValueError(f"backend must be 'multiprocessing', 'ray' or 'serial', got {backend!r}")
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     return checksums
 
 
@@ -256,6 +256,8 @@ def _ray_task(job):
     return make_sequence(rig, index, seed, n_frames, degraded)
 
 
+#: how sequences run: a local process pool, Ray tasks, or one after the other in this process
+BACKENDS = ("process", "ray", "serial")
 MAX_SIDE = 8192              # pixels per image side
 MAX_WORKERS = 256
 MAX_SEQUENCES = 1_000_000
@@ -297,12 +299,13 @@ def _check_size(width: int, height: int, n_frames: int, workers: int) -> None:
 
 def generate_dataset(out, n_sequences: int = 50, n_frames: int = 35, seed: int = 0, rig: Rig | None = None,
                      width: int | None = None, height: int | None = None, degraded: bool = True,
-                     workers: int | None = None, backend: str = "multiprocessing", progress: bool = True,
+                     workers: int | None = None, backend: str = "process", progress: bool = True,
                      ray_address: str | None = None, stop_after: int | None = None) -> Path:
     """Generate (or resume) a dataset of n_sequences x n_frames frames at 5 Hz into folder out; returns out.
 
     ``width``/``height`` (pixels, 8 … 8192) re-size the rig's camera (same field of view); ``stop_after`` stops
-    after that many newly written sequences (for tests of interrupted runs). Sizes whose estimated memory
+    after that many newly written sequences (for tests of interrupted runs); ``backend`` is one of BACKENDS
+    ("process": a pool of ``workers`` local processes, "multiprocessing" accepted as its older name). Sizes whose estimated memory
     (:func:`sequence_bytes` per worker) exceeds 80 % of the machine's are refused. ``out`` must be new, empty or
     a dataset folder of this generator: the generation arguments are stored in its ``meta.json`` (so that
     ``python -m testbed.generate --out DIR`` alone resumes), and on resume every existing sequence file is
@@ -319,8 +322,10 @@ def generate_dataset(out, n_sequences: int = 50, n_frames: int = 35, seed: int =
     seed = int(seed)
     if not isinstance(degraded, (bool, np.bool_)):
         raise ValueError(f"degraded must be True or False, got {degraded!r}")
-    if backend not in ("multiprocessing", "ray", "serial"):
-        raise ValueError(f"backend must be 'multiprocessing', 'ray' or 'serial', got {backend!r}")
+    if backend == "multiprocessing":            # the older name of the process pool
+        backend = "process"
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if stop_after is not None:
         stop_after = _integer("stop_after", stop_after, 0, MAX_SEQUENCES)
     workers = max(1, min(os.cpu_count() or 1, 2)) if workers is None else _integer("workers", workers, 1,
@@ -445,8 +450,8 @@ def _count(name: str, lo: int, hi: int):
     return parse
 
 
-def main(argv=None) -> int:
-    """Command line entry point; returns the exit status."""
+def _parser() -> argparse.ArgumentParser:
+    """The command line's argument parser."""
     p = argparse.ArgumentParser(prog="python -m testbed.generate", description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="dataset folder (created; resumed if it exists, with the "
                    "arguments stored in it unless given)")
@@ -460,11 +465,20 @@ def main(argv=None) -> int:
                         f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}")
     p.add_argument("--workers", type=_count("workers (--workers)", 1, MAX_WORKERS), default=None,
                    help="parallel workers (default: min(2, CPUs))")
-    p.add_argument("--backend", choices=("process", "multiprocessing", "ray", "serial"), default="process",
-                   help="process: a local process pool (default; 'multiprocessing' is the same), ray, or serial")
-    p.add_argument("--ray-address", default=None, help="address of a running Ray cluster (backend ray)")
-    p.add_argument("--no-degraded", action="store_true", default=None, help="skip depth_relative and mask_noisy")
-    p.add_argument("--no-progress", "--quiet", dest="quiet", action="store_true", help="no progress bar")
+    p.add_argument("--backend", choices=BACKENDS, default="process",
+                   help="how sequences run: process (a local process pool; default), ray (a Ray cluster), serial")
+    p.add_argument("--ray-address", default=None, help="address of a running Ray cluster (backend ray; default: "
+                   "a local instance)")
+    p.add_argument("--no-degraded", action="store_true", default=None, help="skip depth_relative and mask_noisy "
+                   "(default: write them, or as stored in the folder)")
+    p.add_argument("--no-progress", "--quiet", dest="no_progress", action="store_true",
+                   help="no progress bar (default: a bar; --quiet is the older name of --no-progress)")
+    return p
+
+
+def main(argv=None) -> int:
+    """Command line entry point; returns the exit status."""
+    p = _parser()
     a = p.parse_args(argv)
     try:
         stored = stored_arguments(a.out) if Path(a.out).is_dir() else None
@@ -479,9 +493,8 @@ def main(argv=None) -> int:
     degraded = not a.no_degraded if a.no_degraded is not None else stored.get("degraded", True)
     try:
         out = generate_dataset(a.out, n_sequences, n_frames, seed, width=size[0], height=size[1],
-                               degraded=degraded, workers=a.workers,
-                               backend="multiprocessing" if a.backend == "process" else a.backend,
-                               progress=not a.quiet, ray_address=a.ray_address)
+                               degraded=degraded, workers=a.workers, backend=a.backend,
+                               progress=not a.no_progress, ray_address=a.ray_address)
     except ValueError as e:
         p.error(str(e))
     meta = storage.read_json(out / "meta.json")
