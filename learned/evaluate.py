@@ -1,8 +1,9 @@
-"""Evaluate trained networks on a dataset split, and the Table I ablation as one command.
+"""Evaluate trained networks on a dataset split, and the five Table I networks trained and measured as one command.
 
     python -m learned.evaluate --data DIR --config small --epochs 20 --out runs/ablation
-trains (or resumes) the five models in --out and writes ablation.csv and ablation.md there
-(the PWM pre-training stage runs once and is shared by mcalexpwmnet and tmcalexpwmnet).
+trains (or resumes) the five models in --out and writes their metrics to ablation.csv there (the PWM
+pre-training stage runs once and is shared by mcalexpwmnet and tmcalexpwmnet). The Table I layout itself (with
+the inputs, coverage and the paper's cited rows) is compare.tables', written by ``python -m compare.run``.
 """
 from __future__ import annotations
 
@@ -70,22 +71,17 @@ def ablation(dataset: Any, out_dir: str | Path, config: str = "small", epochs: i
 
 
 def _write(rows: list[dict[str, Any]], out_dir: Path) -> None:
+    """The rows' metrics (N, % of Fmax, frames per second, epochs) to out_dir/ablation.csv."""
     out_dir.mkdir(parents=True, exist_ok=True)
     keys = ["method", *_COLUMNS, "fmax", "n_frames", "fps", "epochs", "s_per_epoch"]
     with open(out_dir / "ablation.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
-    lines = ["| Method | RMSE Fx | RMSE Fy | RMSE Fz | RMSE \\|Fc\\| | MRE Fx % | MRE Fy % | "
-             "MRE Fz % | MRE \\|Fc\\| % |", "|" + "---|" * 9]
-    for r in rows:
-        lines.append(f"| {r['method']} | " + " | ".join(
-            f"{r[k]:.4f}" if k.startswith("rmse") else f"{r[k]:.2f}" for k in _COLUMNS) + " |")
-    (out_dir / "ablation.md").write_text("\n".join(lines) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command line for ``ablation``; prints the markdown table."""
+    """Command line for ``ablation``; prints ablation.csv."""
     p = argparse.ArgumentParser(prog="python -m learned.evaluate", description=__doc__.split("\n")[0])
     p.add_argument("--data", default=None, help="dataset folder (default: testbed.default_dataset())")
     p.add_argument("--config", default="small", choices=("small", "paper"))
@@ -111,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"unknown models {unknown}; names are {', '.join(MODEL_NAMES)}")
     ablation(testbed.load_dataset(data), args.out, args.config, args.epochs, args.pretrain_epochs,
              args.seed, names, progress=not args.no_progress)
-    print((Path(args.out) / "ablation.md").read_text())
+    print((Path(args.out) / "ablation.csv").read_text(), end="")
     return 0
 
 
