@@ -30,12 +30,8 @@ def tiny(make_tiny_testbed):
 
 
 @pytest.fixture(scope="module")
-def run(tiny, tmp_path_factory):
-    out = tmp_path_factory.mktemp("out")
-    rc = main(["--methods", METHODS, "--data", str(tiny), "--quick", "--out", str(out), "--epochs", "1",
-               "--no-progress", "--threads", "1"])
-    assert rc == 0
-    return out
+def run(tiny, quick_compare_run):
+    return quick_compare_run(tiny, METHODS)
 
 
 def _read(path):

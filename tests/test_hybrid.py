@@ -12,7 +12,7 @@ from compare.method import Prediction
 from compare.methods.hybrid import physics_input, training_weights
 from learned.tiny import tiny_dataset
 
-pytestmark = pytest.mark.slow     # end-to-end runs of the harness on generated data (deselect: -m 'not slow')
+SLOW_FIXTURES = ("hybrid_run",)   # end-to-end runs of the harness on generated data (deselect: -m 'not slow')
 
 torch.set_num_threads(1)
 
@@ -159,14 +159,8 @@ def test_a_token_hybrid_trains_with_physics_and_weights_and_predicts_a_variance(
 
 # --------------------------------------------------------------------------- through the harness
 @pytest.fixture(scope="module")
-def hybrid_run(tiny_testbed, tmp_path_factory):
-    from compare.run import main
-    data = tiny_testbed
-    out = tmp_path_factory.mktemp("hyb-out")
-    rc = main(["--methods", "hybrid-token,hybrid-fusion", "--data", str(data), "--quick", "--out", str(out),
-               "--epochs", "1", "--no-progress", "--threads", "1"])
-    assert rc == 0
-    return out
+def hybrid_run(tiny_testbed, quick_compare_run):
+    return quick_compare_run(tiny_testbed, "hybrid-token,hybrid-fusion")
 
 
 def _rows(path):

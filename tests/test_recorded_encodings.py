@@ -153,6 +153,7 @@ def test_second_source_relative_depth_aligns_to_metres_on_the_rod(tmp_path):
         assert np.median(err) < 3e-3, np.median(err)
 
 
+@pytest.mark.slow                 # a second-source rig written and compare.run on it, end to end
 def test_compare_runs_on_a_relative_depth_rig(tmp_path):
     """compare.run on a second-source rig written with 8-bit relative depth: the default views align it (no
     metric depth anywhere), Cosserat estimates every test frame, the metric-depth diagnostic is skipped with

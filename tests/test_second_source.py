@@ -163,6 +163,7 @@ def test_bad_inputs_raise_value_errors():
 
 # --- generated rigs ------------------------------------------------------------------------------------------
 SIZES = {"flat320": (3, 5), "round480": (2, 4), "free400": (2, 4), "flat640": (1, 2)}
+SLOW_FIXTURES = ("rigs",)        # every rig simulated and rendered end to end (deselect: -m 'not slow')
 
 
 @pytest.fixture(scope="module")
