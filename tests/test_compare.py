@@ -15,7 +15,7 @@ from compare.metrics import Predictions, force_metrics, metrics_from_predictions
 from compare.method import Method, Prediction, RunConfig
 from compare.run import main
 
-pytestmark = pytest.mark.slow     # end-to-end runs of the harness on generated data (deselect: -m 'not slow')
+SLOW_FIXTURES = ("run", "flat_rig")   # end-to-end runs of the harness on generated data (deselect: -m 'not slow')
 
 METHODS = "cosserat,cosserat-oracle,pcc,tmcalexpwmnet"
 OUTPUTS = ["metrics.csv", "predictions.csv", "runtime.csv", "manifest.json", "figure_data.npz", "table_ablation.md",
@@ -189,6 +189,7 @@ def test_unknown_method_fails_listing_the_known_ones(capsys):
         compare.create_method("nosuchmethod")
 
 
+@pytest.mark.slow
 def test_recorded_layout_runs_and_skips_the_oracle(tiny, tmp_path):
     import testbed
     rec = testbed.write_recorded(testbed.load_dataset(tiny), tmp_path / "rec", with_tension=False,
@@ -358,6 +359,7 @@ def test_a_flat_tipped_rig_in_contact_is_not_read_as_free(flat_rig, tmp_path):
     assert np.all(pred[ok] @ normal > 0)
 
 
+@pytest.mark.slow
 def test_loads_on_a_free_tip_reach_the_calibration(tmp_path):
     """A rig that loads its tip without a plate (free400: contact flags all 0, the sensor reads the hung load):
     the calibration fits the modulus to those known loads, and the force prior is theirs."""

@@ -12,7 +12,7 @@ from compare.cells import cell_key, train_subset
 from compare.metrics import force_metrics
 from compare.study import main
 
-pytestmark = pytest.mark.slow     # end-to-end runs of the harness on generated data (deselect: -m 'not slow')
+# the three studies run end to end on generated data are marked slow (deselect: -m 'not slow')
 
 FIGS = lambda stem: [f"{stem}.png", f"{stem}.pdf"]      # noqa: E731
 
@@ -163,6 +163,7 @@ COMMON = ["--quick", "--epochs", "1", "--no-progress", "--backend", "serial"]
 ORACLE_VIEWS = ["--segmentation", "oracle", "--depth", "oracle"]     # physics on 80x60 images needs true views
 
 
+@pytest.mark.slow
 def test_robustness_study_cells_cache_resume_and_outputs(tiny, tmp_path):
     out = tmp_path / "rob"
     argv = ["robustness", "--data", str(tiny), "--methods", "cosserat,scalexnet", "--perturbations",
@@ -216,6 +217,7 @@ def test_robustness_study_cells_cache_resume_and_outputs(tiny, tmp_path):
     _redraws_the_same(out, ["fig_robustness", "fig_robustness_coverage"], tmp_path)
 
 
+@pytest.mark.slow
 def test_seeds_study_in_a_process_pool(tiny, tmp_path):
     out = tmp_path / "seeds"
     argv = ["seeds", "--data", str(tiny), "--methods", "scalexnet,mcalexnet", "--seeds", "0,1", "--out", str(out),
@@ -237,6 +239,7 @@ def test_seeds_study_in_a_process_pool(tiny, tmp_path):
     _redraws_the_same(out, ["fig_seeds"], tmp_path)
 
 
+@pytest.mark.slow
 def test_data_size_study(tiny, tmp_path):
     out = tmp_path / "size"
     argv = ["data-size", "--data", str(tiny), "--methods", "cosserat,scalexnet", "--sizes", "1,all",
