@@ -20,93 +20,14 @@ import numpy as np
 
 from . import storage
 from .dataset import default_split
-from .degrade import NoisyMask, RelativeDepth
-from .render import Renderer
+from .generate_jobs import BACKENDS, run_jobs
 from .rig import DEFAULT_SIZE, FULL_SIZE, Rig, default_rig
-from .simulate import SequenceFailed, simulate_sequence
+from .sequence_gen import _renderer, make_sequence, sequence_name, true_robot  # noqa: F401 - benchmarks use _renderer
 
 __all__ = ["GENERATOR_VERSION", "BACKENDS", "generate_dataset", "make_sequence", "sequence_name", "main"]
 
 from .version import GENERATOR_VERSION
-_MAX_ATTEMPTS = 6
 _SPLIT_KEY = 1 << 30          # seed-sequence key of the train/test split (sequence keys are (index, attempt))
-_TEXTURE_KEY = (1 << 30) + 1  # seed-sequence key of the rig's wall texture (the same for all sequences)
-_ROBOT_KEY = (1 << 30) + 2    # seed-sequence key of the manufactured (true) robot, drawn once per dataset
-_renderers: dict = {}
-
-
-def sequence_name(index: int) -> str:
-    """File/sequence name of sequence index (e.g. 'seq_00007')."""
-    return f"seq_{index:05d}"
-
-
-def _renderer(rig: Rig, seed: int) -> Renderer:
-    key = (json.dumps(rig.as_dict(), sort_keys=True), seed)
-    if key not in _renderers:
-        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_TEXTURE_KEY,)))
-        _renderers.clear()
-        _renderers[key] = Renderer(rig.camera, rig.scene(), rig.robot["radius"], rng)
-    return _renderers[key]
-
-
-def true_robot(rig: Rig, seed: int) -> dict:
-    """The dataset's manufactured robot (TendonRobot keyword arguments): the declared one within tolerance."""
-    return rig.true_robot(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_ROBOT_KEY,))))
-
-
-def make_sequence(rig: Rig, index: int, seed: int, n_frames: int, degraded: bool = True, robot=None):
-    """Simulate and render sequence ``index``; returns (arrays dict, attrs dict), deterministic in the seed.
-
-    The physics uses the dataset's true robot (:func:`true_robot`) unless ``robot`` (a TendonRobot) is given.
-    A sequence whose physics cannot be solved is redrawn with the next attempt number (counted in
-    attrs["attempt"] and attrs["failures"]).
-    """
-    robot = rig.tendon_robot(true_robot(rig, seed)) if robot is None else robot
-    failures = []
-    for attempt in range(_MAX_ATTEMPTS):
-        ss = np.random.SeedSequence(seed, spawn_key=(index, attempt))
-        phys_ss, render_ss, degrade_ss = ss.spawn(3)
-        try:
-            phys = simulate_sequence(rig, n_frames, np.random.default_rng(phys_ss), robot)
-        except SequenceFailed as e:
-            failures.append(str(e))
-            continue
-        break
-    else:
-        raise RuntimeError(f"sequence {index}: physics failed in {_MAX_ATTEMPTS} attempts: {failures[-1]}")
-    arrays = dict(phys.arrays)
-    renderer = _renderer(rig, seed)
-    rng = np.random.default_rng(render_ss)
-    H, W = rig.camera.height, rig.camera.width
-    rgb = np.empty((n_frames, H, W, 3), np.uint8)
-    depth = np.empty((n_frames, H, W), np.float32)
-    mask = np.empty((n_frames, H, W), bool)
-    for k in range(n_frames):
-        rgb[k], depth[k], mask[k] = renderer.render(arrays["centreline"][k], rng)
-    arrays.update(rgb=rgb, depth=depth, mask=mask)
-    if degraded:
-        drng = np.random.default_rng(degrade_ss)
-        rel, noisy = RelativeDepth(drng, H, W), NoisyMask(drng, H, W)
-        arrays["depth_relative"] = np.stack([rel(d) for d in depth]).astype(np.float16)
-        arrays["mask_noisy"] = np.stack([noisy(m) for m in mask])
-    attrs = {"name": sequence_name(index), "index": int(index), "seed": int(seed), "attempt": attempt,
-             "failures": failures, "generator_version": GENERATOR_VERSION, "n_frames": int(n_frames),
-             **{k: int(v) for k, v in phys.stats.items()}}
-    return arrays, attrs
-
-
-def _work(job):
-    """Worker: generate one sequence and write it atomically; returns (index, frames, SHA-256 of the file)."""
-    rig, index, seed, n_frames, degraded, out = job
-    arrays, attrs = make_sequence(rig, index, seed, n_frames, degraded)
-    path = Path(out) / f"{sequence_name(index)}.h5"
-    storage.write_sequence(path, arrays, attrs)
-    return index, n_frames, storage.file_sha256(path)
-
-
-def _init_worker():
-    import cv2
-    cv2.setNumThreads(1)
 
 
 def _config(rig: Rig, n_sequences: int, n_frames: int, seed: int, degraded: bool) -> dict:
@@ -171,93 +92,6 @@ def _summary(out: Path, names: list[str]) -> dict:
             "redrawn_sequences": attempts, "frame_retries": retries}
 
 
-def _run_jobs(jobs, backend: str, workers: int, progress: bool, ray_address: str | None):
-    from tqdm import tqdm
-
-    def bar():
-        return tqdm(total=sum(j[3] for j in jobs), unit="frame", desc="testbed", disable=not progress,
-                    dynamic_ncols=True)
-
-    checksums = {}
-    if backend == "serial" or (backend == "process" and workers == 1):
-        with bar() as b:
-            for job in jobs:
-                index, n, digest = _work(job)
-                checksums[sequence_name(index)] = digest
-                b.update(n)
-    elif backend == "process":
-        with _pool(jobs[0][0], workers) as pool, bar() as b:     # fork before tqdm starts its thread
-            for index, n, digest in pool.imap_unordered(_work, jobs, chunksize=1):
-                checksums[sequence_name(index)] = digest
-                b.update(n)
-    elif backend == "ray":
-        with bar() as b:
-            checksums.update(_run_ray(jobs, workers, b, ray_address))
-    else:
-        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    return checksums
-
-
-def _warm(rig: Rig) -> None:
-    """Build (and cache in this process) the CasADi rod problems of a free and a contact solve."""
-    from cosserat import solve_plane_contact
-    robot = rig.tendon_robot()
-    tau = np.zeros(robot.n_tendons)
-    tau[0] = 0.8 * rig.actuation.tension_max
-    solve_plane_contact(robot, tau, rig.plane_point, rig.plane_normal, rig.friction)
-
-
-def _pool(rig: Rig, workers: int):
-    """A process pool. Where fork is safe (Linux, no torch/ray threads in this process) the CasADi rod
-    problem is built here first and inherited by the workers; otherwise forkserver/spawn workers build it."""
-    import multiprocessing as mp
-    methods = mp.get_all_start_methods()
-    risky = any(m in sys.modules for m in ("torch", "ray"))
-    if "fork" in methods and not risky:
-        _warm(rig)
-        return mp.get_context("fork").Pool(workers, initializer=_init_worker)
-    ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
-    return ctx.Pool(workers, initializer=_init_worker)
-
-
-def _run_ray(jobs, workers: int, bar, ray_address: str | None) -> dict:
-    """Fan the sequences out as Ray tasks; the driver writes the files (no shared file system needed)."""
-    try:
-        import ray
-    except ImportError:
-        raise ValueError("backend 'ray' needs the ray package (pip install 'softforce[ray]')") from None
-    started, checksums = False, {}
-    if not ray.is_initialized():
-        if ray_address:
-            ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        started = True
-    try:
-        remote = ray.remote(num_cpus=1)(_ray_task)
-        pending = {remote.remote(j[:5]): j for j in jobs}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            job = pending.pop(done[0])
-            arrays, attrs = ray.get(done[0])
-            path = Path(job[5]) / f"{sequence_name(job[1])}.h5"
-            storage.write_sequence(path, arrays, attrs)
-            checksums[sequence_name(job[1])] = storage.file_sha256(path)
-            bar.update(job[3])
-    finally:
-        if started:
-            ray.shutdown()
-    return checksums
-
-
-def _ray_task(job):
-    _init_worker()
-    rig, index, seed, n_frames, degraded = job
-    return make_sequence(rig, index, seed, n_frames, degraded)
-
-
-#: how sequences run: a local process pool, Ray tasks, or one after the other in this process
-BACKENDS = ("process", "ray", "serial")
 MAX_SIDE = 8192              # pixels per image side
 MAX_WORKERS = 256
 MAX_SEQUENCES = 1_000_000
@@ -384,7 +218,7 @@ def generate_dataset(out, n_sequences: int = 50, n_frames: int = 35, seed: int =
     jobs = [(rig, i, seed, n_frames, degraded, str(out)) for i in todo]
     t0 = time.perf_counter()
     if jobs:
-        checksums.update(_run_jobs(jobs, backend, workers, progress, ray_address))
+        checksums.update(run_jobs(jobs, backend, workers, progress, ray_address))
     meta["checksums"] = dict(sorted(checksums.items()))
     if all(n in checksums for n in names):
         meta["complete"] = True
