@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-import testbed
+import rigdata
 from _calibrated import calibrated
 from softforce.replay import frames
 
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             write_rig(data, "free400", 15, 20, seed=3)
             print(f"generated free400 (15 x 20 frames) in {time.perf_counter() - t0:.0f} s")
-        ds = testbed.load_dataset(data)
+        ds = rigdata.load_dataset(data)
         t0 = time.perf_counter()
         sensor = calibrated(ds, frames={"free": a.frames, "contact": a.frames, "check": 0})
         rec = sensor.record["error_model"]

@@ -114,8 +114,8 @@ def _profile_epoch(name: str, train: list, cfg) -> dict:
 
 def profile(threads: int) -> None:
     """Print the per-epoch profile of the five networks and the PWM pre-training network (default run data)."""
-    import testbed
-    ds = testbed.load_dataset(testbed.default_dataset(progress=False))
+    import rigdata
+    ds = rigdata.load_dataset(rigdata.default_dataset(progress=False))
     train = list(ds.split("train"))
     cfg = learned.get_config("small")
     print(f"per-epoch profile, default dataset training split, small config, {threads} threads "

@@ -19,7 +19,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):   # 
 
 import numpy as np
 
-import testbed
+import rigdata
 from _calibrated import calibrated
 from softforce.replay import frames
 
@@ -36,7 +36,7 @@ def main(argv=None) -> int:
         torch.set_num_threads(1)
     except ImportError:
         pass
-    ds = testbed.load_dataset(testbed.default_dataset(quick=a.quick, progress=False))
+    ds = rigdata.load_dataset(rigdata.default_dataset(quick=a.quick, progress=False))
     test = ds.split("test")[: a.sequences]
     t0 = time.perf_counter()
     sensor = calibrated(ds, quick=a.quick, model=a.model)

@@ -216,9 +216,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     warnings.simplefilter("ignore", RuntimeWarning)
-    import testbed
-    data = args.data or testbed.default_dataset(quick=args.quick)
-    ds = testbed.load_dataset(data)
+    import rigdata
+    data = args.data or rigdata.default_dataset(quick=args.quick)
+    ds = rigdata.load_dataset(data)
     rig = Rig(ds.meta)
     n = args.frames or (20 if args.quick else 120)
     frames = frames_of(ds, n)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from testbed import storage
+from rigdata import storage
 from testbed.degrade import NoisyMask, RelativeDepth
 from testbed.generate import make_sequence, _renderer
 from testbed.rig import FULL_SIZE, default_rig

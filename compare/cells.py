@@ -90,7 +90,7 @@ class _Split:
 
 
 def _input_sequence_class():
-    from testbed.dataset import Sequence
+    from rigdata.dataset import Sequence
 
     class InputPerturbed(Sequence):
         """A test sequence whose arrays pass through an input perturbation (e.g. every image shifted)."""
@@ -180,7 +180,7 @@ def _summary(records: dict) -> dict:
 def compute_cell(spec: dict, data: str, digest: str, out: Path) -> dict:
     """Run one cell's methods on its dataset variant into folder ``out`` (predictions.csv, metrics.csv);
     returns the cell's summary (timings, calibration, runtime rows)."""
-    import testbed
+    import rigdata
     from . import perturb
     from .harness import run_comparison
     from .method import RunConfig
@@ -189,7 +189,7 @@ def compute_cell(spec: dict, data: str, digest: str, out: Path) -> dict:
     from .views import ViewSpec
 
     t0 = time.perf_counter()
-    ds = testbed.load_dataset(data, validate=False)          # the study validated it once
+    ds = rigdata.load_dataset(data, validate=False)          # the study validated it once
     meta = perturb.apply_declared(ds.meta, spec["perturbation"], spec["magnitude"])
     train = train_subset(ds.split("train"), spec.get("n_train"), spec["seed"])
     test = list(ds.split("test"))

@@ -4,7 +4,7 @@ RMSE = sqrt(mean (F − F')²) in N per axis; MRE = mean |F − F'| / Fmax in pe
 the largest ground-truth |F| of the evaluated split (all evaluated frames, the same for every method).
 The |Fc| columns compare the magnitudes |F| and |F'|. Frames whose prediction is NaN (no trusted
 estimate) are left out of a method's metrics; ``n_frames`` counts the frames that entered them. The metric
-itself is :func:`learned.metrics.force_metrics`, the same function the networks' own evaluation uses.
+itself is :func:`rigdata.metrics.force_metrics`, the same function the networks' own evaluation uses.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from learned.metrics import force_metrics   # the one NaN-aware metric, shared with learned
+from rigdata.metrics import force_metrics   # the one NaN-aware metric, shared with learned
 
 __all__ = ["force_metrics", "fmax_of", "coverage_2sigma", "contact_metrics", "Predictions", "write_metrics_csv", "read_metrics_csv",
            "metrics_from_predictions", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "TEXT_COLUMNS", "PREDICTION_COLUMNS",

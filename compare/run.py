@@ -123,14 +123,14 @@ class _OutLock:
 
 def open_dataset(a, parser, progress: bool, timings: dict, **default_kw):
     """(path, dataset) of the CLI's --data, else of the default dataset (``default_kw`` to
-    testbed.default_dataset; generated on first use, its time in timings["dataset_s"]); an unreadable folder is
+    rigdata.default_dataset; generated on first use, its time in timings["dataset_s"]); an unreadable folder is
     a usage error."""
-    import testbed
+    import rigdata
     t0 = time.perf_counter()
-    data = Path(a.data) if a.data else testbed.default_dataset(quick=a.quick, progress=progress, **default_kw)
+    data = Path(a.data) if a.data else rigdata.default_dataset(quick=a.quick, progress=progress, **default_kw)
     timings["dataset_s"] = time.perf_counter() - t0
     try:
-        return data, testbed.load_dataset(data)
+        return data, rigdata.load_dataset(data)
     except (ValueError, OSError) as e:
         parser.error(f"--data {data}: {e}")
 

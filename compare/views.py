@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 
 import shape
 from softforce.reconstruction import alignment_anchors   # the pipeline's anchors, kept public here
-from testbed.dataset import Sequence
+from rigdata.dataset import Sequence
 
 SEGMENTATION = ("auto", "stored", "fcn", "classical", "oracle")
 DEPTH = ("auto", "relative", "dpt", "oracle")

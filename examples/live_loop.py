@@ -30,8 +30,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="calibrate on fewer frames (as compare.run --quick)")
     a = ap.parse_args(argv)
     if a.data is None:
-        import testbed
-        a.data = testbed.default_dataset(quick=True, progress=False)
+        import rigdata
+        a.data = rigdata.default_dataset(quick=True, progress=False)
     ds = softforce.load_dataset(a.data)
     t0 = time.perf_counter()
     sensor = softforce.calibrate(ds, model=a.model, quick=a.quick)

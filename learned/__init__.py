@@ -8,7 +8,7 @@
 from .alexnet import AlexNetEncoder
 from .checkpoint import CheckpointError, load_checkpoint
 from .config import CONFIGS, NetConfig, get_config
-from .metrics import force_metrics
+from rigdata.metrics import force_metrics
 from .model import (HYBRID_SPECS, MODEL_NAMES, N_PHYSICS, TABLE_I, ForceNet, ModelSpec, TableIModel, build_model,
                     build_pwm_net, pack_physics)
 from .predict import Predictor, load_predictor

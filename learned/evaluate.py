@@ -15,7 +15,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from .metrics import force_metrics
+from rigdata.metrics import force_metrics
 from .model import MODEL_NAMES
 
 __all__ = ["evaluate_predictor", "ablation"]
@@ -87,7 +87,7 @@ def _write(rows: list[dict[str, Any]], out_dir: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Command line for ``ablation``; prints the markdown table."""
     p = argparse.ArgumentParser(prog="python -m learned.evaluate", description=__doc__.split("\n")[0])
-    p.add_argument("--data", default=None, help="dataset folder (default: testbed.default_dataset())")
+    p.add_argument("--data", default=None, help="dataset folder (default: rigdata.default_dataset())")
     p.add_argument("--config", default="small", choices=("small", "paper"))
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--pretrain-epochs", type=int, default=None)
@@ -101,15 +101,15 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--threads must be between 1 and 256, got {args.threads}")
     import torch
 
-    import testbed
+    import rigdata
 
     torch.set_num_threads(args.threads)
-    data = args.data if args.data is not None else testbed.default_dataset()
+    data = args.data if args.data is not None else rigdata.default_dataset()
     names = [n.strip() for n in args.models.split(",") if n.strip()]
     unknown = [n for n in names if n not in MODEL_NAMES]
     if unknown:
         p.error(f"unknown models {unknown}; names are {', '.join(MODEL_NAMES)}")
-    ablation(testbed.load_dataset(data), args.out, args.config, args.epochs, args.pretrain_epochs,
+    ablation(rigdata.load_dataset(data), args.out, args.config, args.epochs, args.pretrain_epochs,
              args.seed, names, progress=not args.no_progress)
     print((Path(args.out) / "ablation.md").read_text())
     return 0

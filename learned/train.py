@@ -16,7 +16,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m learned.train", description=__doc__.split("\n")[0])
     p.add_argument("--model", required=True, choices=MODEL_NAMES, help="Table I network")
     p.add_argument("--data", default=None,
-                   help="testbed dataset folder (default: testbed.default_dataset())")
+                   help="testbed dataset folder (default: rigdata.default_dataset())")
     p.add_argument("--config", default="small", choices=("small", "paper"))
     p.add_argument("--epochs", type=int, default=None, help="force-stage epochs (config default)")
     p.add_argument("--pretrain-epochs", type=int, default=None, help="PWM pre-training epochs")
@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
             _parser().error(f"{flag} must be >= {lo}, got {value}")
     import torch
 
-    import testbed
+    import rigdata
 
     from .training import train_model
 
@@ -52,8 +52,8 @@ def main(argv: list[str] | None = None) -> int:
         if not 1 <= args.threads <= 256:
             _parser().error(f"--threads must be between 1 and 256, got {args.threads}")
         torch.set_num_threads(args.threads)
-    data = args.data if args.data is not None else testbed.default_dataset()
-    dataset = testbed.load_dataset(data)
+    data = args.data if args.data is not None else rigdata.default_dataset()
+    dataset = rigdata.load_dataset(data)
     path = train_model(args.model, dataset, config=args.config, epochs=args.epochs,
                        out_dir=args.out, seed=args.seed, device=args.device,
                        progress=not args.no_progress, pretrain_epochs=args.pretrain_epochs,

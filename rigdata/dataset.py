@@ -1,9 +1,9 @@
 """The shared in-memory dataset interface: ``Dataset`` (ds.meta, ds.names, ds[name], ds.split(...)) and
 lazily read ``Sequence`` objects (seq["rgb"] ...).
 
-This module sits below both backends: :mod:`testbed.h5dataset` (testbed HDF5 folders) and
-:mod:`testbed.recorded` (recorded-real folders) subclass ``Sequence``; :mod:`testbed.loader` chooses between
-them (``testbed.load_dataset``). It imports neither.
+This module sits below both backends: :mod:`rigdata.h5dataset` (testbed HDF5 folders) and
+:mod:`rigdata.recorded` (recorded folders) subclass ``Sequence``; :mod:`rigdata.loader` chooses between
+them (``rigdata.load_dataset``). It imports neither.
 """
 from __future__ import annotations
 

@@ -31,7 +31,7 @@ import numpy as np
 
 __all__ = ["DEPTH_ENCODINGS", "DEPTH_KINDS", "MASK_ENCODINGS", "depth_kind_of", "encode_depth", "write_depth",
            "relative_from_png", "normalise_per_frame", "write_mask", "decode_mask", "read_mask",
-           "default_mask_label", "LABEL_ROD", "COLOUR_ROD"]
+           "default_mask_label", "LABEL_ROD", "COLOUR_ROD", "PNG_COLOUR_TYPES"]
 
 DEPTH_KINDS = ("metric", "relative_inverse")
 DEPTH_ENCODINGS = ("metric", "metric-png", "relative8", "relative16", "relative-npy")
@@ -40,6 +40,8 @@ MASK_ENCODINGS = ("255", "01", "label", "colour")
 LABEL_ROD = 3
 COLOUR_ROD = (200, 40, 160)
 _OTHER_LABEL, _OTHER_COLOUR = 1, (40, 120, 40)    # a second class (the rest of the image's near pixels)
+#: PNG colour types (the IHDR byte) by name, as messages about a file's kind say them
+PNG_COLOUR_TYPES = {0: "grayscale", 2: "RGB", 3: "palette", 4: "grayscale+alpha", 6: "RGBA"}
 
 
 def depth_kind_of(encoding: str) -> str:

@@ -1,5 +1,5 @@
-"""Testbed HDF5 dataset folders (meta.json + one ``<name>.h5`` per sequence, :mod:`testbed.storage`) as a
-lazy :class:`~testbed.dataset.Dataset`: one backend of ``testbed.load_dataset``."""
+"""Testbed HDF5 dataset folders (meta.json + one ``<name>.h5`` per sequence, :mod:`rigdata.storage`) as a
+lazy :class:`~rigdata.dataset.Dataset`: one backend of ``rigdata.load_dataset``."""
 from __future__ import annotations
 
 import json
@@ -10,14 +10,13 @@ import numpy as np
 from . import storage
 from .dataset import Dataset, Sequence, meta_to_numpy
 from .storage import DatasetError
-
-# testbed.validate is imported where it is used: `python -m testbed.validate` must be able to run it as a script
+from .validate import validate_testbed
 
 __all__ = ["H5Sequence", "load_testbed"]
 
 
 class H5Sequence(Sequence):
-    """A sequence stored as one testbed HDF5 file (see testbed.storage)."""
+    """A sequence stored as one testbed HDF5 file (see rigdata.storage)."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
@@ -51,12 +50,11 @@ def _json_attrs(f, path: Path) -> dict:
 
 
 def load_testbed(root, validate: bool | str = True) -> Dataset:
-    """Open a testbed HDF5 folder as a lazy Dataset, after :func:`testbed.validate.validate_testbed`.
+    """Open a testbed HDF5 folder as a lazy Dataset, after :func:`rigdata.validate.validate_testbed`.
 
     ``validate``: True checks every file's SHA-256 against meta.json, "full" reads every array, False opens
     each file's header only; DatasetError naming the file otherwise.
     """
-    from .validate import validate_testbed
     root = Path(root)
     meta = validate_testbed(root, validate)
     # the testbed's renderer draws the rod as capsules: every testbed dataset has round tip caps

@@ -1,4 +1,4 @@
-"""Force-estimation metrics of the paper: RMSE per axis and |Fc|, MRE in percent of Fmax (also compare's).
+"""Force-estimation metrics of the paper: RMSE per axis and |Fc|, MRE in percent of Fmax (learned's and compare's).
 
 RMSE = sqrt(mean (F − F')²) in N; MRE = mean |F − F'| / Fmax in percent, with Fmax one scalar (the largest
 ground-truth |F| of the evaluated frames, unless given); |Fc| compares the magnitudes |F| and |F'|. Rows

@@ -13,7 +13,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from testbed.render import ray_capsule
+from rigdata.geometry import ray_capsule
 
 from ._checks import as_depth, as_intrinsics, as_mask, as_positive, as_rotation, as_vector
 from .camera import pixel_rays

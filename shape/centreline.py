@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rigdata.geometry import as_tip_cap
+
 from . import spline
 from ._checks import as_count, as_intrinsics, as_mask, as_positive, as_vector, check_depth, check_field_of_view
 from .camera import camera_to_base, pixel_rays, project
@@ -91,8 +93,7 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
     n = as_count("n_points", n_points, minimum=2, maximum=MAX_POINTS)
     if rod_length is not None:
         rod_length = as_positive("rod_length", rod_length)
-    if tip_cap not in ("flat", "round"):
-        raise ValueError(f"tip_cap must be 'flat' or 'round', got {tip_cap!r}")
+    as_tip_cap(tip_cap)
     plane = None if plane is None else _as_plane(plane)
     occ = None
     if occluder is not None:

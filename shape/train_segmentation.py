@@ -12,8 +12,8 @@ from .fcn import predict_mask, save_fcn, train_fcn
 
 def load_frames(data: str, split: str = "train", max_frames: int = 400, stride: int = 1):
     """Return (images (N, H, W, 3) uint8, masks (N, H, W) bool) from a testbed dataset split."""
-    import testbed
-    ds = testbed.load_dataset(data)
+    import rigdata
+    ds = rigdata.load_dataset(data)
     seqs = ds.split(split) or list(ds)
     imgs, masks = [], []
     for seq in seqs:
@@ -37,7 +37,7 @@ def iou(pred: np.ndarray, truth: np.ndarray) -> float:
 def main(argv=None) -> int:
     """Command line entry point; returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--data", default=None, help="testbed dataset folder (default: testbed.default_dataset())")
+    ap.add_argument("--data", default=None, help="testbed dataset folder (default: the embedded default dataset, rigdata.default_dataset)")
     ap.add_argument("--out", default="fcn_weights.pt", help="where to save the weights")
     ap.add_argument("--epochs", type=int, default=10)
     ap.add_argument("--batch-size", type=int, default=8)
@@ -56,8 +56,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     data = args.data
     if data is None:
-        import testbed
-        data = testbed.default_dataset(quick=True)
+        import rigdata
+        data = rigdata.default_dataset(quick=True)
     x, y = load_frames(data, "train", args.max_frames)
     model = train_fcn(x, y, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, width=args.width,
                       seed=args.seed, log=print)

@@ -13,7 +13,7 @@ centreline points), :mod:`~softforce.calibration` (frame choice, rig calibration
 :mod:`~softforce.error_model` (noise measurement and coverage check), :mod:`~softforce.sensor` (the Sensor),
 :mod:`~softforce.io` (its file). SI units, frames as in the cosserat package.
 """
-from testbed import load_dataset
+from rigdata import load_dataset
 
 from .error_model import COVERAGE_TARGET, ModelCalibration, calibrate_error_model, uncertainty_note
 from .calibration import SharedCalibration, calibrate_shared, contact_of

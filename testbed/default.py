@@ -16,8 +16,9 @@ import json
 import os
 from pathlib import Path
 
+from rigdata.storage import read_json
+
 from .version import GENERATOR_VERSION
-from .storage import read_json
 
 __all__ = ["default_dataset", "cache_root", "DEFAULT_CONFIG", "QUICK_CONFIG", "PAPER_CONFIG", "PROFILES"]
 

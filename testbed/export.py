@@ -21,17 +21,34 @@ import json
 import sys
 from pathlib import Path
 
-from .encodings import DEPTH_ENCODINGS, MASK_ENCODINGS
-from .loader import load_dataset
-from .recorded import write_recorded
-from .storage import DatasetError
+import rigdata
+from rigdata import DatasetError, load_dataset
+from rigdata.encodings import DEPTH_ENCODINGS, MASK_ENCODINGS
 
-__all__ = ["export", "main"]
+from .monodepth import MonocularDepthModel
+
+__all__ = ["export", "write_recorded", "monodepth_model", "main"]
+
+
+def monodepth_model(seed: int = 0):
+    """The testbed's depth-network model under ``seed`` as rigdata.write_recorded's ``relative_model``:
+    (sequence name, height, width) -> MonocularDepthModel of that sequence."""
+    def model(name: str, height: int, width: int) -> MonocularDepthModel:
+        return MonocularDepthModel.for_sequence(seed, name, height, width)
+    model.description = f"testbed.monodepth.MonocularDepthModel of the metric depth (seed {seed})"
+    return model
+
+
+def write_recorded(ds, out, *args, seed: int = 0, **kw):
+    """rigdata.write_recorded(ds, out, ...) -> out, with the testbed's depth-network model (``seed``) where a
+    relative depth encoding needs a model of the metric depth."""
+    kw.setdefault("relative_model", monodepth_model(seed))
+    return rigdata.write_recorded(ds, out, *args, **kw)
 
 
 def export(src, out, **kw) -> dict:
-    """Export the dataset at ``src`` to a new recorded folder ``out`` (testbed.recorded.write_recorded's
-    keywords); returns what was written (``out/export.json``)."""
+    """Export the dataset at ``src`` to a new recorded folder ``out`` (:func:`write_recorded`'s keywords);
+    returns what was written (``out/export.json``)."""
     ds = load_dataset(src)
     path = write_recorded(ds, out, **kw)
     return json.loads((Path(path) / "export.json").read_text())

@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import storage
-from .dataset import default_split
+from rigdata import storage
+from rigdata.dataset import default_split
+
 from .degrade import NoisyMask, RelativeDepth
 from .render import Renderer
 from .rig import DEFAULT_SIZE, FULL_SIZE, Rig, default_rig

@@ -21,7 +21,7 @@ import zlib
 import cv2
 import numpy as np
 
-from .encodings import normalise_per_frame
+from rigdata.encodings import normalise_per_frame
 
 __all__ = ["MonocularDepthModel"]
 

@@ -13,9 +13,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from rigdata.geometry import ray_capsule
+
 from .camera import Camera
 
-__all__ = ["Box", "Scene", "Renderer", "wall_texture", "ray_capsule", "ray_sphere"]
+__all__ = ["Box", "Scene", "Renderer", "wall_texture"]
 
 _INF = np.float64(np.inf)
 
@@ -96,44 +98,6 @@ def _ray_box(d: np.ndarray, box_c: np.ndarray, axes: np.ndarray, half: np.ndarra
     sign = -np.sign(np.take_along_axis(dl, face[:, None], axis=1)[:, 0])
     normal = axes[face] * sign[:, None]
     return t, normal
-
-
-def ray_sphere(d, C, r):
-    """Nearest hit t (N,) m of unit rays d (N, 3) from the origin on spheres of radius r (m) centred at C
-    ((3,) or (N, 3), m); inf where a ray misses."""
-    oc = -np.broadcast_to(C, d.shape)
-    b = np.einsum("ij,ij->i", d, oc)
-    h = b * b - (np.einsum("ij,ij->i", oc, oc) - r * r)
-    with np.errstate(invalid="ignore"):
-        t = -b - np.sqrt(h)
-    return np.where((h >= 0) & (t > 0), t, _INF)
-
-
-def ray_capsule(d, A, B, r, ends: bool = True):
-    """Nearest hit t (N,) m of unit rays d (N, 3) from the origin on capsules of radius r (m) from A to B
-    ((3,) or (N, 3), m): the cylinder between A and B and, with ``ends``, the spheres at both ends (without
-    them, a finite open cylinder); inf where a ray misses. The point hit is t d; its z-depth t d_z."""
-    A, B = np.broadcast_to(A, d.shape), np.broadcast_to(B, d.shape)
-    ba = B - A
-    oa = -A
-    baba = np.einsum("ij,ij->i", ba, ba)
-    bard = np.einsum("ij,ij->i", ba, d)
-    baoa = np.einsum("ij,ij->i", ba, oa)
-    rdoa = np.einsum("ij,ij->i", d, oa)
-    oaoa = np.einsum("ij,ij->i", oa, oa)
-    a = baba - bard * bard
-    b = baba * rdoa - baoa * bard
-    c = baba * oaoa - baoa * baoa - r * r * baba
-    h = b * b - a * c
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t_cyl = (-b - np.sqrt(h)) / a
-        y = baoa + t_cyl * bard
-    ok = (h >= 0) & (a > 1e-14) & (y > 0) & (y < baba) & (t_cyl > 0)
-    t = np.where(ok, t_cyl, _INF)
-    if ends:
-        for centre in (A, B):
-            t = np.minimum(t, ray_sphere(d, centre, r))
-    return t
 
 
 class Renderer:

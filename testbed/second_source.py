@@ -11,7 +11,7 @@ differ from the testbed's, and a true robot off its declared values by manufactu
 Rigs (``RIGS``): "flat320" (flat tip, 320x240, camera low on the -y side looking up, plate on +x),
 "flat640" (flat tip, 640x480, diagonal camera from +x+y, plate on -y), "round480" (round tip, 480x360, a
 smaller and stiffer robot, plate on -x), "free400" (flat tip, 400x300, no plate: random tensions and a
-random tip force of up to 0.5 N applied directly). The output folder is read by ``testbed.load_dataset``.
+random tip force of up to 0.5 N applied directly). The output folder is read by ``rigdata.load_dataset``.
 """
 from __future__ import annotations
 
@@ -25,11 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from rigdata.encodings import DEPTH_ENCODINGS, depth_kind_of
+from rigdata.geometry import TIP_CAPS, as_tip_cap
+from rigdata.recorded_writer import write_folder
+
 from .camera import Camera, look_at
-from .encodings import DEPTH_ENCODINGS, depth_kind_of
 from .monodepth import MonocularDepthModel
 from .motors import ActuationModel
-from .recorded import write_sequence
 from .rig import DEFAULT_ROBOT, Rig
 from .simulate import N_CENTRELINE, SequenceFailed, simulate_sequence
 from .splat import SplatRenderer, SplatScene, box_faces
@@ -228,7 +230,7 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
               modulus_factor: float | None = None, offset_shift: float | None = None) -> dict:
     """Generate rig `rig_name` (a key of RIGS) into folder `out` in the recorded layout; deterministic in
     (rig, seed, sizes, options). tip_cap "flat" | "round" overrides the rig's own end geometry (None: keep).
-    depth: an encoding of testbed.encodings.DEPTH_ENCODINGS; the relative ones store what
+    depth: an encoding of rigdata.encodings.DEPTH_ENCODINGS; the relative ones store what
     testbed.monodepth.MonocularDepthModel (seeded by seed and the sequence's name) makes of the rendered depth,
     and no metric depth (as a monocular rig records it). ``low`` (one fraction of pwm_max per motor) raises the
     trajectory's lowest sample points (e.g. to keep the tip on the plate most of the time); ``modulus_factor``
@@ -251,8 +253,8 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
             raise ValueError(f"{k} must be a positive integer, got {v!r}")
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    if tip_cap is not None and tip_cap not in ("flat", "round"):
-        raise ValueError(f"tip_cap must be 'flat', 'round' or None, got {tip_cap!r}")
+    if tip_cap is not None:
+        as_tip_cap(tip_cap, "tip_cap (or None: the rig's own)")
     kind = depth_kind_of(depth)
     import cosserat
     spec = RIGS[rig_name]
@@ -261,8 +263,6 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
     if low is not None:
         spec = replace(spec, trajectory=replace(spec.trajectory, low=tuple(
             max(float(a), float(b)) for a, b in zip(low, spec.trajectory.low))))
-    out = Path(out)
-    (out / "sequences").mkdir(parents=True, exist_ok=True)
     declared = dict(spec.robot)
     truth = true_robot(declared, np.random.default_rng(_stable_seed(seed, spec.name, "robot")))
     if modulus_factor is not None:
@@ -276,34 +276,36 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
     rig = _sim_rig(spec, camera) if spec.plate is not None else None
     names = [f"seq{i:03d}" for i in range(int(n_sequences))]
     contact, fmax, render_s, n_rendered, gap_err = [], 0.0, 0.0, 0, 0.0
-    for i, name in enumerate(names):
-        if rig is not None:
-            a = _contact_sequence(spec, rig, robot, int(n_frames), seed, i)
-            n = np.asarray(rig.plane_normal)
-            gaps = (a["centreline"][:, -1] - np.asarray(rig.plane_point)) @ n
-            if a["contact"].any():
-                gap_err = max(gap_err, float(np.abs(gaps[a["contact"]]).max()))
-        else:
-            a = _free_sequence(spec, robot, int(n_frames), seed, i)
-        noise = np.random.default_rng(_stable_seed(seed, spec.name, i, "noise"))
-        frames = []
-        for k in range(int(n_frames)):
-            t0 = time.perf_counter()
-            frames.append(renderer.render(a["centreline"][k], noise))
-            render_s += time.perf_counter() - t0
-            n_rendered += 1
-        z = np.stack([fr["depth"] for fr in frames])
-        m = np.stack([fr["mask"] for fr in frames])
-        if kind == "relative_inverse":
-            model = MonocularDepthModel.for_sequence(seed, name, spec.height, spec.width)
-            z = np.stack([model(zk, mk) for zk, mk in zip(z, m)])
-        write_sequence(out / "sequences" / name, a, np.stack([fr["rgb"] for fr in frames]), z, m,
-                       depth_encoding=depth)
-        contact.append(a["contact"])
-        fmax = max(fmax, float(np.linalg.norm(a["force"], axis=1).max()))
+
+    def sequences():
+        nonlocal fmax, render_s, n_rendered, gap_err
+        for i, name in enumerate(names):
+            if rig is not None:
+                a = _contact_sequence(spec, rig, robot, int(n_frames), seed, i)
+                n = np.asarray(rig.plane_normal)
+                gaps = (a["centreline"][:, -1] - np.asarray(rig.plane_point)) @ n
+                if a["contact"].any():
+                    gap_err = max(gap_err, float(np.abs(gaps[a["contact"]]).max()))
+            else:
+                a = _free_sequence(spec, robot, int(n_frames), seed, i)
+            noise = np.random.default_rng(_stable_seed(seed, spec.name, i, "noise"))
+            frames = []
+            for k in range(int(n_frames)):
+                t0 = time.perf_counter()
+                frames.append(renderer.render(a["centreline"][k], noise))
+                render_s += time.perf_counter() - t0
+                n_rendered += 1
+            z = np.stack([fr["depth"] for fr in frames])
+            m = np.stack([fr["mask"] for fr in frames])
+            if kind == "relative_inverse":
+                model = MonocularDepthModel.for_sequence(seed, name, spec.height, spec.width)
+                z = np.stack([model(zk, mk) for zk, mk in zip(z, m)])
+            contact.append(a["contact"])
+            fmax = max(fmax, float(np.linalg.norm(a["force"], axis=1).max()))
+            yield name, a, np.stack([fr["rgb"] for fr in frames]), z, m, None
+
     n_test = max(1, round(0.2 * len(names))) if len(names) > 1 else 0
     split = {"train": names[:len(names) - n_test], "test": names[len(names) - n_test:]}
-    (out / "split.json").write_text(json.dumps(split, indent=1))
     calib = {"K": camera.K.tolist(), "R_CB": camera.R_CB.tolist(), "t_CB": camera.t_CB.tolist(),
              "robot": declared, "true_robot": truth, "pwm_max": spec.actuation.pwm_max, "tip_cap": spec.tip_cap,
              "depth_kind": kind,
@@ -313,7 +315,7 @@ def write_rig(out, rig_name: str, n_sequences: int = 5, n_frames: int = 20, seed
     if spec.plate is not None:
         calib["plane"] = {"point": list(rig.plane_point), "normal": list(rig.plane_normal),
                           "friction": float(rig.friction)}
-    (out / "calibration.json").write_text(json.dumps(calib, indent=1))
+    write_folder(out, calib, split, sequences(), depth_encoding=depth)
     c = np.concatenate(contact)
     return {"rig": spec.name, "out": str(out), "sequences": len(names), "frames": int(c.size),
             "contact_fraction": float(c.mean()), "force_max": fmax, "contact_gap_max": gap_err,
@@ -331,7 +333,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sequences", type=int, default=5)
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--tip-cap", choices=("flat", "round"), default=None, help="override the rig's tip geometry")
+    ap.add_argument("--tip-cap", choices=TIP_CAPS, default=None, help="override the rig's tip geometry")
     ap.add_argument("--depth", choices=DEPTH_ENCODINGS, default="metric",
                     help="depth encoding (default metric float .npy); relative8/relative16/relative-npy store a "
                          "depth network's relative inverse depth (testbed.monodepth) instead of metres")

@@ -31,13 +31,12 @@ import cv2
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from rigdata.geometry import TIP_CAPS
+
 from .camera import Camera
 
 __all__ = ["Rect", "box_faces", "SplatScene", "SplatRenderer", "Surfels", "supersampled_intrinsics",
            "transport_frames", "rod_surfels", "splat_surfels", "TIP_CAPS"]
-
-#: end geometries the renderer draws (docs/conventions.md "Tip geometry")
-TIP_CAPS = ("flat", "round")
 
 
 def _vec(name: str, v, n: int = 3) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Tiny analytic ray-caster for the shape tests: a tube of radius r around a 3-D curve, a plate, a pinhole camera.
 
 Pixel centres sit at integer (u, v) (OpenCV). Rays are (x/z, y/z, 1), so the ray parameter equals z-depth.
-Cylinders and spheres are hit with testbed.render's ray_capsule / ray_sphere (the one ray-capsule
+Cylinders and spheres are hit with rigdata.geometry's ray_capsule / ray_sphere (the one ray-capsule
 intersection of the code base), on unit rays scaled back to z-depth.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from testbed.render import ray_capsule, ray_sphere
+from rigdata.geometry import ray_capsule, ray_sphere
 
 
 def arc_B(length=0.15, curvature=0.0, azimuth=0.0, n=61, out_of_plane=0.0):

@@ -392,7 +392,7 @@ def test_the_tension_map_takes_the_rigs_declared_pwm_hold():
     with pytest.raises(ValueError, match="pwm_hold"):
         initial_tension_map(dict(meta, pwm_hold="spline"), 4)
     from cosserat.actuation import HOLDS
-    from testbed.validate import CALIBRATION_SCHEMA     # the recorded layout names the same holds
+    from rigdata.validate import CALIBRATION_SCHEMA     # the recorded layout names the same holds
     assert tuple(CALIBRATION_SCHEMA["properties"]["pwm_hold"]["enum"]) == HOLDS
 
 

@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from testbed import DatasetError, load_dataset
-from testbed.validate import CALIBRATION_SCHEMA
+from rigdata.validate import CALIBRATION_SCHEMA
 
 H, W = 12, 16
 FRAMES = 4
@@ -391,7 +391,7 @@ def test_any_bad_cell_is_refused_naming_line_and_column(base, tmp_path_factory, 
 
 
 def test_validate_command_line(folder, capsys):
-    from testbed.validate import main
+    from rigdata.validate import main
     assert main([str(folder), "--full"]) == 0 and "valid, 3 sequences, 12 frames" in capsys.readouterr().out
     set_cell(folder, 2, "fz", "nan")
     assert main([str(folder)]) == 1 and "fz is not finite" in capsys.readouterr().out

@@ -1,6 +1,7 @@
 """Recorded folders in the encodings real rigs store: relative depth (8-/16-bit PNG, float .npy), segment images
 (0/255, 0/1, label, colour), the validation of a mismatched depth kind, and the export command."""
 import json
+import warnings
 
 import cv2
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 
 import testbed
 from testbed import DatasetError, load_dataset, write_recorded
-from testbed.encodings import COLOUR_ROD, LABEL_ROD, normalise_per_frame
+from rigdata.encodings import COLOUR_ROD, LABEL_ROD, normalise_per_frame
 from testbed.export import main as export_main
 
 
@@ -140,7 +141,8 @@ def test_second_source_relative_depth_aligns_to_metres_on_the_rod(tmp_path):
     from testbed.second_source import write_rig
     write_rig(tmp_path / "m", "flat320", n_sequences=1, n_frames=3, seed=3)
     write_rig(tmp_path / "r", "flat320", n_sequences=1, n_frames=3, seed=3, depth="relative8")
-    with pytest.warns(UserWarning, match="second_source"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")         # second_source is a declared calibration key: no warning
         met, rel = load_dataset(tmp_path / "m"), load_dataset(tmp_path / "r")
     assert rel.meta["depth_kind"] == "relative_inverse"
     anchors = alignment_anchors(rel.meta)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import rigdata
 import testbed
 from testbed import DatasetError, generate_dataset, load_dataset
 from testbed.generate import main as generate_main
@@ -105,7 +106,7 @@ def test_resume_after_kill_loses_at_most_one_sequence(tmp_path):
     done = sorted(out.glob("seq_*.h5"))
     assert 2 <= len(done) < 12
     for p in done:                                     # whatever has its final name is complete
-        testbed.storage.open_sequence(p).close()
+        rigdata.storage.open_sequence(p).close()
     with pytest.raises(DatasetError, match="incomplete"):
         load_dataset(out)
     mtimes = {p.name: p.stat().st_mtime_ns for p in done}

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from testbed import DatasetError, generate_dataset, load_dataset, write_recorded
-from testbed.recorded import CONTACT_THRESHOLD
+from rigdata.dataset import CONTACT_THRESHOLD
 
 H, W = 12, 16
 K = [[20.0, 0.0, 7.5], [0.0, 20.0, 5.5], [0.0, 0.0, 1.0]]

@@ -1,6 +1,6 @@
 """Which depth kind and which segment encoding a recorded folder's files hold, from their headers and values.
 
-Used by :mod:`testbed.validate` to refuse, with one message naming the calibration key that fits, a folder
+Used by :mod:`rigdata.validate.images` to refuse, with one message naming the calibration key that fits, a folder
 whose depth does not match its declared ``depth_kind`` or whose masks do not match ``mask_label``:
 
 * the header of a depth file: an 8-bit PNG cannot be millimetres (relative depth), an RGB PNG is no depth;
@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..encodings import PNG_COLOUR_TYPES, decode_mask
+
 __all__ = ["depth_file_kind", "depth_kind_evidence", "mask_problem"]
 
-_PNG_KIND = {0: "grayscale", 2: "RGB", 3: "palette", 4: "grayscale+alpha", 6: "RGBA"}
 _HINT = {"relative_inverse": 'declare "depth_kind": "relative_inverse" in calibration.json (the output of a '
                              'monocular depth network, larger = nearer: it is aligned to metres on the rig\'s '
                              'geometry)',
@@ -35,7 +36,7 @@ def depth_file_kind(ext: str, bits: int | None = None, colour: int | None = None
         if dtype is not None and np.dtype(dtype).kind != "f":
             return f"{np.dtype(dtype)} .npy", "none"
         return "float .npy", "both"
-    what = f"{bits}-bit {_PNG_KIND.get(colour, f'colour type {colour}')} PNG"
+    what = f"{bits}-bit {PNG_COLOUR_TYPES.get(colour, f'colour type {colour}')} PNG"
     if colour != 0:
         return what, "none"
     if bits == 16:
@@ -113,7 +114,7 @@ def depth_kind_evidence(values: np.ndarray, calib: dict, png_bits: int | None = 
 
 
 def mask_problem(img: np.ndarray, mask_label) -> str | None:
-    """A problem text if a segment image's pixels (testbed.encodings.read_mask) do not fit ``mask_label``."""
+    """A problem text if a segment image's pixels (rigdata.encodings.read_mask) do not fit ``mask_label``."""
     if mask_label is None:
         if img.ndim == 3:
             return None
@@ -133,5 +134,4 @@ def mask_problem(img: np.ndarray, mask_label) -> str | None:
 
 def label_found(imgs: list, mask_label) -> bool:
     """Whether any of the segment images (read_mask) holds a pixel of ``mask_label``."""
-    from .encodings import decode_mask
     return any(decode_mask(im, mask_label).any() for im in imgs)
