@@ -21,7 +21,6 @@ import sys
 import time
 import zlib
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 

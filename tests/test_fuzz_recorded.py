@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from testbed import DatasetError, load_dataset
+from rigdata import DatasetError, load_dataset
 from rigdata.validate import CALIBRATION_SCHEMA
 
 H, W = 12, 16

@@ -12,7 +12,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import testbed
-from testbed import DatasetError, generate_dataset, load_dataset, storage
+from rigdata import storage
+from testbed import DatasetError, generate_dataset, load_dataset
 from testbed import generate as gen
 
 ARGS = dict(n_sequences=2, n_frames=3, seed=5, width=32, height=24)
