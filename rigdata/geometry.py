@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["TIP_CAPS", "as_tip_cap", "ray_sphere", "ray_capsule"]
+__all__ = ["TIP_CAPS", "DEFAULT_TIP_CAP", "as_tip_cap", "ray_sphere", "ray_capsule"]
 
 #: the end geometries of the rod's free tip: a flat end face (a disc) or a hemispherical cap of the rod's radius
 TIP_CAPS = ("flat", "round")
+#: the tip cap of a rig that does not declare one (a recorded folder; a testbed HDF5 folder's is "round")
+DEFAULT_TIP_CAP = "flat"
 
 _INF = np.float64(np.inf)
 

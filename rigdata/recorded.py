@@ -38,6 +38,7 @@ import numpy as np
 
 from .dataset import CONTACT_THRESHOLD, Dataset, Sequence, meta_to_numpy
 from .encodings import decode_mask, read_mask, relative_from_png
+from .geometry import DEFAULT_TIP_CAP
 from .storage import DatasetError
 from .validate import check_depth_units, read_depth_npy, validate_recorded
 
@@ -207,7 +208,7 @@ def load_recorded(root, depth_backend: Callable | None = None, mask_backend: Cal
             "camera": {"K": calib["K"], "R_CB": calib["R_CB"], "t_CB": calib["t_CB"], "width": info.width,
                        "height": info.height},
             "pwm_max": float(calib["pwm_max"]), "split": info.split, "names": names, "n_sequences": len(names),
-            "tip_cap": calib.get("tip_cap", "flat"), "depth_kind": calib.get("depth_kind", "metric"),
+            "tip_cap": calib.get("tip_cap", DEFAULT_TIP_CAP), "depth_kind": calib.get("depth_kind", "metric"),
             "excluded_frames": {n: s.excluded for n, s in info.sequences.items() if s.excluded},
             "n_excluded_frames": sum(len(s.excluded) for s in info.sequences.values())}
     if "plane" in calib:

@@ -12,6 +12,7 @@ import numpy as np
 
 from .dataset import Dataset
 from .encodings import DEPTH_ENCODINGS, MASK_ENCODINGS, default_mask_label, depth_kind_of, write_depth, write_mask
+from .geometry import DEFAULT_TIP_CAP
 
 __all__ = ["write_sequence", "write_folder", "write_recorded", "calibration_of"]
 
@@ -60,7 +61,7 @@ def calibration_of(meta: dict) -> dict:
     cam = meta["camera"]
     calib = {"K": np.asarray(cam["K"]).tolist(), "R_CB": np.asarray(cam["R_CB"]).tolist(),
              "t_CB": np.asarray(cam["t_CB"]).tolist(), "robot": meta["robot"], "pwm_max": meta.get("pwm_max"),
-             "tip_cap": meta.get("tip_cap", "flat"), "depth_kind": meta.get("depth_kind", "metric")}
+             "tip_cap": meta.get("tip_cap", DEFAULT_TIP_CAP), "depth_kind": meta.get("depth_kind", "metric")}
     for k in ("true_robot", "pwm_hold", "mask_label"):
         if meta.get(k) is not None:
             calib[k] = meta[k]

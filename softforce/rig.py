@@ -11,7 +11,7 @@ import numpy as np
 
 import cosserat
 import shape
-from rigdata.geometry import as_tip_cap
+from rigdata.geometry import DEFAULT_TIP_CAP, as_tip_cap
 
 PLATE_POSITION_STD = 5e-4         # m: the calibrated plate's position uncertainty (the rig's calibration)
 RESOLUTION_PX = 0.1               # the floor of the measured point noise, in pixels at the rod (resolution)
@@ -44,7 +44,7 @@ class Rig:
             raise ValueError("meta must hold 'camera' with K, R_CB and t_CB")
         K, R, t = (np.asarray(cam[k], dtype=float) for k in ("K", "R_CB", "t_CB"))
         t = t.reshape(3)
-        tip_cap = as_tip_cap(meta.get("tip_cap", "flat"), "meta['tip_cap']")
+        tip_cap = as_tip_cap(meta.get("tip_cap", DEFAULT_TIP_CAP), "meta['tip_cap']")
         plate = cosserat.Plate.from_meta(meta.get("plane"), PLATE_POSITION_STD)
         plane_C = None if plate is None else shape.plane_to_camera(plate.point, plate.normal, R, t)
         return cls(robot, K, R, t, shape.base_pixel(K, R, t), -R.T @ t, plate, plane_C, tip_cap)

@@ -418,3 +418,53 @@ def test_a_good_backend_output_is_used(folder):
     ds = load_dataset(folder, depth_backend=lambda rgb: np.full(rgb.shape[:2], 0.4))
     d = ds[0]["depth"]
     assert d.shape == (FRAMES, H, W) and d.dtype == np.float32 and np.all(d == np.float32(0.4))
+
+
+def test_the_checks_return_normalised_copies_and_leave_their_input_alone(folder, tiny_testbed):
+    import copy
+
+    from rigdata.validate import Problems, check_calibration, validate_testbed_meta
+    R = (np.eye(3) + 2e-5 * np.random.default_rng(1).normal(size=(3, 3))).tolist()
+    c = {**json.loads((folder / "calibration.json").read_text()), "R_CB": R,
+         "plane": {**PLANE, "normal": [0, 0, -3.0]}}
+    before = copy.deepcopy(c)
+    out = check_calibration(c, folder / "calibration.json", Problems(folder))
+    assert c == before                                    # the input is untouched
+    np.testing.assert_allclose(out["plane"]["normal"], [0, 0, -1.0])
+    Rn = np.asarray(out["R_CB"])
+    np.testing.assert_allclose(Rn @ Rn.T, np.eye(3), atol=1e-12)
+    meta = json.loads((tiny_testbed / "meta.json").read_text())
+    meta["plane"]["normal"] = (3.0 * np.asarray(meta["plane"]["normal"])).tolist()
+    before = copy.deepcopy(meta)
+    checked = validate_testbed_meta(meta, tiny_testbed / "meta.json")
+    assert meta == before
+    assert np.linalg.norm(checked["plane"]["normal"]) == pytest.approx(1.0)
+
+
+def test_a_second_source_record_in_the_calibration_is_declared_not_warned_about(folder):
+    import warnings
+    calib(folder, second_source={"rig": "flat320", "seed": 3, "renderer": "testbed.splat"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_dataset(folder)
+    calib(folder, second_sauce={"rig": "flat320"})           # a misspelt key is still refused
+    with pytest.raises(DatasetError, match="did you mean 'second_source'"):
+        load_dataset(folder)
+
+
+def test_validate_runs_as_a_module(folder):
+    """``python -m rigdata.validate DIR``: exit status 0 and the counts, 1 and the problem."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+
+    def run():
+        return subprocess.run([sys.executable, "-m", "rigdata.validate", str(folder)], capture_output=True,
+                              text=True, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+    r = run()
+    assert r.returncode == 0 and "valid, 3 sequences, 12 frames" in r.stdout, r.stdout + r.stderr
+    set_cell(folder, 2, "fz", "nan")
+    r = run()
+    assert r.returncode == 1 and "fz is not finite" in r.stdout

@@ -1,8 +1,6 @@
 """learned: training lowers the loss, resume is identical, Feature-pwm pre-training, checkpoints, predictor."""
 import os
 import shutil
-import sys
-import types
 
 import numpy as np
 import pytest
@@ -183,12 +181,11 @@ def test_gloo_world_of_one_trains_like_a_single_process(tmp_path):
         torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6)
 
 
-def test_train_cli_uses_testbed_load_dataset(tmp_path, monkeypatch, capsys):
+def test_train_cli_uses_rigdata_load_dataset(tmp_path, monkeypatch, capsys):
+    import rigdata
     ds = tiny_dataset(2, frames=6, height=16, width=16)
-    fake = types.ModuleType("testbed")
-    fake.load_dataset = lambda d: ds if str(d) == "DATA" else pytest.fail(f"wrong dir {d}")
-    fake.default_dataset = lambda quick=False: "DATA"
-    monkeypatch.setitem(sys.modules, "testbed", fake)
+    monkeypatch.setattr(rigdata, "load_dataset", lambda d: ds if str(d) == "DATA" else pytest.fail(f"wrong dir {d}"))
+    monkeypatch.setattr(rigdata, "default_dataset", lambda quick=False: "DATA")
     from learned.train import main
     assert main(["--model", "scalexnet", "--data", "DATA", "--config", "small", "--epochs", "1",
                  "--out", str(tmp_path), "--no-progress", "--batch-size", "8"]) == 0
