@@ -6,6 +6,7 @@ Run as a script to print the graph: ``python tests/test_import_graph.py``.
 from __future__ import annotations
 
 import ast
+import functools
 import sys
 from pathlib import Path
 
@@ -70,6 +71,7 @@ def package_of(module: str) -> str | None:
     return head if head in PACKAGES else None
 
 
+@functools.lru_cache(maxsize=1)
 def graph() -> dict:
     """{"top": {module: modules}, "lazy": {module: modules}} over the project's own modules."""
     known = {_module_name(p) for p in sources()}
@@ -153,6 +155,20 @@ def test_rigdata_stands_on_no_other_package_at_import_time_and_compare_metrics_n
     g = graph()
     assert package_edges(g["top"])["rigdata"] == set()
     assert not any(t.split(".")[0] == "learned" for t in g["top"]["compare.metrics"] | g["lazy"]["compare.metrics"])
+
+
+def test_importing_the_packages_and_their_commands_does_not_load_the_simulator():
+    """The graph above as Python runs it: a fresh interpreter imports every package but testbed, and the
+    commands that default to the embedded dataset, without loading testbed."""
+    import os
+    import subprocess
+    code = ("import sys, rigdata, cosserat, shape, learned, compare, softforce, compare.run, compare.study, "
+            "learned.train, learned.evaluate, shape.train_segmentation; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'testbed'))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]", r.stdout
 
 
 def test_the_graph_reader_sees_relative_absolute_and_function_level_imports():
