@@ -129,7 +129,7 @@ def _summary(records: dict) -> dict:
 def compute_cell(spec: dict, data: str, digest: str, out: Path) -> dict:
     """Run one cell's methods on its dataset variant into folder ``out`` (predictions.csv, metrics.csv);
     returns the cell's summary (timings, calibration, runtime rows)."""
-    import testbed
+    import rigdata
     from . import perturb
     from .harness import run_comparison
     from .method import RunConfig
@@ -138,7 +138,7 @@ def compute_cell(spec: dict, data: str, digest: str, out: Path) -> dict:
     from .views import ViewSpec
 
     t0 = time.perf_counter()
-    ds = testbed.load_dataset(data, validate=False)          # the study validated it once
+    ds = rigdata.load_dataset(data, validate=False)          # the study validated it once
     meta = perturb.apply_declared(ds.meta, spec["perturbation"], spec["magnitude"])
     train = train_subset(ds.split("train"), spec.get("n_train"), spec["seed"])
     test = list(ds.split("test"))

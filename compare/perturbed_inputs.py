@@ -6,7 +6,7 @@ import zlib
 
 import numpy as np
 
-from testbed.dataset import Sequence
+from rigdata.dataset import Sequence
 
 from .views import Views
 

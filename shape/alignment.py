@@ -13,7 +13,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from testbed.render import ray_capsule
+from rigdata.geometry import ray_capsule
 
 from cosserat.validation import as_positive, as_vector
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cosserat.validation import as_count, as_positive, as_vector
+from rigdata.geometry import as_tip_cap
 
 from ._checks import as_intrinsics, as_mask, check_depth, check_field_of_view
 from .axis_depth import check_depth_on_rod, fit_axis_depth, supported
@@ -79,8 +80,7 @@ def reconstruct(mask, depth, K, base_uv, rod_radius: float = 0.01, n_points: int
     n = as_count("n_points", n_points, minimum=2, maximum=MAX_POINTS)
     if rod_length is not None:
         rod_length = as_positive("rod_length", rod_length)
-    if tip_cap not in ("flat", "round"):
-        raise ValueError(f"tip_cap must be 'flat' or 'round', got {tip_cap!r}")
+    as_tip_cap(tip_cap)
     plane = None if plane is None else as_plane(plane)
     occ = None
     if occluder is not None:

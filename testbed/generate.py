@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import storage
-from .dataset import default_split
+from rigdata import storage
+from rigdata.dataset import default_split
+
 from .generate_jobs import BACKENDS, run_jobs
 from .rig import DEFAULT_SIZE, FULL_SIZE, Rig, default_rig
 from .sequence_gen import _renderer, make_sequence, sequence_name, true_robot  # noqa: F401 - benchmarks use _renderer

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import storage
+from rigdata import storage
+
 from .rig import Rig
 from .sequence_gen import make_sequence, sequence_name
 
@@ -78,7 +79,15 @@ def _pool(rig: Rig, workers: int):
     risky = any(m in sys.modules for m in ("torch", "ray"))
     if "fork" in methods and not risky:
         _warm(rig)
-        return mp.get_context("fork").Pool(workers, initializer=_init_worker)
+        # OpenCV's worker threads must not exist while forking: a child inherits the thread pool's state without
+        # its threads, and resizing that pool (the initializer's setNumThreads) then waits forever on them
+        import cv2
+        n_threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        try:
+            return mp.get_context("fork").Pool(workers, initializer=_init_worker)
+        finally:
+            cv2.setNumThreads(n_threads)
     ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
     return ctx.Pool(workers, initializer=_init_worker)
 

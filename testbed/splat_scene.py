@@ -11,11 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from cosserat.robot import TendonRobot
+from rigdata.geometry import TIP_CAPS, as_tip_cap
 
 __all__ = ["Rect", "box_faces", "SplatScene", "TIP_CAPS"]
-
-#: end geometries the renderer draws (docs/conventions.md "Tip geometry")
-TIP_CAPS = ("flat", "round")
 
 
 def _vec(name: str, v, n: int = 3) -> np.ndarray:
@@ -161,8 +159,7 @@ class SplatScene:
         if not (math.isfinite(r) and r > 0):
             raise ValueError(f"rod_radius must be a positive number of metres, got {self.rod_radius!r}")
         set_("rod_radius", r)
-        if self.tip_cap not in TIP_CAPS:
-            raise ValueError(f"tip_cap must be one of {TIP_CAPS}, got {self.tip_cap!r}")
+        as_tip_cap(self.tip_cap)
         d = float(self.tendon_offset)
         if not (math.isfinite(d) and 0 <= d < r):
             raise ValueError(f"tendon_offset must lie in [0, rod_radius) m, got {self.tendon_offset!r}")

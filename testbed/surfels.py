@@ -9,7 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .splat_scene import TIP_CAPS, _vec
+from rigdata.geometry import as_tip_cap
+
+from .splat_scene import _vec
 
 __all__ = ["Surfels", "transport_frames", "rod_surfels"]
 
@@ -118,8 +120,7 @@ def rod_surfels(centreline_B, radius: float, spacing: float, eye_B, tip_cap: str
     h = float(spacing)
     if not (math.isfinite(h) and 0 < h <= r):
         raise ValueError(f"spacing must be a positive number of metres <= radius, got {spacing!r}")
-    if tip_cap not in TIP_CAPS:
-        raise ValueError(f"tip_cap must be one of {TIP_CAPS}, got {tip_cap!r}")
+    as_tip_cap(tip_cap)
     eye = _vec("eye_B", eye_B)
     spl, L = _centreline_spline(P)
     n_st = max(int(math.ceil(L / h)), 2) + 1
