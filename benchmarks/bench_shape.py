@@ -166,7 +166,7 @@ def end_to_end(ds, rig: Rig, frames, kept: dict) -> None:
     """Force error of cosserat.estimate_tip_force on reconstructed vs true centrelines."""
     import cosserat
     robot = cosserat.TendonRobot.from_dict(ds.meta["robot"])
-    err_rec, err_true, times, fmag, nconv, lat, ax, err_nolen = [], [], [], [], 0, [], [], []
+    err_rec, err_true, times, fmag, nconv, lat, ax = [], [], [], [], 0, [], []
     for seq, i in frames:
         rec = kept.get((seq.name, i))
         if rec is None:
@@ -177,8 +177,6 @@ def end_to_end(ds, rig: Rig, frames, kept: dict) -> None:
         w0 = time.perf_counter()
         est = cosserat.estimate_tip_force(robot, tau, pts)
         times.append(time.perf_counter() - w0)
-        no_len = cosserat.estimate_tip_force(robot, tau, pts, use_length=False)
-        err_nolen.append(np.linalg.norm(no_len.force - f_true))
         truth = seq["centreline"][i]
         ref = cosserat.estimate_tip_force(robot, tau, truth)
         nconv += int(est.converged)
@@ -199,8 +197,6 @@ def end_to_end(ds, rig: Rig, frames, kept: dict) -> None:
           f"{np.median(err_rec):.3f} N (MRE {100 * np.mean(err_rec) / fmax:.1f} % of Fmax)")
     print(f"    split at the tip: along the tip tangent (axial) mean {np.mean(ax):.3f} N, across it (lateral) "
           f"mean {np.mean(lat):.3f} N")
-    print(f"  the same, not fitting the observed length (use_length=False): mean {np.mean(err_nolen):.3f} N, "
-          f"median {np.median(err_nolen):.3f} N (MRE {100 * np.mean(err_nolen) / fmax:.1f} % of Fmax)")
     print(f"  |F_est - F| from the true centreline:      mean {np.mean(err_true):.3f} N, median "
           f"{np.median(err_true):.3f} N (MRE {100 * np.mean(err_true) / fmax:.1f} % of Fmax)")
     print(f"  estimator time per frame (cold): median {1e3 * np.median(times):.0f} ms")
