@@ -102,6 +102,8 @@ def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobo
 MIN_FREE_FRAMES = 20   # contact-free frames enough to calibrate the map on them alone
 OUTLIER_FACTOR = 4.0   # noise measurement: frames beyond 4x the median RMS misfit are outliers, not noise
 ALONG_WEIGHT = 0.05    # the end points' along-rod residuals weigh this much (20x their measured std)
+PREDICTED_DECREASE = 1e-3  # a Gauss–Newton step predicted to lower the weighted cost (≈ χ²) by less moves every
+                           # parameter by a few % of its std: a minimum (the rod solves' tolerance hides less)
 ROBUST_FRAME = 3.0     # frames whose RMS misfit exceeds 3x the median are down-weighted (failed reconstructions)
 
 
@@ -212,9 +214,12 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     free = [f for f in frames if not np.any(np.asarray(f.force, float) != 0)]
     free_only = len(free) >= MIN_FREE_FRAMES
     base = free if free_only else frames
-    # the modulus is never fitted with the map's dozen parameters (they trade against it): stage 3 fits it
-    # alone, as the one scale of modulus and tensions that the known forces fix
-    joint = False
+    # on contact-free frames the modulus and the map's gains trade against each other (shapes depend on τ/E):
+    # there the modulus is fitted afterwards, alone (stage 3), as the one scale of modulus and tensions that
+    # the known forces fix. Where the frames are mostly loaded (too few contact-free ones to fit the map on),
+    # the map fitted at the declared modulus would absorb the modulus's error into the gains and stage 3
+    # could not separate them again: the modulus is fitted with the map, its prior at the declared value
+    joint = bool(fit_modulus and not free_only and len(loaded) >= 2)
     shape_kw = {"fit_pretension": fit_pretension, "fit_exponent": fit_exponent}
     st = _fit_map(robot, pwm, base, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
                   fit_tendon_offset, offset_tolerance, max_iterations, tol, fit_modulus=joint,
@@ -235,7 +240,7 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     # stage 3: the common scale of modulus and tensions, which shapes alone cannot see (they depend on τ/E),
     # fixed by the frames whose tip force the sensor measured. Independent per-direction weights here: a
     # noise model measured before this scale is known has absorbed the scale's own misfit as "noise"
-    if fit_modulus and len(loaded) >= 2:
+    if fit_modulus and len(loaded) >= 2 and not joint:
         k, sd = _fit_force_scale(rb, m, pwm, loaded, time, sequence, camera_B, stage1_weights, modulus_tolerance)
         rb = replace(rb, youngs_modulus=rb.youngs_modulus * k)
         m = replace(m, gain=m.gain * k, pretension=m.pretension * k, saturation=m.saturation * k)
@@ -476,7 +481,8 @@ def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteres
             lam *= 10
         if not step_taken:
             predicted = float(g @ np.linalg.lstsq(H, g, rcond=1e-12)[0])
-            converged = predicted <= 1e-10 * cost or cost < 1e-20
+            whitened = weights.noise is not None or weights.sd is not None     # the cost is then a χ²
+            converged = predicted <= max(1e-10 * cost, PREDICTED_DECREASE * whitened) or cost < 1e-20
             message = "converged (no further decrease)" if converged else "no descent step found"
             break
         lam = max(lam / 3, 1e-9)

@@ -1,7 +1,7 @@
 """Result types: the equilibrium shape of a rod and a tip-force estimate."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -99,7 +99,6 @@ class ForceEstimate:
     message: str = ""
     iterations: int = 0
     n_points: int = 0
-    extra: dict = field(default_factory=dict)
     contact_probability: float = float("nan")
     hypotheses: tuple = ()
     tensions: np.ndarray | None = None

@@ -206,14 +206,16 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     tried, accuracy = [], []
 
     def check_estimates(factor, pfactor):
-        """Errors (N, 3) N and stds (N, 3) N of the checked frames (trivially covered ones left out), how many
-        were trivially covered, and {frame: error norm (N)} of every check frame (a frame without a trusted
-        estimate counts the prior mean's error)."""
+        """Errors (N, 3) N and stds (N, 3) N of the checked frames, how many were left out, and {frame: error
+        norm (N)} of every check frame (a frame without a trusted estimate counts the prior mean's error).
+        With a plate the checked frames are the contact frames (a contact frame read as free counts, as a miss):
+        the coverage promised is the contact frames', and free frames, mostly read as free with a small σ, would
+        dilute it. Without one, every frame but those trivially covered (F = 0 read as F = 0 with σ ≈ 0)."""
         pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
         err, std, trivial, norms = [], [], 0, {}
         for i, (fold_noise, held, fold_robot, fold_prior, pc) in enumerate(folds):
             nz, pr = fold_noise.scaled(factor), scaled_prior(fold_prior, pfactor)
-            for j, (tau, F, pts, tip_obs, _) in enumerate(held):
+            for j, (tau, F, pts, tip_obs, contact) in enumerate(held):
                 # a frame without a trusted estimate costs what the prior mean would miss by
                 norms[(i, j)] = float(np.linalg.norm(np.asarray(fold_prior.mean) - F))
                 try:
@@ -224,7 +226,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                 if not est.converged:
                     continue
                 norms[(i, j)] = float(np.linalg.norm(est.force - F))
-                if trivially_covered(F, est.std):
+                if (plate is not None and not contact) or trivially_covered(F, est.std):
                     trivial += 1
                     continue
                 err.append(np.abs(est.force - F))
@@ -261,7 +263,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     record.update(inflation=inflation, noise_scale_mean_error_N=accuracy, std_scale=scale,
                   prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
                   check_frames=len(check), check=how, checked_frames=n_checked,
-                  trivially_covered_frames=tried[-1][4] if tried else 0, tried=tried,
+                  frames_left_out=tried[-1][4] if tried else 0, tried=tried,
                   seconds=time.perf_counter() - t0,
                   coverage_tolerance=coverage_tolerance(3 * n_checked) if n_checked else None,
                   checked_components=3 * n_checked,
