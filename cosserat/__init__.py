@@ -9,7 +9,7 @@ from .actuation import PWMTensionMap
 from .calibration import calibrate_rig, calibrate_tension_map, measure_noise, CalibrationFrame, RigCalibration
 from .models import MODEL_NAMES, estimator_of, model_side
 from .contact import ContactState, Plate, solve_plane_contact
-from .estimation import ForcePrior, TensionPrior
+from .estimation import ForcePrior, StatisticalModel, TensionPrior
 from .noise import PointNoise, fit_point_noise
 from .forward import solve_forward
 from .inverse import estimate_tip_force
@@ -17,6 +17,6 @@ from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
 
 __all__ = ["TendonRobot", "Shape", "ForceEstimate", "solve_forward", "estimate_tip_force", "ContactState",
-           "solve_plane_contact", "Plate", "PointNoise", "fit_point_noise", "ForcePrior", "TensionPrior", "PWMTensionMap", "calibrate_tension_map",
+           "solve_plane_contact", "Plate", "PointNoise", "fit_point_noise", "ForcePrior", "TensionPrior", "StatisticalModel", "PWMTensionMap", "calibrate_tension_map",
            "calibrate_rig", "CalibrationFrame", "RigCalibration", "measure_noise", "MODEL_NAMES", "estimator_of",
            "model_side", "pcc", "prbm", "actuation"]

@@ -24,7 +24,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .actuation import PWMTensionMap
-from .estimation import TensionPrior, matched_residuals
+from .fit import matched_residuals
+from .priors import TensionPrior
 from .forward import solve_forward
 from .inverse import CosseratSide
 from .noise import PointNoise, ResidualSample, directions, fit_point_noise, whitening

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .estimation import ForcePrior, TensionPrior, estimate
+from .estimation import ForcePrior, StatisticalModel, TensionPrior, estimate
 from .forward import FORWARD_TOL, shape_from_solution, straight_guess
 from .newton import SolveReport, levenberg_marquardt
 from .robot import TendonRobot
@@ -98,14 +98,16 @@ def check_warm_start(warm_start, model: str) -> None:
                          f"{type(warm_start).__name__}")
 
 
-def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *, noise=None,
-                       prior: ForcePrior | None = None, tension_prior: TensionPrior | None = None, plate=None,
-                       contact_probability: float = 0.5, tip_observed: bool = False,
+def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *,
+                       statistics: StatisticalModel | None = None, noise=None, prior: ForcePrior | None = None,
+                       tension_prior: TensionPrior | None = None, plate=None,
+                       contact_probability: float | None = None, tip_observed: bool = False,
                        max_iterations: int = 40, n_steps: int = DEFAULT_STEPS) -> ForceEstimate:
     """Tip force (3,) N in B that makes the rod under tensions (n,) N match ordered points (M, 3) m in B.
 
     The points run base → tip with unknown arc lengths (matched by closest point; a partial view is fine).
-    The estimate is the MAP of :mod:`cosserat.estimation`: ``noise`` a PointNoise (default: independent
+    The estimate is the MAP of :mod:`cosserat.estimation` under ``statistics`` (a StatisticalModel), or
+    its parts given one by one: ``noise`` a PointNoise (default: independent
     errors whose scale is estimated from the fit's own residual), ``prior`` a ForcePrior (default isotropic,
     std 3 EI/L²), ``tension_prior`` a TensionPrior (default: the tensions are exact), ``plate`` a
     cosserat.Plate (contact and free hypotheses compared by their evidence; ``contact_probability`` the prior
@@ -123,6 +125,7 @@ def estimate_tip_force(robot: TendonRobot, tensions, points, warm_start=None, *,
     True
     """
     tau, pts = checked_inputs(robot, tensions, points, warm_start, "cosserat")
-    return estimate(CosseratSide(robot, n_steps), tau, pts, warm_start=warm_start, noise=noise, prior=prior,
-                    tension_prior=tension_prior, plate=plate, contact_probability=contact_probability,
-                    tip_observed=tip_observed, max_iterations=max_iterations)
+    return estimate(CosseratSide(robot, n_steps), tau, pts, statistics=statistics, warm_start=warm_start,
+                    noise=noise, prior=prior, tension_prior=tension_prior, plate=plate,
+                    contact_probability=contact_probability, tip_observed=tip_observed,
+                    max_iterations=max_iterations)
