@@ -319,66 +319,19 @@ def _qp_solver(p: int, m: int):
 
 
 def _solve_qp(H, g, G, h):
-    """argmin ½ δᵀHδ + gᵀδ subject to G δ <= h, or None unless its KKT conditions certify the answer: a
-    primal active-set method from δ = 0 where that is feasible (the steps' QPs are tiny: 3 to 7 unknowns),
-    else, or where it does not certify, DAQP (the buffer interface leaves the solver's own status unread)."""
-    found = _active_set_qp(H, g, G, h)
-    if found is not None and _kkt_certified(H, g, G, h, *found):
-        return found[0]
+    """argmin ½ δᵀHδ + gᵀδ subject to G δ <= h by DAQP, or None unless its KKT conditions certify the answer
+    (the buffer interface leaves the solver's own status unread)."""
     qp, names, base = _qp_solver(*G.T.shape)
     args = {**base, "h": H, "g": g, "a": G, "uba": h}
     d, _, lam, _ = (np.asarray(o).ravel() for o in qp(*(args[n] for n in names)))
-    return d if _kkt_certified(H, g, G, h, d, lam) else None
-
-
-def _kkt_certified(H, g, G, h, d, lam) -> bool:
-    """Whether (δ, multipliers λ) satisfy the KKT conditions of the QP of :func:`_solve_qp` (stationarity,
-    λ >= 0, feasibility, complementarity; relative tolerance 1e-8)."""
     if not (np.all(np.isfinite(d)) and np.all(np.isfinite(lam))):
-        return False
+        return None
     scale = 1.0 + float(np.max(np.abs(g))) + float(np.max(np.abs(H @ d)))
     slack = h - G @ d
     tol = 1e-8 * (1.0 + np.abs(h))
-    return bool(np.max(np.abs(H @ d + g + G.T @ lam)) <= 1e-8 * scale and np.all(lam >= -1e-10 * scale)
-                and np.all(slack >= -tol) and np.all(np.abs(lam * slack) <= 1e-8 * scale * (1.0 + np.abs(h))))
-
-
-def _active_set_qp(H, g, G, h, max_iterations: int = 50):
-    """(δ, λ) of the strictly convex QP of :func:`_solve_qp` by a primal active-set method started at δ = 0,
-    or None when δ = 0 is infeasible, a working set turns singular or the iterations run out."""
-    p, m = len(g), len(h)
-    if np.any(h < -1e-12 * (1.0 + np.abs(h))):
-        return None
-    d, work, at_minimum = np.zeros(p), [], False
-    for _ in range(max_iterations):
-        A = G[work]
-        k = len(work)
-        K = np.zeros((p + k, p + k))
-        K[:p, :p], K[:p, p:], K[p:, :p] = H, A.T, A
-        try:
-            sol = np.linalg.solve(K, np.concatenate([-(H @ d + g), np.zeros(k)]))
-        except np.linalg.LinAlgError:
-            return None
-        step, mult = sol[:p], sol[p:]
-        if at_minimum or np.max(np.abs(step), initial=0.0) <= 1e-12 * (1.0 + np.max(np.abs(d))):
-            at_minimum = False                      # d minimises the QP on the working set's constraints
-            if k == 0 or np.min(mult) >= 0.0:
-                lam = np.zeros(m)
-                lam[work] = mult
-                return d, lam
-            work.pop(int(np.argmin(mult)))         # the constraint that holds the iterate back the wrong way
-            continue
-        Gs = G @ step
-        slack = h - G @ d
-        alpha, block = 1.0, None
-        for i in np.flatnonzero(Gs > 1e-14 * (1.0 + np.abs(h))):
-            if i not in work and slack[i] / Gs[i] < alpha:
-                alpha, block = max(float(slack[i] / Gs[i]), 0.0), int(i)
-        d = d + alpha * step
-        if block is not None:
-            work.append(block)
-        at_minimum = block is None
-    return None
+    ok = (np.max(np.abs(H @ d + g + G.T @ lam)) <= 1e-8 * scale and np.all(lam >= -1e-10 * scale)
+          and np.all(slack >= -tol) and np.all(np.abs(lam * slack) <= 1e-8 * scale * (1.0 + np.abs(h))))
+    return d if ok else None
 
 
 def _constraints(frame: FrameProblem, hyp: Hypothesis, layout: Layout, theta):
