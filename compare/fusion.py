@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from softforce.error_model import coverage_2sigma  # noqa: F401  (the one coverage; used by the hybrids)
+
 #: two-sided 95 % point of the standard normal: 2-sigma coverage is about 0.95 when a variance is honest
 Z95 = 1.959964
 
@@ -52,10 +54,3 @@ def variance_scale(errors: np.ndarray, variance: np.ndarray, coverage: float = 0
         raise ValueError(f"variance_scale needs at least 10 finite held-out frames, got {int(ok.sum())}")
     z = np.abs(e[ok]) / np.sqrt(v[ok])
     return (np.quantile(z, coverage, axis=0) / Z95) ** 2
-
-
-def coverage_2sigma(errors: np.ndarray, std: np.ndarray) -> float:
-    """Errors (N,3) and standard deviations (N,3) -> fraction of finite components with |error| <= 2 std."""
-    e, s = np.asarray(errors, float).ravel(), np.asarray(std, float).ravel()
-    ok = np.isfinite(e) & np.isfinite(s)
-    return float(np.mean(np.abs(e[ok]) <= 2.0 * s[ok])) if ok.any() else float("nan")

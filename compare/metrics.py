@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from learned.metrics import force_metrics   # the one NaN-aware metric, shared with learned
+from softforce.error_model import coverage_2sigma as coverage_of_errors
 
 __all__ = ["force_metrics", "fmax_of", "coverage_2sigma", "contact_metrics", "Predictions", "write_metrics_csv", "read_metrics_csv",
            "metrics_from_predictions", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "TEXT_COLUMNS", "PREDICTION_COLUMNS",
@@ -51,16 +52,14 @@ def fmax_of(true) -> float:
 
 
 def coverage_2sigma(true, pred, std) -> float:
-    """Fraction of force components (N, 3) with |F − F'| <= 2σ, over rows with finite pred and std (NaN if none).
+    """Fraction of force components (N, 3) with |F − F'| <= 2σ, over rows with finite pred and std (NaN if none):
+    softforce.error_model.coverage_2sigma of the errors.
 
     >>> coverage_2sigma([[1.0, 0, 0]], [[0.9, 0, 0.5]], [[0.1, 0.1, 0.1]])
     0.6666666666666666
     """
-    t, p, s = (np.asarray(a, float).reshape(-1, 3) for a in (true, pred, std))
-    ok = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(s), axis=1)
-    if not ok.any():
-        return float("nan")
-    return float(np.mean(np.abs(p[ok] - t[ok]) <= 2.0 * s[ok]))
+    t, p = (np.asarray(a, float).reshape(-1, 3) for a in (true, pred))
+    return coverage_of_errors(p - t, std)
 
 
 def contact_metrics(true, pred, std, contact, contact_pred) -> dict:

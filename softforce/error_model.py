@@ -65,6 +65,21 @@ def better_noise_scale(norms: dict) -> tuple[float, list]:
     return best, table
 
 
+def coverage_2sigma(errors, std) -> float:
+    """Errors (N, 3) N and standard deviations (N, 3) N (any equal shapes) -> the fraction of components with
+    |error| <= 2 std, over those where both are finite (NaN if none). Every coverage the project reports (the
+    check here, metrics.csv, the hybrids' calibration) is this one.
+
+    >>> coverage_2sigma([[0.1, 0.0, 0.5]], [[0.1, 0.1, 0.1]])
+    0.6666666666666666
+    """
+    e, s = np.asarray(errors, float).ravel(), np.asarray(std, float).ravel()
+    if e.shape != s.shape:
+        raise ValueError(f"errors ({np.shape(errors)}) and std ({np.shape(std)}) must have the same shape")
+    ok = np.isfinite(e) & np.isfinite(s)
+    return float(np.mean(np.abs(e[ok]) <= 2.0 * s[ok])) if ok.any() else float("nan")
+
+
 def coverage_tolerance(n: int) -> float:
     """One binomial standard error of a 2σ coverage measured on n force components at the target rate."""
     return float(np.sqrt(COVERAGE_TARGET * (1.0 - COVERAGE_TARGET) / max(int(n), 1)))
@@ -248,7 +263,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         for pfactor in (1.0,) + PRIOR_INFLATION_STEPS:
             err, std, trivial, _ = runs[inflation] if pfactor == 1.0 else check_estimates(inflation, pfactor)
             for c in STD_SCALE_STEPS:
-                coverage = float(np.mean(err <= 2 * c * std + 1e-9)) if len(err) else float("nan")
+                coverage = coverage_2sigma(err, c * std)
                 tried.append([c, pfactor, coverage, len(err), trivial])
                 scale, prior_inflation = c, pfactor
                 if reached(coverage, 3 * len(err)) or not len(err):
