@@ -6,7 +6,7 @@ Units are SI and frames are those of docs/conventions.md.
 """
 from . import actuation, pcc, prbm
 from .actuation import PWMTensionMap
-from .calibration import calibrate_rig, calibrate_tension_map, measure_noise, CalibrationFrame, RigCalibration
+from .calibration import calibrate_rig, measure_noise, CalibrationFrame, RigCalibration
 from .models import MODEL_NAMES, estimator_of, model_side
 from .contact import ContactState, Plate, solve_plane_contact
 from .estimation import ForcePrior, StatisticalModel, TensionPrior
@@ -17,6 +17,6 @@ from .robot import TendonRobot
 from .solution import ForceEstimate, Shape
 
 __all__ = ["TendonRobot", "Shape", "ForceEstimate", "solve_forward", "estimate_tip_force", "ContactState",
-           "solve_plane_contact", "Plate", "PointNoise", "fit_point_noise", "ForcePrior", "TensionPrior", "StatisticalModel", "PWMTensionMap", "calibrate_tension_map",
+           "solve_plane_contact", "Plate", "PointNoise", "fit_point_noise", "ForcePrior", "TensionPrior", "StatisticalModel", "PWMTensionMap",
            "calibrate_rig", "CalibrationFrame", "RigCalibration", "measure_noise", "MODEL_NAMES", "estimator_of",
            "model_side", "pcc", "prbm", "actuation"]

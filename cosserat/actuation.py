@@ -16,8 +16,7 @@ Friction, lag and hysteresis live here, never in the rod: the rod sees the tensi
 :class:`MapState` (the lag's output, the previous command and the body tension behind the friction) from
 frame to frame and gives the tensions that :meth:`PWMTensionMap.tensions` gives on the whole history.
 
-The map's parameters are fitted to observed centrelines by :mod:`cosserat.calibration` (``calibrate_rig``,
-and its contact-free special case ``calibrate_tension_map``).
+The map's parameters are fitted to observed centrelines by :mod:`cosserat.calibration` (``calibrate_rig``).
 """
 from __future__ import annotations
 

@@ -14,8 +14,7 @@ frames (F = the sensor's reading) — pin the model down:
    tensions and the known force, nothing fitted per frame — split into depth, lateral and along-rod
    components, give the :class:`cosserat.noise.PointNoise` by maximum likelihood. They hold every error the
    estimator meets: the reconstruction's, the map's tension error (a smooth, correlated shape error) and the
-   rod model's own. (:func:`fit_tension_prior` measures the map's error as a tension prior instead, for
-   users who estimate tension corrections per frame.)
+   rod model's own.
 """
 from __future__ import annotations
 
@@ -25,15 +24,14 @@ import numpy as np
 
 from .actuation import PWMTensionMap
 from .fit import matched_residuals
-from .priors import TensionPrior
 from .forward import solve_forward
 from .inverse import CosseratSide
 from .noise import PointNoise, ResidualSample, directions, fit_point_noise, whitening
 from .robot import TendonRobot
 from .validation import as_count, as_points, as_tolerance
 
-__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "measure_noise", "fit_tension_prior",
-           "contact_gap_std", "calibrate_tension_map", "CalibrationReport"]
+__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "measure_noise", "contact_gap_std",
+           "undetermined_motors"]
 
 # finite-difference steps per parameter kind: gain N/PWM, deadband PWM, hysteresis (-), time constant s,
 # log modulus (-), tendon offset m
@@ -53,7 +51,7 @@ class CalibrationFrame:
 
 @dataclass
 class RigCalibration:
-    """Result of :func:`calibrate_rig`: calibrated robot and map, measured noise and tension error, fit report.
+    """Result of :func:`calibrate_rig`: calibrated robot and map, the measured point noise, fit report.
 
     ``parameters`` maps each fitted quantity to (value, standard deviation); ``rms`` is the RMS point misfit (m).
     """
@@ -61,7 +59,6 @@ class RigCalibration:
     robot: TendonRobot
     tension_map: PWMTensionMap
     noise: PointNoise | None
-    tension_prior: TensionPrior | None
     rms: float
     iterations: int
     converged: bool
@@ -79,9 +76,7 @@ class RigCalibration:
                 "time_constant_s": float(m.time_constant), "pretension_N": float(m.pretension),
                 "exponent": float(m.exponent), "pwm_scale": float(m.pwm_scale), "hold": m.hold,
                 "parameters": {k: [float(v[0]), float(v[1])] for k, v in self.parameters.items()},
-                "noise": None if self.noise is None else self.noise.as_dict(),
-                "tension_prior": None if self.tension_prior is None else
-                {"absolute_N": self.tension_prior.absolute, "relative": self.tension_prior.relative}}
+                "noise": None if self.noise is None else self.noise.as_dict()}
 
 
 def _sequences(sequence, T: int) -> list[np.ndarray]:
@@ -191,7 +186,8 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     (rows of that history with observed points and known forces), the starting map, the camera centre
     ``camera_B`` (3,) m in B (anisotropic weights and noise directions; None: isotropic), the parameters to fit,
     the priors' standard deviations (relative for the modulus, metres for the offset), and whether to measure
-    the tension error and point noise (needs at least 4 frames). Returns a RigCalibration.
+    the point noise (needs at least 4 frames). Returns a RigCalibration; it is not converged, and says why,
+    when a motor's gain and deadband are not determined by the frames (:func:`undetermined_motors`).
 
     Example
     -------
@@ -205,7 +201,19 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     >>> bool(cal.converged), np.round(cal.tension_map.deadband, 3).tolist()
     (True, [10.0, 10.0, 10.0, 10.0])
     """
-    frames = list(frames)
+    if not isinstance(robot, TendonRobot):
+        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
+    if not isinstance(initial, PWMTensionMap):
+        raise ValueError(f"initial must be a PWMTensionMap, got {type(initial).__name__}")
+    max_iterations = as_count("max_iterations", max_iterations, 1, 1000,
+                              lambda k: "too long: every iteration solves the rod on every calibration frame")
+    tol = as_tolerance("tol", tol, 1e-1, unit="(relative parameter change)", lower=1e-15)
+    checked = []
+    for f in frames:
+        if not isinstance(f, CalibrationFrame):
+            raise ValueError(f"frames must be CalibrationFrame objects (index, points, force), got {type(f).__name__}")
+        checked.append(replace(f, points=as_points(f.points, 0.2 * robot.length)))
+    frames = checked
     loaded = [f for f in frames if np.any(np.asarray(f.force, float) != 0)]
     camera = None if camera_B is None else np.asarray(camera_B, float)
     runs = _sequences(sequence, len(np.atleast_2d(pwm)))
@@ -246,11 +254,13 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
         rb = replace(rb, youngs_modulus=rb.youngs_modulus * k)
         m = replace(m, gain=m.gain * k, pretension=m.pretension * k, saturation=m.saturation * k)
         params["log_modulus"] = (float(np.log(rb.youngs_modulus / robot.youngs_modulus)), sd)
-    tprior = None
     if measure_noise and len(frames) >= 4:
         noise = _noise_at(rb, m, pwm, frames, time, runs, camera)
-    return RigCalibration(rb, m, noise, tprior, st["rms"], st["iterations"], st["converged"], st["message"],
-                          st["n_frames"], params)
+    converged, message = st["converged"], st["message"]
+    undetermined = undetermined_motors(np.atleast_2d(np.asarray(pwm, float)), np.array([f.index for f in frames]), m)
+    if undetermined:
+        converged, message = False, f"not determined by these frames: {undetermined}; the other parameters: {message}"
+    return RigCalibration(rb, m, noise, st["rms"], st["iterations"], converged, message, st["n_frames"], params)
 
 
 def _noise_at(robot, m, pwm, frames, time, runs, camera):
@@ -576,91 +586,6 @@ def contact_gap_std(side, tensions: np.ndarray, forces: np.ndarray, plate) -> fl
         _, P, _ = side.evaluate(x, F, tau)
         gaps.append(plate.gap(P[-1]))
     return float(np.sqrt(np.mean(np.square(gaps)))) if gaps else float("nan")
-
-
-def fit_tension_prior(delta: np.ndarray, tau: np.ndarray) -> TensionPrior:
-    """TensionPrior (std = a + b τ) by maximum likelihood of tension errors delta (F, n) N at tensions tau (F, n) N:
-    ML fit of δτ_ij ~ N(0, (a + b τ_ij)²) over frames and tendons (a, b >= 0)."""
-    from scipy.optimize import minimize
-
-    def nll(p):
-        a, b = np.exp(p)
-        sd = a + b * np.abs(tau)
-        return float(np.sum(np.log(sd) + 0.5 * (delta / sd) ** 2))
-
-    rms = max(float(np.sqrt(np.mean(delta**2))), 1e-4)
-    best = min((minimize(nll, np.log([rms * f, 0.05 * g + 1e-4]), method="Nelder-Mead") for f, g in
-                ((1.0, 0.1), (0.3, 1.0), (0.1, 2.0))), key=lambda r: r.fun)
-    a, b = np.exp(best.x)
-    return TensionPrior(absolute=float(max(a, 1e-4)), relative=float(min(b, 2.0)))
-
-
-@dataclass
-class CalibrationReport:
-    """Outcome of a calibration: fitted map, RMS point misfit (m), iterations, converged flag, frames used."""
-
-    tension_map: PWMTensionMap
-    rms: float
-    iterations: int
-    converged: bool
-    n_frames: int
-    message: str
-
-
-def calibrate_tension_map(robot: TendonRobot, pwm, points, initial: PWMTensionMap, free=None, time=None,
-                          sequence=None, fit_hysteresis: bool = False, fit_time_constant: bool = False,
-                          max_iterations: int = 15, tol: float = 1e-6) -> CalibrationReport:
-    """Fit gain and deadband per motor (optionally h and the lag time constant) from contact-free frames.
-
-    Takes PWM (T, n) of one or more whole sequences in time order, the observed centrelines ``points`` (T
-    entries, each (M_j, 3) m in B, or None where a frame was not observed), the starting map, a mask ``free``
-    (T,) of frames without contact (default all), the sample times ``time`` (T,) s (needed for the lag) and
-    ``sequence`` (T,) labels (frames with one label form one sequence; default: all one sequence). Only free,
-    observed frames enter the misfit; every frame drives the map's history (lag, friction).
-    Returns a CalibrationReport.
-
-    Example
-    -------
-    >>> robot = TendonRobot()
-    >>> truth = PWMTensionMap.linear(4, 0.03, deadband=10.0)
-    >>> pwm = np.vstack([np.diag([60.0] * 4), np.diag([120.0] * 4)])     # one motor at a time, two levels
-    >>> pts = [solve_forward(robot, t).at(np.linspace(0, robot.length, 20)) for t in truth.tensions(pwm)]
-    >>> rep = calibrate_tension_map(robot, pwm, pts, PWMTensionMap.linear(4, 0.02))
-    >>> bool(rep.converged), np.round(rep.tension_map.deadband, 3).tolist()
-    (True, [10.0, 10.0, 10.0, 10.0])
-    """
-    if not isinstance(robot, TendonRobot):
-        raise ValueError(f"robot must be a TendonRobot, got {type(robot).__name__}")
-    if not isinstance(initial, PWMTensionMap):
-        raise ValueError(f"initial must be a PWMTensionMap, got {type(initial).__name__}")
-    max_iterations = as_count("max_iterations", max_iterations, 1, 1000,
-                              lambda k: "too long: every iteration solves the rod on every calibration frame")
-    tol = as_tolerance("tol", tol, 1e-1, unit="(relative parameter change)", lower=1e-15)
-    try:
-        pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
-    except (TypeError, ValueError):
-        raise ValueError("pwm must be a (T, n) array of numbers") from None
-    n = robot.n_tendons
-    if pwm.ndim != 2 or pwm.shape[1] != n:
-        raise ValueError(f"pwm must have shape (T, {n}), got {pwm.shape}")
-    T = len(pwm)
-    free = np.ones(T, bool) if free is None else np.asarray(free, bool)
-    if free.shape != (T,):
-        raise ValueError(f"free must have shape ({T},), got {free.shape}")
-    if len(points) != T:
-        raise ValueError(f"points must hold one entry (centreline or None) per PWM frame ({T}), got {len(points)}")
-    idx = np.flatnonzero(free & np.array([p is not None for p in points]))
-    if len(idx) < 2:
-        raise ValueError("calibration needs at least 2 contact-free frames with observed points")
-    frames = [CalibrationFrame(int(k), as_points(points[k], 0.2 * robot.length)) for k in idx]
-    cal = calibrate_rig(robot, pwm, frames, initial, time=time, sequence=sequence, fit_hysteresis=fit_hysteresis,
-                        fit_time_constant=fit_time_constant, measure_noise=False, max_iterations=max_iterations,
-                        tol=tol)
-    converged, message = cal.converged, cal.message
-    undetermined = undetermined_motors(pwm, idx, cal.tension_map)
-    if undetermined:
-        converged, message = False, f"not determined by these frames: {undetermined}; the other parameters: {message}"
-    return CalibrationReport(cal.tension_map, cal.rms, cal.iterations, converged, cal.n_frames, message)
 
 
 def undetermined_motors(pwm: np.ndarray, frames: np.ndarray, tension_map: PWMTensionMap) -> str:

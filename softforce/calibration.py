@@ -50,6 +50,23 @@ def _pick(pairs: list, n: int, rng) -> list:
     return [pairs[i] for i in np.sort(rng.choice(len(pairs), n, replace=False))]
 
 
+def truth_frames(train: list, counts: dict, seed: int = 0) -> dict:
+    """{"calibration", "check"} frames (tensions, force, points, tip_observed, contact) from training sequences'
+    true centrelines and tensions (the diagnostic rows fed the truth): 3 frames of every sequence (seeded), the
+    first counts["free"] + counts["contact"] for the calibration, the next counts["check"] to check on."""
+    rng = np.random.default_rng(seed)
+    picks = []
+    for seq in train:
+        contact = contact_of(seq)
+        tau, F, C = (np.asarray(seq[k], float) for k in ("tension", "force", "centreline"))
+        for k in rng.choice(len(seq), min(len(seq), 3), replace=False):
+            picks.append((tau[k], F[k] if contact[k] else np.zeros(3), C[k], True, bool(contact[k])))
+    n_cal = counts["free"] + counts["contact"]
+    order = rng.permutation(len(picks))
+    return {"calibration": [picks[i] for i in order[:n_cal]],
+            "check": [picks[i] for i in order[n_cal: n_cal + counts["check"]]]}
+
+
 def initial_tension_map(meta: dict, n: int, scan=None) -> tuple[cosserat.PWMTensionMap, str]:
     """The map the calibration starts from and how it was chosen.
 

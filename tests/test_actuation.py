@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from cosserat import PWMTensionMap, TendonRobot, calibrate_tension_map, solve_forward
+from cosserat import CalibrationFrame, PWMTensionMap, TendonRobot, calibrate_rig, solve_forward
 from cosserat.actuation import first_order_lag
 
 
@@ -45,6 +45,11 @@ def test_lag_is_exact_for_the_input_its_hold_describes():
         PWMTensionMap(np.zeros(1), np.ones(1), np.ones(1), hold="cubic")
 
 
+def _free_frames(points):
+    """CalibrationFrames of the observed (not None) contact-free centrelines, indexed by their PWM row."""
+    return [CalibrationFrame(k, p) for k, p in enumerate(points) if p is not None]
+
+
 def test_calibration_recovers_gain_and_deadband_from_free_shapes():
     robot = TendonRobot()
     truth = PWMTensionMap(np.array([10.0, 15.0, 12.0, 8.0]), np.array([0.03, 0.025, 0.035, 0.03]),
@@ -53,7 +58,7 @@ def test_calibration_recovers_gain_and_deadband_from_free_shapes():
     pwm = rng.uniform(0, 120, (14, 4))
     pwm[rng.uniform(size=(14, 4)) < 0.4] = 0.0      # antagonists often slack, as in a real rig
     pts = [solve_forward(robot, t).at(np.linspace(0, robot.length, 25)) for t in truth.static(pwm)]
-    rep = calibrate_tension_map(robot, pwm, pts, PWMTensionMap.linear(4, 0.02))
+    rep = calibrate_rig(robot, pwm, _free_frames(pts), PWMTensionMap.linear(4, 0.02), measure_noise=False)
     assert rep.converged, rep.message
     np.testing.assert_allclose(rep.tension_map.gain, truth.gain, rtol=1e-3)
     np.testing.assert_allclose(rep.tension_map.deadband, truth.deadband, atol=0.05)
@@ -74,7 +79,8 @@ def test_calibration_recovers_hysteresis_and_lag_from_sequences():
     # every other frame observed: the unobserved ones still drive the lag and the winding direction
     pts = [solve_forward(robot, x).at(s) if k % 2 == 0 else None for k, x in enumerate(tau)]
     fit = dict(time=times, fit_hysteresis=True, fit_time_constant=True, max_iterations=30)
-    rep = calibrate_tension_map(robot, pwm, pts, PWMTensionMap.linear(4, 0.02), sequence=labels, **fit)
+    rep = calibrate_rig(robot, pwm, _free_frames(pts), PWMTensionMap.linear(4, 0.02), sequence=labels,
+                        measure_noise=False, **fit)
     assert rep.converged, rep.message
     assert rep.n_frames == 12
     np.testing.assert_allclose(rep.tension_map.gain, truth.gain, rtol=1e-4)
@@ -84,22 +90,25 @@ def test_calibration_recovers_hysteresis_and_lag_from_sequences():
     assert rep.rms < 1e-8
     # read as one sequence, the second run inherits the first one's history: the model no longer fits
     fit["time"] = np.concatenate([t, t + 12 * 0.2])
-    one = calibrate_tension_map(robot, pwm, pts, PWMTensionMap.linear(4, 0.02), **fit)
+    one = calibrate_rig(robot, pwm, _free_frames(pts), PWMTensionMap.linear(4, 0.02), measure_noise=False, **fit)
     assert one.rms > 1e3 * max(rep.rms, 1e-12)
 
 
 def test_calibration_input_checks():
     robot = TendonRobot()
+    frames = [CalibrationFrame(k, np.linspace([0, 0, 0], [0, 0, 0.15], 5)) for k in range(3)]
     with pytest.raises(ValueError, match="pwm"):
-        calibrate_tension_map(robot, np.zeros((3, 3)), [np.zeros((3, 3))] * 3, PWMTensionMap.linear(4, 0.1))
-    with pytest.raises(ValueError, match="contact-free"):
-        calibrate_tension_map(robot, np.zeros((3, 4)), [np.zeros((3, 3))] * 3, PWMTensionMap.linear(4, 0.1),
-                              free=np.array([True, False, False]))
+        calibrate_rig(robot, np.zeros((3, 3)), frames, PWMTensionMap.linear(4, 0.1))
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        calibrate_rig(robot, np.ones((3, 4)), frames[:1], PWMTensionMap.linear(4, 0.1))
     with pytest.raises(ValueError, match="time"):
-        calibrate_tension_map(robot, np.zeros((3, 4)), [np.zeros((3, 3))] * 3, PWMTensionMap.linear(4, 0.1),
-                              fit_time_constant=True)
+        calibrate_rig(robot, np.zeros((3, 4)), frames, PWMTensionMap.linear(4, 0.1), fit_time_constant=True)
     with pytest.raises(ValueError, match="sequence"):
-        calibrate_tension_map(robot, np.zeros((3, 4)), [np.zeros((3, 3))] * 3, PWMTensionMap.linear(4, 0.1),
-                              sequence=[0, 1])
+        calibrate_rig(robot, np.zeros((3, 4)), frames, PWMTensionMap.linear(4, 0.1), sequence=[0, 1])
+    with pytest.raises(ValueError, match="CalibrationFrame"):
+        calibrate_rig(robot, np.ones((3, 4)), [np.zeros((5, 3))] * 3, PWMTensionMap.linear(4, 0.1))
+    with pytest.raises(ValueError, match="start near the base"):
+        calibrate_rig(robot, np.ones((3, 4)), [CalibrationFrame(0, np.full((5, 3), 0.1))] * 2,
+                      PWMTensionMap.linear(4, 0.1))
     with pytest.raises(ValueError, match="gain"):
         PWMTensionMap(np.zeros(2), np.array([-1.0, 1.0]), np.ones(2))

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 import cosserat
 import shape
-from cosserat import PWMTensionMap, TendonRobot, calibrate_tension_map, pcc, prbm, solve_forward
+from cosserat import CalibrationFrame, PWMTensionMap, TendonRobot, calibrate_rig, pcc, prbm, solve_forward
 
 sys.path.insert(0, os.path.dirname(__file__))
 import _shape_render as R  # noqa: E402
@@ -153,26 +153,30 @@ def test_tension_map_refuses_nan_saturation_and_bad_time():
         m.tensions([[float("nan")], [20.0]], time=[0.0, 0.2])
 
 
+def _frames(points):
+    return [CalibrationFrame(k, p) for k, p in enumerate(points)]
+
+
 def test_calibration_on_degenerate_pwm_is_not_converged():
     pts = [solve_forward(ROBOT, [0.5, 0, 0, 0]).at(np.linspace(0, ROBOT.length, 15)) for _ in range(3)]
     with pytest.raises(ValueError, match="non-zero PWM"):                 # was: "converged" at 19 mm RMS
-        calibrate_tension_map(ROBOT, np.zeros((3, 4)), pts, PWMTensionMap.linear(4, 0.02))
+        calibrate_rig(ROBOT, np.zeros((3, 4)), _frames(pts), PWMTensionMap.linear(4, 0.02))
     # one motor never driven: its gain and deadband are reported, the others are fitted
     truth = PWMTensionMap.linear(4, 0.03, deadband=10.0)
     pwm = np.vstack([np.diag([60.0, 60, 60, 0]), np.diag([120.0, 120, 120, 0])])
     pts = [solve_forward(ROBOT, t).at(np.linspace(0, ROBOT.length, 15)) for t in truth.tensions(pwm)]
-    rep = calibrate_tension_map(ROBOT, pwm, pts, PWMTensionMap.linear(4, 0.02))
+    rep = calibrate_rig(ROBOT, pwm, _frames(pts), PWMTensionMap.linear(4, 0.02), measure_noise=False)
     assert not rep.converged and "gain and deadband of motor 3" in rep.message and "motor 0" not in rep.message
     pwm1 = pwm.copy()
     pwm1[:, 3] = 80.0                                                    # motor 3 held at one level
     pts1 = [solve_forward(ROBOT, t).at(np.linspace(0, ROBOT.length, 15)) for t in truth.tensions(pwm1)]
-    rep1 = calibrate_tension_map(ROBOT, pwm1, pts1, PWMTensionMap.linear(4, 0.02))
+    rep1 = calibrate_rig(ROBOT, pwm1, _frames(pts1), PWMTensionMap.linear(4, 0.02), measure_noise=False)
     assert not rep1.converged and "motor 3 separately" in rep1.message
     np.testing.assert_allclose(rep.tension_map.gain[:3], 0.03, rtol=1e-6)
     for kw, match in ((dict(max_iterations=0), "max_iterations"), (dict(tol=float("nan")), "tol"),
                       (dict(initial="map"), "initial")):
         with pytest.raises(ValueError, match=match):
-            calibrate_tension_map(ROBOT, pwm, pts, **{"initial": PWMTensionMap.linear(4, 0.02), **kw})
+            calibrate_rig(ROBOT, pwm, _frames(pts), **{"initial": PWMTensionMap.linear(4, 0.02), **kw})
 
 
 @FAST

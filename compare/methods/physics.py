@@ -18,6 +18,7 @@ import cosserat as rod
 import softforce
 from cosserat import prbm as prb_model
 from softforce import sensor as sf_sensor
+from softforce.calibration import truth_frames
 
 from .. import physics
 from ..method import InputTypes, Method, Prediction
@@ -111,20 +112,9 @@ class PhysicsMethod(Method):
 
 
 def _true_frames(train, config) -> dict:
-    """{"calibration", "check"} tuples (tensions, force, points, tip_observed, contact) from the training
-    split's true centrelines and tensions (a few frames of every sequence, seeded)."""
-    rng = np.random.default_rng(config.seed)
-    picks = []
-    for seq in train:
-        contact = physics.contact_of(seq)
-        tau, F, C = (np.asarray(seq[k], float) for k in ("tension", "force", "centreline"))
-        for k in rng.choice(len(seq), min(len(seq), 3), replace=False):
-            picks.append((tau[k], F[k] if contact[k] else np.zeros(3), C[k], True, bool(contact[k])))
-    n = physics.CALIBRATION_FRAMES[bool(config.quick)]
-    order = rng.permutation(len(picks))
-    cal = [picks[i] for i in order[: n["free"] + n["contact"]]]
-    check = [picks[i] for i in order[n["free"] + n["contact"]: n["free"] + n["contact"] + n["check"]]]
-    return {"calibration": cal, "check": check}
+    """The training split's true-centreline frames (softforce.calibration.truth_frames) at the run's counts."""
+    counts = getattr(config, "calibration_frames", None) or physics.CALIBRATION_FRAMES[bool(config.quick)]
+    return truth_frames(train, counts, config.seed)
 
 
 @register
