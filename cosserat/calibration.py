@@ -24,19 +24,17 @@ import numpy as np
 
 from .actuation import PWMTensionMap
 from .fit import matched_residuals
-from .forward import solve_forward
 from .inverse import CosseratSide
-from .noise import PointNoise, ResidualSample, directions, fit_point_noise, whitening
+from .map_fit import fit_force_scale, fit_map, map_tensions, residual_sample, sequence_runs
+from .noise import PointNoise, fit_point_noise
 from .robot import TendonRobot
 from .validation import as_count, as_points, as_tolerance
 
 __all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "measure_noise", "contact_gap_std",
            "undetermined_motors"]
 
-# finite-difference steps per parameter kind: gain N/PWM, deadband PWM, hysteresis (-), time constant s,
-# log modulus (-), tendon offset m
-_FD_STEP = {"gain": 1e-7, "deadband": 1e-4, "hysteresis": 1e-6, "time_constant": 1e-6, "log_modulus": 1e-4,
-            "tendon_offset": 1e-6, "pretension": 1e-6, "exponent": 1e-6}
+MIN_FREE_FRAMES = 20   # contact-free frames enough to calibrate the map on them alone
+OUTLIER_FACTOR = 4.0   # noise measurement: frames beyond 4x the median RMS misfit are outliers, not noise
 
 
 @dataclass(frozen=True)
@@ -77,101 +75,6 @@ class RigCalibration:
                 "exponent": float(m.exponent), "pwm_scale": float(m.pwm_scale), "hold": m.hold,
                 "parameters": {k: [float(v[0]), float(v[1])] for k, v in self.parameters.items()},
                 "noise": None if self.noise is None else self.noise.as_dict()}
-
-
-def _sequences(sequence, T: int) -> list[np.ndarray]:
-    """Frame indices of each sequence, in order of first appearance, from labels (T,) (None: one sequence)."""
-    if sequence is None:
-        return [np.arange(T)]
-    labels = np.asarray(sequence)
-    if labels.shape != (T,):
-        raise ValueError(f"sequence must hold one label per PWM frame, shape ({T},), got {labels.shape}")
-    _, first = np.unique(labels, return_index=True)
-    return [np.flatnonzero(labels == labels[i]) for i in np.sort(first)]
-
-
-def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobot:
-    return replace(robot, youngs_modulus=robot.youngs_modulus * float(np.exp(log_modulus)),
-                   tendon_offset=float(offset))
-
-
-MIN_FREE_FRAMES = 20   # contact-free frames enough to calibrate the map on them alone
-OUTLIER_FACTOR = 4.0   # noise measurement: frames beyond 4x the median RMS misfit are outliers, not noise
-ALONG_WEIGHT = 0.05    # the end points' along-rod residuals weigh this much (20x their measured std)
-PREDICTED_DECREASE = 1e-3  # a Gauss–Newton step predicted to lower the weighted cost (≈ χ²) by less moves every
-                           # parameter by a few % of its std: a minimum (the rod solves' tolerance hides less)
-ROBUST_FRAME = 3.0     # frames whose RMS misfit exceeds 3x the median are down-weighted (failed reconstructions)
-
-
-class _Weights:
-    """Weights of the calibration residuals: 1/σ per direction (depth, lateral, along; anisotropic iid) and a
-    robust per-frame factor min(1, 3 median / rms) that keeps failed reconstructions from steering the fit."""
-
-    def __init__(self, camera_B, noise: PointNoise | None = None):
-        self.camera_B = camera_B
-        self.sd = None            # (depth, lateral, along) m; None: unit weights (metres)
-        self.frame = {}           # frame index -> factor (robust), 1 when absent
-        self.noise = noise        # a measured PointNoise: whiten with it (correlated errors count once)
-
-    def apply(self, e, J, match, j=None):
-        """Weighted residual rows (r,) and Jacobian (r, p) of point residuals e (M, 3), J (M, 3, p) of frame j."""
-        w = self.frame.get(j, 1.0)
-        r, A = self._apply(e, J, match)
-        return w * r, w * A
-
-    def _apply(self, e, J, match):
-        # the first and last points always carry an along-rod row (zero where matched inside the curve: the
-        # residuals of matched_residuals have no tangential part there), so the row count never changes.
-        # Those rows are down-weighted ALONG_WEIGHT: the rod's length (its axial strain) depends on the sum of
-        # the tensions, which is what the map gets least right, and would bias the modulus; bending is fitted
-        ends = np.zeros(len(e), bool)
-        ends[[0, -1]] = True
-        if self.noise is not None:
-            W = whitening(self.noise, match.s, match.points, match.tangents, ends)
-            r, A = W.rows(e, J)
-            r[-2:] *= ALONG_WEIGHT
-            A[-2:] *= ALONG_WEIGHT
-            return r, A
-        if self.camera_B is None or self.sd is None:
-            return e.ravel(), J.reshape(-1, J.shape[2])
-        d, l = directions(match.points, match.tangents, self.camera_B)
-        end = np.flatnonzero(ends)
-        t = match.tangents[end]
-        along = ALONG_WEIGHT / self.sd[2]
-        rows = [np.einsum("ij,ij->i", e, d) / self.sd[0], np.einsum("ij,ij->i", e, l) / self.sd[1],
-                np.einsum("ij,ij->i", e[end], t) * along]
-        jacs = [np.einsum("ijp,ij->ip", J, d) / self.sd[0], np.einsum("ijp,ij->ip", J, l) / self.sd[1],
-                np.einsum("ijp,ij->ip", J[end], t) * along]
-        return np.concatenate(rows), np.vstack(jacs)
-
-    def update(self, res: list) -> None:
-        """Re-estimate the three scales (m, robust, floored at 1 µm) and the frame factors from residuals
-        res (list of (e, J, match) or None, one per frame)."""
-        items = [(j, x) for j, x in enumerate(res) if x is not None]
-        if not items:
-            return
-        if self.camera_B is not None and self.noise is None:
-            samples = [_sample(e, mt, self.camera_B) for _, (e, _, mt) in items]
-            comp = [np.concatenate([getattr(s, k) for s in samples]) for k in ("depth", "lateral", "along_end")]
-            self.sd = tuple(max(float(1.4826 * np.median(np.abs(c))) if c.size else 1e-3, 1e-6) for c in comp)
-        rms = {}
-        for j, (e, J, mt) in items:
-            r, _ = self._apply(e, np.zeros(e.shape + (1,)), mt)
-            rms[j] = float(np.sqrt(np.mean(r**2)))
-        med = float(np.median(list(rms.values())))
-        self.frame = {j: min(1.0, ROBUST_FRAME * med / v) if v > 0 else 1.0 for j, v in rms.items()}
-
-    @property
-    def outliers(self) -> int:
-        """Frames down-weighted as outliers."""
-        return sum(w < 1.0 for w in self.frame.values())
-
-
-def _sample(e, match, camera_B) -> ResidualSample:
-    d, l = directions(match.points, match.tangents, camera_B)
-    end = np.flatnonzero(~match.interior)
-    return ResidualSample(match.s.copy(), np.einsum("ij,ij->i", e, d), np.einsum("ij,ij->i", e, l),
-                          np.einsum("ij,ij->i", e[end], match.tangents[end]))
 
 
 def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap, *, time=None, sequence=None,
@@ -216,7 +119,7 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     frames = checked
     loaded = [f for f in frames if np.any(np.asarray(f.force, float) != 0)]
     camera = None if camera_B is None else np.asarray(camera_B, float)
-    runs = _sequences(sequence, len(np.atleast_2d(pwm)))
+    runs = sequence_runs(sequence, len(np.atleast_2d(pwm)))
     # stage 1: the map (and d), modulus at the declared value, independent weights per direction, on the
     # contact-free frames where there are enough of them (only the tendons load the rod: the cleanest view of
     # the map, and one in which the modulus cannot leak into the map), else on every frame with its force
@@ -230,7 +133,7 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     # could not separate them again: the modulus is fitted with the map, its prior at the declared value
     joint = bool(fit_modulus and not free_only and len(loaded) >= 2)
     shape_kw = {"fit_pretension": fit_pretension, "fit_exponent": fit_exponent}
-    st = _fit_map(robot, pwm, base, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
+    st = fit_map(robot, pwm, base, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
                   fit_tendon_offset, offset_tolerance, max_iterations, tol, fit_modulus=joint,
                   modulus_tolerance=modulus_tolerance, **shape_kw)
     stage1_weights = st["weights"]
@@ -240,7 +143,7 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
         # count once, so the priors keep what the data cannot tell apart)
         noise = _noise_at(st["robot"], st["map"], pwm, base, time, runs, camera)
         if noise is not None:
-            st = _fit_map(robot, pwm, base, st["map"], time, sequence, camera_B, fit_hysteresis,
+            st = fit_map(robot, pwm, base, st["map"], time, sequence, camera_B, fit_hysteresis,
                           fit_time_constant, fit_tendon_offset, offset_tolerance, max_iterations, tol,
                           start=st["robot"], noise=noise, fit_modulus=joint, modulus_tolerance=modulus_tolerance,
                           **shape_kw)
@@ -250,7 +153,7 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     # fixed by the frames whose tip force the sensor measured. Independent per-direction weights here: a
     # noise model measured before this scale is known has absorbed the scale's own misfit as "noise"
     if fit_modulus and len(loaded) >= 2 and not joint:
-        k, sd = _fit_force_scale(rb, m, pwm, loaded, time, sequence, camera_B, stage1_weights, modulus_tolerance)
+        k, sd = fit_force_scale(rb, m, pwm, loaded, time, sequence, camera_B, stage1_weights, modulus_tolerance)
         rb = replace(rb, youngs_modulus=rb.youngs_modulus * k)
         m = replace(m, gain=m.gain * k, pretension=m.pretension * k, saturation=m.saturation * k)
         params["log_modulus"] = (float(np.log(rb.youngs_modulus / robot.youngs_modulus)), sd)
@@ -266,261 +169,9 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
 def _noise_at(robot, m, pwm, frames, time, runs, camera):
     """The PointNoise of frames (known forces) at a calibrated robot and map (see measure_errors)."""
     idx = np.array([int(f.index) for f in frames])
-    tau = _map_tensions(m, pwm, idx, time, runs)
+    tau = map_tensions(m, pwm, idx, time, runs)
     return measure_errors(CosseratSide(robot), tau, np.array([np.asarray(f.force, float) for f in frames]),
                           [np.asarray(f.points, float) for f in frames], camera)
-
-
-def _map_tensions(m: PWMTensionMap, pwm, idx, time, runs) -> np.ndarray:
-    """Tensions (F, n) N of the PWM history rows idx under map m (each sequence run through the map)."""
-    tau = np.empty_like(pwm)
-    for r in runs:
-        tau[r] = m.tensions(pwm[r], None if time is None else time[r])
-    return tau[idx]
-
-
-def _fit_force_scale(robot, m, pwm, frames, time, sequence, camera_B, weights, tolerance):
-    """The common scale k of modulus and tensions that best explains frames with known forces (log-normal prior
-    of std ``tolerance`` at 1): a grid over log k refined by a parabola; returns (k, std of log k)."""
-    idx = np.array([int(f.index) for f in frames])
-    runs = _sequences(sequence, len(pwm))
-    tau0 = _map_tensions(m, pwm, idx, time, runs)
-    w = _Weights(None if camera_B is None else np.asarray(camera_B, float), weights.noise)
-    w.sd = weights.sd
-    warms = {}
-
-    def cost(logk):
-        k = float(np.exp(logk))
-        rb = replace(robot, youngs_modulus=robot.youngs_modulus * k)
-        side = CosseratSide(rb)
-        total, res = 0.0, []
-        for j, f in enumerate(frames):
-            sh = solve_forward(rb, tau0[j] * k, tip_force=f.force, warm_start=warms.get(j))
-            if not sh.converged:
-                res.append(None)
-                continue
-            warms[j] = sh
-            e, J, match = matched_residuals(side, sh.base_loads, np.asarray(f.force, float), tau0[j] * k,
-                                            np.asarray(f.points, float))
-            res.append((e, None, match))
-        if not w.frame:
-            w.update(res)
-        for j, x in enumerate(res):
-            if x is None:
-                total += 1e6                     # a load the model cannot carry at this scale
-                continue
-            r, _ = w.apply(x[0], np.zeros(x[0].shape + (1,)), x[2], j)
-            total += float(r @ r)
-        return total + (logk / tolerance) ** 2
-
-    grid = np.linspace(-3 * tolerance, 3 * tolerance, 9)
-    values = np.array([cost(g) for g in grid])
-    b = int(np.argmin(values))
-    lo, hi = max(b - 1, 0), min(b + 1, len(grid) - 1)
-    x3 = np.linspace(grid[lo], grid[hi], 5)
-    v3 = np.array([cost(g) for g in x3])
-    a2, a1, _ = np.polyfit(x3, v3, 2)
-    best = float(np.clip(-a1 / (2 * a2), x3[0], x3[-1])) if a2 > 0 else float(x3[int(np.argmin(v3))])
-    sd = float(np.sqrt(2.0 / (2 * a2))) if a2 > 0 else float(tolerance)    # cost = χ²: curvature/2 = 1/σ²
-    return float(np.exp(best)), sd
-
-
-def _fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
-             fit_tendon_offset, offset_tolerance, max_iterations, tol, start=None, noise=None,
-             fit_modulus=False, modulus_tolerance=0.06, fit_pretension=False, fit_exponent=False) -> dict:
-    """Levenberg–Marquardt on the map (and E, d, priors at the declared ``robot``'s) over frames with known
-    forces, from the map ``initial`` and the robot ``start``; whitened by ``noise`` when given."""
-    start = robot if start is None else start
-    pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
-    n = robot.n_tendons
-    if pwm.ndim != 2 or pwm.shape[1] != n:
-        raise ValueError(f"pwm must have shape (T, {n}), got {pwm.shape}")
-    if not np.all(np.isfinite(pwm)):
-        raise ValueError("pwm must be finite")
-    T = len(pwm)
-    if len(initial.gain) != n:
-        raise ValueError(f"initial map has {len(initial.gain)} motors, the robot {n} tendons")
-    if time is not None:
-        time = np.asarray(time, dtype=float)
-        if time.shape != (T,) or not np.all(np.isfinite(time)):
-            raise ValueError(f"time must be finite with shape ({T},), got shape {time.shape}")
-    elif fit_time_constant or initial.time_constant > 0:
-        raise ValueError("time (s) is required to fit or apply a lag time constant")
-    runs = _sequences(sequence, T)
-    if time is not None and any(np.any(np.diff(time[r]) < 0) for r in runs):
-        raise ValueError("time must be non-decreasing within each sequence")
-    frames = list(frames)
-    if len(frames) < 2:
-        raise ValueError("calibration needs at least 2 frames with known tip forces and observed points")
-    for f in frames:
-        if not (0 <= int(f.index) < T):
-            raise ValueError(f"calibration frame index {f.index} outside the PWM history (T = {T})")
-    idx = np.array([int(f.index) for f in frames])
-    forces = np.array([np.asarray(f.force, float).reshape(3) for f in frames])
-    pts = [np.asarray(f.points, float) for f in frames]
-    if not np.any(np.abs(pwm[idx]) > 0):
-        raise ValueError("calibration frames need non-zero PWM: with every motor at rest the map's gains are "
-                         "not observable")
-
-    kinds = (["gain"] * n + ["deadband"] * n + ["hysteresis"] * bool(fit_hysteresis)
-             + ["time_constant"] * bool(fit_time_constant) + ["pretension"] * bool(fit_pretension)
-             + ["exponent"] * bool(fit_exponent) + ["log_modulus"] * bool(fit_modulus)
-             + ["tendon_offset"] * bool(fit_tendon_offset))
-    steps = np.array([_FD_STEP[k] for k in kinds])
-    if fit_time_constant and initial.time_constant == 0:
-        # the lag's sensitivity vanishes to all orders at tc = 0: start at a quarter of the sampling interval
-        dt = np.concatenate([np.diff(time[r]) for r in runs])
-        initial = replace(initial, time_constant=0.25 * float(np.median(dt[dt > 0])) if np.any(dt > 0) else 0.05)
-    map_kinds = [k for k in kinds if k in ("hysteresis", "time_constant", "pretension", "exponent")]
-    prior_sd = {"log_modulus": float(modulus_tolerance), "tendon_offset": float(offset_tolerance)}
-    prior_mean = {"log_modulus": 0.0, "tendon_offset": robot.tendon_offset}
-
-    def unpack(theta):
-        th = dict()
-        for k in ("log_modulus", "tendon_offset"):
-            if k in kinds:
-                th[k] = float(theta[kinds.index(k)])
-        m = replace(initial, gain=np.maximum(theta[:n], 0.0), deadband=np.maximum(theta[n:2 * n], 0.0),
-                    **{k: (float(np.clip(theta[kinds.index(k)], 0.3, 3.0)) if k == "exponent" else
-                           max(float(theta[kinds.index(k)]), 0.0)) for k in map_kinds})
-        rb = _varied(robot, th.get("log_modulus", 0.0), th.get("tendon_offset", robot.tendon_offset))
-        return m, rb
-
-    def map_tensions(m):
-        return _map_tensions(m, pwm, idx, time, runs)
-
-    weights = _Weights(None if camera_B is None else np.asarray(camera_B, float), noise)
-    warms: dict = {}
-
-    def frame_residuals(rb, tau, want_jac, key):
-        """Per-frame (e, dres/dτ, match) lists at robot rb and tensions (F, n); None where a solve fails."""
-        side = CosseratSide(rb)
-        out = []
-        for j in range(len(idx)):
-            shape = solve_forward(rb, tau[j], tip_force=forces[j], warm_start=warms.get((key, j)))
-            if not shape.converged:
-                out.append(None)
-                continue
-            warms[(key, j)] = shape
-            e, J, match = matched_residuals(side, shape.base_loads, forces[j], tau[j], pts[j])
-            out.append((e, J[:, :, 3:] if want_jac else None, match))
-        return out
-
-    def stack(res):
-        rows, jacs = [], []
-        for j, item in enumerate(res):
-            if item is None:
-                continue
-            e, J, match = item
-            r, A = weights.apply(e, J if J is not None else np.zeros(e.shape + (n,)), match, j)
-            rows.append(r)
-            jacs.append(A)
-        return rows, jacs
-
-    def evaluate(theta, want_jac, keep=None):
-        """Residual rows of the frames whose forward solve succeeds (only ``keep`` ones when given: a trial
-        step is judged on the frames of the point it starts from, and fails if one of them fails)."""
-        m, rb = unpack(theta)
-        tau = map_tensions(m)
-        res = frame_residuals(rb, tau, want_jac, "base")
-        if keep is not None:
-            res = [x if keep[j] else None for j, x in enumerate(res)]
-        rows, jacs = stack(res)
-        ok = [r is not None for r in res]
-        prior_rows = [(theta[kinds.index(k)] - prior_mean[k]) / prior_sd[k] for k in prior_sd if k in kinds]
-        r = np.concatenate(rows + [np.asarray(prior_rows, float)])
-        if not want_jac:
-            return r, None, ok, res
-        # map parameters: chain rule through the tensions (central differences of the map: no rod solves)
-        cols = []
-        for j, h in enumerate(steps[:2 * n + len(map_kinds)]):
-            hi, lo = theta.copy(), theta.copy()
-            hi[j] += h
-            lo[j] = max(lo[j] - h, 0.0)
-            cols.append((map_tensions(unpack(hi)[0]) - map_tensions(unpack(lo)[0])) / (hi[j] - lo[j]))
-        dtau = np.stack(cols, axis=-1) if cols else np.zeros((len(idx), n, 0))
-        blocks = [A @ dtau[j] for j, A in zip([j for j in range(len(idx)) if ok[j]], jacs)]
-        J = np.vstack(blocks)
-        # rod parameters: central differences over varied robots (each a new compiled problem)
-        rod_cols = []
-        for k in ("log_modulus", "tendon_offset"):
-            if k not in kinds:
-                continue
-            j = kinds.index(k)
-            col = []
-            for sign in (1.0, -1.0):
-                th = theta.copy()
-                th[j] += sign * steps[j]
-                m2, rb2 = unpack(th)
-                res2 = frame_residuals(rb2, tau, False, (k, sign))
-                # a frame whose solve fails at the varied robot keeps its base residual (no derivative)
-                r2, _ = stack([(res2[i] if res2[i] is not None else res[i]) if ok[i] else None
-                               for i in range(len(idx))])
-                col.append(np.concatenate(r2))
-            rod_cols.append((col[0] - col[1]) / (2 * steps[j]))
-        if rod_cols:
-            J = np.hstack([J, np.stack(rod_cols, axis=1)])
-        P = np.zeros((len(prior_rows), len(kinds)))
-        for i, k in enumerate([k for k in prior_sd if k in kinds]):
-            P[i, kinds.index(k)] = 1.0 / prior_sd[k]
-        return r, np.vstack([J, P]), ok, res
-
-    theta = np.concatenate([initial.gain, initial.deadband] + [[getattr(initial, k)] for k in map_kinds]
-                           + [[float(np.log(start.youngs_modulus / robot.youngs_modulus))]] * bool(fit_modulus)
-                           + [[start.tendon_offset]] * bool(fit_tendon_offset))
-    lam, converged, message = 1e-3, False, ""
-    r, J, ok, res = evaluate(theta, True)
-    weights.update(res)
-    r, J, ok, res = evaluate(theta, True)
-    it = 0
-    for it in range(1, max_iterations + 1):
-        if it in (3, 7):                      # re-weight as the model improves (scales, outlier frames)
-            weights.update(res)
-            r, J, ok, res = evaluate(theta, True)
-        cost = float(r @ r)
-        H, g = J.T @ J, J.T @ r
-        D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-30))
-        step_taken = False
-        for _ in range(10):
-            dtheta = -np.linalg.solve(H + lam * np.diag(D), g)
-            trial = theta + dtheta
-            trial[:2 * n + len(map_kinds)] = np.maximum(trial[:2 * n + len(map_kinds)], 0.0)
-            r_new, _, ok_new, _ = evaluate(trial, False, keep=ok)
-            if ok_new == ok and float(r_new @ r_new) < cost:
-                step_taken = True
-                break
-            lam *= 10
-        if not step_taken:
-            predicted = float(g @ np.linalg.lstsq(H, g, rcond=1e-12)[0])
-            whitened = weights.noise is not None or weights.sd is not None     # the cost is then a χ²
-            converged = predicted <= max(1e-10 * cost, PREDICTED_DECREASE * whitened) or cost < 1e-20
-            message = "converged (no further decrease)" if converged else "no descent step found"
-            break
-        lam = max(lam / 3, 1e-9)
-        rel = np.max(np.abs(trial - theta) / (np.abs(theta) + steps * 10))
-        theta = trial
-        r, J, ok, res = evaluate(theta, True)
-        if rel < tol:
-            converged, message = True, "converged"
-            break
-    else:
-        message = f"iteration limit {max_iterations} reached"
-    m, rb = unpack(theta)
-    pos = [x for x in res if x is not None]
-    rms = float(np.sqrt(np.mean(np.concatenate([np.sum(e**2, axis=1) for e, _, _ in pos])))) if pos else np.inf
-    try:
-        cov = np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError:
-        cov = np.full((len(kinds), len(kinds)), np.inf)
-    params = {}
-    for i, k in enumerate(kinds):
-        label = f"{k}_{i}" if k in ("gain", "deadband") else k
-        if k in ("gain", "deadband"):
-            label = f"{k}_{i % n}"
-        params[label] = (float(theta[i]), float(np.sqrt(max(cov[i, i], 0.0))))
-    params["outlier_frames"] = (float(weights.outliers), 0.0)
-    return {"map": m, "robot": rb, "rms": rms, "iterations": it, "converged": bool(converged), "message": message,
-            "n_frames": int(sum(ok)), "params": params, "weights": weights}
 
 
 def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list, camera_B=None,
@@ -540,7 +191,7 @@ def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list,
         if not ok:
             continue
         e, _, match = matched_residuals(side, x, F, tau, pts)
-        samples.append(_sample(e, match, camera_B))
+        samples.append(residual_sample(e, match, camera_B))
         rms.append(float(np.sqrt(np.mean(np.sum(e**2, axis=1)))))
     if len(samples) < 4:
         return None

@@ -119,9 +119,11 @@ class SharedCalibration:
 
 
 def rig_converged(record: dict) -> tuple[bool, str]:
-    """(False, why) when a rig calibration's record says it stopped at its iteration limit or failed, else (True, "")."""
+    """(False, why) when a rig calibration's record says it stopped at its iteration limit, failed or left a
+    motor's map undetermined, else (True, "")."""
     message = str(record.get("message", ""))
-    if "iteration limit" in message or message.startswith("calibration failed"):
+    if ("iteration limit" in message or message.startswith("calibration failed")
+            or message.startswith("not determined")):
         return False, message
     return True, ""
 
