@@ -230,3 +230,24 @@ def test_the_noise_scale_moves_off_the_measured_noise_only_for_a_significant_gai
     noise = {k: v + 0.05 * rng.standard_normal() - 0.002 for k, v in base.items()}  # 2 mN better on average
     assert better_noise_scale({1.0: base, 2.0: clear, 4.0: noise})[0] == 2.0
     assert better_noise_scale({1.0: base, 4.0: noise})[0] == 1.0
+
+
+def test_with_a_plate_the_check_counts_the_contact_frames_only(few_check):
+    # a stand-in estimator: free frames exactly right with a modest sigma (not trivially covered), contact
+    # frames 2.2 sigma off. Counted together the free frames would cover for the contact ones; the check
+    # promises the contact frames' coverage, so it counts those alone and widens sigma until they are covered
+    from softforce.error_model import calibrate_error_model
+    shared, _ = few_check
+    held = shared.frames["calibration"] + shared.frames["check"]
+    truth = {id(c[2]): (np.asarray(c[1], float), bool(c[4])) for c in held}
+    n_contact = sum(contact for _, contact in truth.values())
+    assert 0 < n_contact < len(held)
+
+    def stand_in(robot, tau, points, warm=None, **kw):
+        F, contact = truth[id(points)]
+        sd = 0.05
+        return cosserat.ForceEstimate(F + (2.2 * sd if contact else 0.0), True, 0.0, None, sd**2 * np.eye(3))
+
+    rec = calibrate_error_model(shared, "stand-in", cosserat.model_side("pcc", shared.robot), stand_in).record
+    assert rec["checked_frames"] == n_contact and rec["frames_left_out"] == len(held) - n_contact
+    assert rec["std_scale"] == 1.25 and rec["check_coverage_2sigma"] == 1.0      # 2.2 sigma within 2 x 1.25
