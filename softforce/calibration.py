@@ -119,12 +119,11 @@ class SharedCalibration:
 
 
 def rig_converged(record: dict) -> tuple[bool, str]:
-    """(False, why) when a rig calibration's record says it stopped at its iteration limit, failed or left a
-    motor's map undetermined, else (True, "")."""
+    """(False, why) when a rig calibration's record says its fit did not converge (the iteration limit, no descent
+    step, a map the frames leave undetermined) or failed, else (True, "")."""
     message = str(record.get("message", ""))
-    if ("iteration limit" in message or message.startswith("calibration failed")
-            or message.startswith("not determined")):
-        return False, message
+    if message.startswith("calibration failed") or not record.get("converged", True):
+        return False, message or "not converged"
     return True, ""
 
 

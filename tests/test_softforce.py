@@ -251,3 +251,14 @@ def test_with_a_plate_the_check_counts_the_contact_frames_only(few_check):
     rec = calibrate_error_model(shared, "stand-in", cosserat.model_side("pcc", shared.robot), stand_in).record
     assert rec["checked_frames"] == n_contact and rec["frames_left_out"] == len(held) - n_contact
     assert rec["std_scale"] == 1.25 and rec["check_coverage_2sigma"] == 1.0      # 2.2 sigma within 2 x 1.25
+
+
+def test_a_rig_fit_that_did_not_converge_is_said_whatever_stopped_it():
+    from softforce.error_model import uncertainty_note
+    checked = {"check_coverage_2sigma": 0.95, "checked_frames": 20, "checked_components": 60, "std_scale": 1.0,
+               "prior_inflation": 1.0, "coverage_target_reached": True, "check": "held out: 20 check frames"}
+    assert uncertainty_note({"converged": True, "message": "converged"}, checked) == ""
+    for why in ("no descent step found", "iteration limit 15 reached",
+                "not determined by these frames: gain and deadband of motor 3"):
+        note = uncertainty_note({"converged": False, "message": why}, checked)
+        assert note == f"rig calibration did not converge ({why})"
