@@ -10,10 +10,10 @@ points, warm_start=...)`` -> ForceEstimate (a TendonRobot in place of a model is
 """
 from . import actuation, pcc, prbm
 from .actuation import PWMTensionMap
-from .calibration import calibrate_rig, calibrate_tension_map, measure_noise, CalibrationFrame, RigCalibration
+from .calibration import calibrate_rig, measure_noise, CalibrationFrame, RigCalibration
 from .models import MODEL_NAMES, RodModel, available_models, build_model, estimator_of, register_model
 from .contact import ContactState, Plate, solve_plane_contact
-from .estimation import ForcePrior, TensionPrior
+from .estimation import ForcePrior, StatisticalModel, TensionPrior
 from .noise import PointNoise, fit_point_noise
 from .forward import CosseratModel, solve_forward
 from .inverse import estimate_tip_force
@@ -25,5 +25,5 @@ from .solution import ForceEstimate, Shape
 __all__ = ["TendonRobot", "Shape", "ForceEstimate", "build_model", "RodModel", "CosseratModel", "PCCModel",
            "PRBModel", "MODEL_NAMES", "available_models", "register_model", "solve_forward", "estimate_tip_force",
            "estimator_of", "ContactState", "solve_plane_contact", "Plate", "PointNoise", "fit_point_noise",
-           "ForcePrior", "TensionPrior", "PWMTensionMap", "calibrate_tension_map", "calibrate_rig",
+           "ForcePrior", "TensionPrior", "StatisticalModel", "PWMTensionMap", "calibrate_rig",
            "CalibrationFrame", "RigCalibration", "measure_noise", "pcc", "prbm", "actuation"]

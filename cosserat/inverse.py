@@ -6,13 +6,9 @@ uncertainty — is the shared estimator of :mod:`cosserat.estimation`, the same 
 """
 from __future__ import annotations
 
-from .forward import CosseratModel
 from .models import RodModel, as_model
 from .robot import TendonRobot
 from .solution import ForceEstimate
-
-#: the estimator side of the Cosserat rod is the model itself (the name :mod:`cosserat.calibration` uses)
-CosseratSide = CosseratModel
 
 
 def estimate_tip_force(model: RodModel | TendonRobot, tensions, points, *, warm_start=None, n_steps: int | None = None,
@@ -27,7 +23,8 @@ def estimate_tip_force(model: RodModel | TendonRobot, tensions, points, *, warm_
     ``prior`` a ForcePrior (default isotropic, std 3 EI/L²), ``tension_prior`` a TensionPrior (default: the
     tensions are exact), ``plate`` a cosserat.Plate (contact and free hypotheses compared by their evidence;
     ``contact_probability`` the prior probability of contact), ``tip_observed`` True when the last point is
-    the tip centre itself (not an occluded end), ``max_iterations``. The result carries the posterior
+    the tip centre itself (not an occluded end), ``max_iterations``; or ``statistics``, a
+    StatisticalModel holding noise, priors, plate and contact probability in one object. The result carries the posterior
     covariance (N²) and ``converged``; a failed fit says why in ``message``.
 
     Example

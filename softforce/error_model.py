@@ -65,6 +65,21 @@ def better_noise_scale(norms: dict) -> tuple[float, list]:
     return best, table
 
 
+def coverage_2sigma(errors, std) -> float:
+    """Errors (N, 3) N and standard deviations (N, 3) N (any equal shapes) -> the fraction of components with
+    |error| <= 2 std, over those where both are finite (NaN if none). Every coverage the project reports (the
+    check here, metrics.csv, the hybrids' calibration) is this one.
+
+    >>> coverage_2sigma([[0.1, 0.0, 0.5]], [[0.1, 0.1, 0.1]])
+    0.6666666666666666
+    """
+    e, s = np.asarray(errors, float).ravel(), np.asarray(std, float).ravel()
+    if e.shape != s.shape:
+        raise ValueError(f"errors ({np.shape(errors)}) and std ({np.shape(std)}) must have the same shape")
+    ok = np.isfinite(e) & np.isfinite(s)
+    return float(np.mean(np.abs(e[ok]) <= 2.0 * s[ok])) if ok.any() else float("nan")
+
+
 def coverage_tolerance(n: int) -> float:
     """One binomial standard error of a 2σ coverage measured on n force components at the target rate."""
     return float(np.sqrt(COVERAGE_TARGET * (1.0 - COVERAGE_TARGET) / max(int(n), 1)))
@@ -206,14 +221,16 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     tried, accuracy = [], []
 
     def check_estimates(factor, pfactor):
-        """Errors (N, 3) N and stds (N, 3) N of the checked frames (trivially covered ones left out), how many
-        were trivially covered, and {frame: error norm (N)} of every check frame (a frame without a trusted
-        estimate counts the prior mean's error)."""
+        """Errors (N, 3) N and stds (N, 3) N of the checked frames, how many were left out, and {frame: error
+        norm (N)} of every check frame (a frame without a trusted estimate counts the prior mean's error).
+        With a plate the checked frames are the contact frames (a contact frame read as free counts, as a miss):
+        the coverage promised is the contact frames', and free frames, mostly read as free with a small σ, would
+        dilute it. Without one, every frame but those trivially covered (F = 0 read as F = 0 with σ ≈ 0)."""
         pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
         err, std, trivial, norms = [], [], 0, {}
         for i, (fold_noise, held, fold_robot, fold_prior, pc) in enumerate(folds):
             nz, pr = fold_noise.scaled(factor), scaled_prior(fold_prior, pfactor)
-            for j, (tau, F, pts, tip_obs, _) in enumerate(held):
+            for j, (tau, F, pts, tip_obs, contact) in enumerate(held):
                 # a frame without a trusted estimate costs what the prior mean would miss by
                 norms[(i, j)] = float(np.linalg.norm(np.asarray(fold_prior.mean) - F))
                 try:
@@ -224,7 +241,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                 if not est.converged:
                     continue
                 norms[(i, j)] = float(np.linalg.norm(est.force - F))
-                if trivially_covered(F, est.std):
+                if (plate is not None and not contact) or trivially_covered(F, est.std):
                     trivial += 1
                     continue
                 err.append(np.abs(est.force - F))
@@ -246,7 +263,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         for pfactor in (1.0,) + PRIOR_INFLATION_STEPS:
             err, std, trivial, _ = runs[inflation] if pfactor == 1.0 else check_estimates(inflation, pfactor)
             for c in STD_SCALE_STEPS:
-                coverage = float(np.mean(err <= 2 * c * std + 1e-9)) if len(err) else float("nan")
+                coverage = coverage_2sigma(err, c * std)
                 tried.append([c, pfactor, coverage, len(err), trivial])
                 scale, prior_inflation = c, pfactor
                 if reached(coverage, 3 * len(err)) or not len(err):
@@ -261,7 +278,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     record.update(inflation=inflation, noise_scale_mean_error_N=accuracy, std_scale=scale,
                   prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
                   check_frames=len(check), check=how, checked_frames=n_checked,
-                  trivially_covered_frames=tried[-1][4] if tried else 0, tried=tried,
+                  frames_left_out=tried[-1][4] if tried else 0, tried=tried,
                   seconds=time.perf_counter() - t0,
                   coverage_tolerance=coverage_tolerance(3 * n_checked) if n_checked else None,
                   checked_components=3 * n_checked,
