@@ -135,7 +135,7 @@ def compute_cell(spec: dict, data: str, digest: str, out: Path) -> dict:
     from .method import RunConfig
     from .metrics import write_metrics_csv
     from .registry import method_class
-    from .views import ViewSpec
+    from softforce.views import ViewSpec
 
     t0 = time.perf_counter()
     ds = rigdata.load_dataset(data, validate=False)          # the study validated it once

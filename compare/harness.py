@@ -10,7 +10,7 @@ from tqdm.auto import tqdm
 from .method import Method, Prediction, RunConfig
 from .metrics import Predictions
 from .registry import create_method
-from .views import ViewSpec, Views, describe
+from softforce.views import ViewSpec, Views, describe
 
 
 @dataclass

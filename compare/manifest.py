@@ -10,8 +10,9 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-import numpy as np
 from tqdm.auto import tqdm
+
+from rigdata.json_values import json_values as _jsonable   # the one conversion (cell keys hash it)
 
 PACKAGES = ("softforce", "numpy", "scipy", "casadi", "torch", "opencv-python-headless", "pin", "matplotlib",
             "h5py", "tqdm", "scikit-image", "transformers")
@@ -54,22 +55,6 @@ def package_versions() -> dict:
         except metadata.PackageNotFoundError:
             out[name] = None
     return out
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return _jsonable(x.item())
-    if isinstance(x, Path):
-        return str(x)
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
 
 
 def build_manifest(args: dict, dataset: dict, methods: dict, timings: dict, records: dict, seed: int,

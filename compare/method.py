@@ -58,7 +58,7 @@ class RunConfig:
     cache: RunCache = field(default_factory=RunCache)
     records: dict = field(default_factory=dict)
     epochs: int | None = None            # override of the networks' training epochs
-    views: object = None                 # the run's compare.views.ViewSpec (None: auto, auto)
+    views: object = None                 # the run's softforce.views.ViewSpec (None: auto, auto)
     fcn_weights: str | None = None       # a trained shape.fcn file for --segmentation fcn
     dpt_weights: str | None = None       # a local DPT folder for --depth dpt
     calibration_frames: dict | None = None   # physics calibration frames {"free", "contact", "check"} (None: mode's)
@@ -148,7 +148,7 @@ class Method:
     uses_ground_truth = False     # True for diagnostic bounds fed with true shape/tension (not estimators)
     uncertainty_note = ""         # what the method's uncertainty cannot promise, set by fit ("" when nothing)
     own = False                   # True for this toolkit's own methods (labelled so in the tables)
-    views = None                  # None: the run's segmentation and depth; a compare.views.ViewSpec otherwise
+    views = None                  # None: the run's segmentation and depth; a softforce.views.ViewSpec otherwise
 
     def __init__(self, config: RunConfig):
         if not isinstance(config, RunConfig):

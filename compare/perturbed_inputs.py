@@ -8,7 +8,7 @@ import numpy as np
 
 from rigdata.dataset import Sequence
 
-from .views import Views
+from softforce.views import Views
 
 __all__ = ["InputPerturbed", "NoisyDepthViews"]
 

@@ -13,7 +13,9 @@ import sys
 import time
 from pathlib import Path
 
-from . import figures, tables, views
+from softforce import views
+
+from . import figures, tables
 from .harness import run_comparison
 from .manifest import build_manifest, dataset_hash, write_manifest
 from .method import RunConfig

@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import perturb, studies, study_outputs, views
+from softforce import views
+
+from . import perturb, studies, study_outputs
 from .cell_runner import BACKENDS, cell_threads, run_cells
 from .manifest import build_manifest, dataset_hash, write_manifest
 from .registry import parse_method_list

@@ -23,7 +23,7 @@
 Forces are the tip force in B. Without a ``contact`` column, contact = |F| > ``CONTACT_THRESHOLD``.
 Without ``pwm_max`` in the calibration, meta["pwm_max"] is the largest |PWM| found in the data.
 Relative depth (rigdata.encodings) is the sequence key "depth_relative" (a PNG scaled to 0 … 1, a .npy as
-stored), never "depth": it is aligned to metres by the depth backends (compare.views). meta["depth_kind"] is
+stored), never "depth": it is aligned to metres by the depth backends (softforce.views). meta["depth_kind"] is
 always set. Missing depth/mask come from the backends given to ``load_dataset`` (else the keys are absent). Rows with
 ``exclude`` = 1 are dropped (counted in meta["excluded_frames"]). The folder is validated before anything
 is computed: see :mod:`rigdata.validate`. Writing the layout: :mod:`rigdata.recorded_writer`.

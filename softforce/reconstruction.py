@@ -23,7 +23,7 @@ class FrameError(ValueError):
 
 def alignment_anchors(meta: dict) -> dict:
     """Keyword arguments of shape.align_relative_depth from a dataset's calibration (K, plate, base pose, radius);
-    compare.run's depth views use the same (``compare.views.alignment_anchors``)."""
+    compare.run's depth views use the same (``softforce.views``)."""
     cam = meta["camera"]
     K, R, t = (np.asarray(cam[k], float) for k in ("K", "R_CB", "t_CB"))
     plane = meta.get("plane")

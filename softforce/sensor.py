@@ -18,6 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import cosserat
+from rigdata.json_values import json_values
 
 from . import io as sensor_io
 from .calibration import CALIBRATION_FRAMES, CALIBRATION_ITERATIONS, SharedCalibration, calibrate_shared
@@ -198,7 +199,8 @@ class Sensor:
             "tension_prior": None if s.tension_prior is None else dataclasses.asdict(s.tension_prior),
             "prior": {"mean": list(s.prior.mean), "covariance": [list(r) for r in s.prior.covariance]},
             "plate": None if s.plate is None else dataclasses.asdict(s.plate),
-            "contact_probability": s.contact_probability, "std_scale": s.std_scale, "record": _plain(self.record)}
+            "contact_probability": s.contact_probability, "std_scale": s.std_scale,
+            "record": json_values(self.record, keep_nonfinite=True)}
         arrays = {"deadband": m.deadband, "gain": m.gain, "saturation": m.saturation}
         sensor_io.write_archive(path, payload, arrays)
 
@@ -220,19 +222,6 @@ class Sensor:
             raise ValueError(f"sensor file {path}: field {e} missing or malformed") from None
 
 
-def _plain(v):
-    """JSON values of a record (NumPy scalars and arrays as numbers and lists, tuples as lists)."""
-    if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _plain(v.tolist())
-    if isinstance(v, (np.floating, np.integer, np.bool_)):
-        return v.item()
-    return v
-
-
 def load(path) -> Sensor:
     """The Sensor saved at ``path`` by Sensor.save (verified: format, version, checksums)."""
     return Sensor.load(path)
@@ -248,13 +237,13 @@ def calibrate(dataset, model: str = "cosserat", *, sequences=None, views=None, q
               frames: dict | None = None, progress: bool = False) -> Sensor:
     """Calibrate a Sensor on a dataset's training split (or the named ``sequences``) -> Sensor.
 
-    ``model`` "cosserat" | "pcc" | "prbm"; ``views`` a compare.views.ViewSpec (segmentation and depth
+    ``model`` "cosserat" | "pcc" | "prbm"; ``views`` a softforce.views.ViewSpec (segmentation and depth
     backends, default as compare.run: the dataset's estimated masks and its relative depth aligned on the rig);
     ``quick`` the smaller frame counts of compare.run --quick; ``frames`` {"free", "contact", "check"} counts
     instead; ``seed`` seeds the draw of frames and the depth alignment. Needs the training frames' forces.
     Warns (UncertaintyWarning, and a console line) when the covariance cannot keep its promise.
     """
-    from compare.views import ViewSpec, Views
+    from .views import ViewSpec, Views
     cosserat.models.model_class(model)
     meta = dataset.meta
     if sequences is not None:

@@ -11,7 +11,7 @@ import pytest
 
 from compare import run as compare_run
 from compare import study as compare_study
-from compare import views
+from softforce import views
 from compare.cell_runner import BACKENDS, cell_threads
 from learned import train as learned_train
 from testbed import export as testbed_export

@@ -311,8 +311,8 @@ def test_estimate_along_never_uses_failures_and_warm_starts_from_the_last_good_f
     answers = iter([((0.1, 0.0, -0.5), True), ((0.0, 0.2, 3.0), False), ((0.0, 0.0, -0.2), True)])
     starts = []
 
-    def fake(robot, tau, pts, warm, **kw):
-        starts.append(warm)
+    def fake(robot, tau, pts, *, warm_start, **kw):
+        starts.append(warm_start)
         f, ok = next(answers)
         return SimpleNamespace(force=np.array(f), converged=ok, residual=1e-4, std=np.full(3, 0.01),
                                covariance=np.eye(3) * 1e-4, contact_probability=0.5, message="" if ok else "diverged",
@@ -365,7 +365,7 @@ def test_loads_on_a_free_tip_reach_the_calibration(tmp_path):
     the calibration fits the modulus to those known loads, and the force prior is theirs."""
     from compare import physics
     from compare.method import RunConfig
-    from compare.views import ViewSpec, Views
+    from softforce.views import ViewSpec, Views
     import testbed
     from testbed.second_source import write_rig
     write_rig(tmp_path / "free", "free400", n_sequences=3, n_frames=8, seed=2)
@@ -397,7 +397,7 @@ def test_the_tension_map_takes_the_rigs_declared_pwm_hold():
 def test_the_runs_seed_reaches_the_depth_alignment(tiny_testbed, monkeypatch):
     import shape
     import testbed
-    from compare.views import ViewSpec, Views
+    from softforce.views import ViewSpec, Views
     ds = testbed.load_dataset(tiny_testbed)
     train = ds.split("train")
     seen = []

@@ -137,7 +137,7 @@ def test_second_source_relative_depth_aligns_to_metres_on_the_rod(tmp_path):
     normalisation to 8 bits) aligned by shape.align_relative_depth on the rig's plate and base recovers the
     rod's metric depth: median error on the rod's interior under 3 mm in every frame (0.25-0.3 m away)."""
     import shape
-    from compare.views import alignment_anchors
+    from softforce.reconstruction import alignment_anchors
     from testbed.second_source import write_rig
     write_rig(tmp_path / "m", "flat320", n_sequences=1, n_frames=3, seed=3)
     write_rig(tmp_path / "r", "flat320", n_sequences=1, n_frames=3, seed=3, depth="relative8")

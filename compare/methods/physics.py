@@ -23,7 +23,7 @@ from softforce.calibration import truth_frames
 from .. import physics
 from ..method import InputTypes, Method, Prediction
 from ..registry import register
-from ..views import ORACLE
+from softforce.views import ORACLE
 
 
 class PhysicsMethod(Method):

@@ -1,6 +1,6 @@
 """What every method sees: the segmentation and depth backends applied to a dataset's frames.
 
-The mission's pipeline is monocular: a mask from a segmentation network and a metric depth from a
+The pipeline is monocular: a mask from a segmentation network and a metric depth from a
 monocular depth network aligned on the rig's known geometry. A run chooses one backend of each
 (``--segmentation``, ``--depth``) and every method — physics and networks alike — receives their output in
 place of the dataset's ``mask`` and ``depth``. Diagnostic methods may ask for other (e.g. ground-truth)
@@ -32,7 +32,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import shape
-from softforce.reconstruction import alignment_anchors   # the pipeline's anchors, kept public here
+from .reconstruction import alignment_anchors
 from rigdata.dataset import Sequence
 
 SEGMENTATION = ("auto", "stored", "fcn", "classical", "oracle")
