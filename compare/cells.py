@@ -42,6 +42,9 @@ CELL_VERSION = 1          # bump when a change of the code changes what a cell c
 BACKENDS = ("process", "ray", "serial")
 _SHARED: "OrderedDict[str, object]" = OrderedDict()    # per worker process: share key -> RunCache parts
 _SHARED_MAX = 2
+#: what a network cell's cell.json keeps of its training (compare/methods/networks.py records them)
+TRAINING_RECORDS = ("epochs_trained", "best_epoch", "stopped_early", "pretrain_epochs_trained", "pretrain_best_epoch",
+                    "training_epoch_seconds", "seconds_this_run", "reused_finished_checkpoint")
 
 
 def _digest(obj) -> str:
@@ -174,7 +177,9 @@ def _summary(records: dict) -> dict:
     infl = {m: {k: (r.get("error_model") or {}).get(k) for k in ("inflation", "prior_inflation",
                                                                  "check_coverage_2sigma")}
             for m, r in records.items() if isinstance(r, dict) and "error_model" in r}
-    return {"calibration": cal, "error_model": infl}
+    train = {m: {k: r[k] for k in TRAINING_RECORDS if k in r}
+             for m, r in records.items() if isinstance(r, dict) and "epochs_trained" in r}
+    return {"calibration": cal, "error_model": infl, "training": train}
 
 
 def compute_cell(spec: dict, data: str, digest: str, out: Path) -> dict:
@@ -199,7 +204,7 @@ def compute_cell(spec: dict, data: str, digest: str, out: Path) -> dict:
     spec_views = ViewSpec(spec["segmentation"], spec["depth"])
     config = RunConfig(quick=spec["quick"], seed=spec["seed"], checkpoints=dict(runtime.get("checkpoints", {})),
                        progress=False, workdir=Path(runtime.get("workdir", out / "work")), epochs=spec.get("epochs"),
-                       views=spec_views, calibration_frames=spec.get("calibration_frames"))
+                       patience=spec.get("patience"), views=spec_views, calibration_frames=spec.get("calibration_frames"))
     config.cache = _run_cache(_share_key(spec, meta, digest))
     if spec.get("input"):
         p = perturb.perturbation(spec["perturbation"])

@@ -58,6 +58,7 @@ class RunConfig:
     cache: RunCache = field(default_factory=RunCache)
     records: dict = field(default_factory=dict)
     epochs: int | None = None            # override of the networks' training epochs
+    patience: int | None = None          # override of the networks' early-stopping patience (0: off)
     views: object = None                 # the run's compare.views.ViewSpec (None: auto, auto)
     fcn_weights: str | None = None       # a trained shape.fcn file for --segmentation fcn
     dpt_weights: str | None = None       # a local DPT folder for --depth dpt
@@ -69,6 +70,9 @@ class RunConfig:
         if self.epochs is not None and (isinstance(self.epochs, bool) or int(self.epochs) != self.epochs
                                         or self.epochs < 1):
             raise ValueError(f"epochs must be a positive integer or None, got {self.epochs!r}")
+        if self.patience is not None and (isinstance(self.patience, bool) or int(self.patience) != self.patience
+                                          or self.patience < 0):
+            raise ValueError(f"patience must be a non-negative integer or None, got {self.patience!r}")
         if self.calibration_frames is not None:
             cf = dict(self.calibration_frames)
             if set(cf) != {"free", "contact", "check"} or any(isinstance(v, bool) or int(v) != v or v < 0

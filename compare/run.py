@@ -40,7 +40,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", action="append", default=[], metavar="[NAME=]PATH",
                    help="use a trained network checkpoint instead of training (NAME=PATH; a bare PATH applies "
                         "to the only network named in --methods); repeatable")
-    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs")
+    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs (with "
+                   "--patience: the most they train)")
+    p.add_argument("--patience", type=int, default=None, help="networks' early stopping: epochs without a lower "
+                   "validation loss before training stops, keeping the best epoch (0: off; default: the config's)")
     p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION,
                    help="segmentation backend every method is fed (default auto: the dataset's estimated masks "
                         "- the testbed's FCN-like mask_noisy, a recorded folder's mask/ - else classical)")
@@ -179,6 +182,8 @@ def _main(argv, locks: list) -> int:
             raise ValueError(f"--threads must be between 1 and {MAX_THREADS}, got {a.threads}")
         if a.epochs is not None and not 1 <= a.epochs <= 100_000:
             raise ValueError(f"--epochs must be between 1 and 100000, got {a.epochs}")
+        if a.patience is not None and not 0 <= a.patience <= 100_000:
+            raise ValueError(f"--patience must be between 0 and 100000, got {a.patience}")
         out = Path(a.out) if a.out else Path("results") / ("compare-quick" if a.quick else "compare")
         if a.data and (out.resolve() == Path(a.data).resolve() or Path(a.data).resolve() in out.resolve().parents):
             raise ValueError(f"--out {out} lies inside --data {a.data}: results never go into the dataset folder")
@@ -195,7 +200,7 @@ def _main(argv, locks: list) -> int:
     timings["hash_s"] = time.perf_counter() - t0
     spec = views.ViewSpec(a.segmentation, a.depth)
     work = out / "work" / (f"{digest[:12]}-{'quick' if a.quick else 'default'}-e{a.epochs or 'cfg'}-s{a.seed}"
-                           f"-{a.segmentation}-{a.depth}")
+                           f"-{a.segmentation}-{a.depth}{'' if a.patience is None else f'-p{a.patience}'}")
     if a.fresh and work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
@@ -206,7 +211,8 @@ def _main(argv, locks: list) -> int:
         if value is not None and not Path(value).exists():
             parser.error(f"{flag} {value}: not found")
     config = RunConfig(quick=a.quick, seed=a.seed, checkpoints=checkpoints, progress=progress, workdir=work,
-                       epochs=a.epochs, views=spec, fcn_weights=a.fcn_weights, dpt_weights=a.dpt_weights)
+                       epochs=a.epochs, patience=a.patience, views=spec, fcn_weights=a.fcn_weights,
+                       dpt_weights=a.dpt_weights)
     t0 = time.perf_counter()
     result = run_comparison(ds, names, config, progress=progress)
     timings["methods_s"] = time.perf_counter() - t0

@@ -27,6 +27,10 @@ DEFAULT_METHODS = {
 DEFAULT_SIZES = {False: "5,10,20,40,all", True: "2,4,all"}
 #: physics calibration frames (free + contact, split evenly; the check frames stay at the mode's count)
 DEFAULT_CALIBRATION = {False: "10,20,50,100", True: "16,48"}
+#: per-seed columns of a network's training: epochs run, the best (kept) epoch, whether early stopping ended it,
+#: the same for its PWM pre-training (when it has one), and the seconds its epochs took
+TRAINING_COLUMNS = ("epochs_trained", "best_epoch", "stopped_early", "pretrain_epochs_trained", "pretrain_best_epoch",
+                    "training_epoch_seconds")
 METRICS = ("mre_fx", "mre_fy", "mre_fz", "mre_fc", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "coverage_2sigma")
 
 
@@ -36,8 +40,9 @@ def family_of(name: str) -> str:
 
 
 def base_spec(study: str, args) -> dict:
-    """The spec fields every cell of a study shares (mode, epochs, views)."""
-    return {"study": study, "quick": bool(args.quick), "epochs": args.epochs, "segmentation": args.segmentation,
+    """The spec fields every cell of a study shares (mode, epochs, early-stopping patience, views)."""
+    return {"study": study, "quick": bool(args.quick), "epochs": args.epochs,
+            "patience": getattr(args, "patience", None), "segmentation": args.segmentation,
             "depth": args.depth, "perturbation": perturb.BASELINE, "magnitude": None, "input": False,
             "seed": 0, "n_train": None, "calibration_frames": None, "max_test_frames": args.max_test_frames}
 
@@ -194,14 +199,15 @@ def seed_summary(specs: list, digest: str, root, n_boot: int = intervals.N_BOOT,
     of |Fc| MRE, "order": methods by mean |Fc| MRE}."""
     per_seed, terms, groups, fmax = [], {}, None, None
     for spec in specs:
-        preds, _ = load_cell(root, cell_key(spec, digest))
+        preds, cell = load_cell(root, cell_key(spec, digest))
         if not preds.rows:
             continue
         f = preds.fmax()
         fmax = f if fmax is None else fmax
         for name, m in _metrics_of(preds).items():
+            trained = (cell.get("training") or {}).get(name, {})
             per_seed.append({"method": name, "seed": spec["seed"], **{k: m.get(k, float("nan")) for k in METRICS},
-                             "n_frames": m["n_frames"]})
+                             "n_frames": m["n_frames"], **{k: trained.get(k) for k in TRAINING_COLUMNS}})
             seq, frame, t, p, sd = _frames(preds, name)
             order = np.lexsort((frame, seq.astype(str)))
             ft = intervals.frame_terms(t[order], p[order], fmax, sd[order] if np.isfinite(sd).any() else None)
@@ -214,6 +220,9 @@ def seed_summary(specs: list, digest: str, root, n_boot: int = intervals.N_BOOT,
         mean_terms[name] = {k: np.stack([r[k] for r in runs]) for k in keys}      # (n_seeds, N)
         row = {"method": name, "family": family_of(name), "n_seeds": len(runs)}
         vals = [r for r in per_seed if r["method"] == name]
+        for k in ("epochs_trained", "best_epoch"):
+            v = np.array([r[k] for r in vals if r.get(k) is not None], float)
+            row[f"{k}_mean"] = float(v.mean()) if v.size else float("nan")
         for k in METRICS:
             v = np.array([r[k] for r in vals], float)
             row[f"{k}_mean"] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")

@@ -55,7 +55,10 @@ def _parser() -> argparse.ArgumentParser:
                    f"or 'all' ({', '.join(p.name for p in perturb.PERTURBATIONS)})")
     p.add_argument("--max-test-frames", type=int, default=None, help="evaluate on the first test sequences up to "
                    "about this many frames (default: the whole test split)")
-    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs")
+    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs (with "
+                   "--patience: the most they train)")
+    p.add_argument("--patience", type=int, default=None, help="networks' early stopping patience in epochs "
+                   "(0: off; default: the config's), as compare.run")
     p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION, help="as compare.run")
     p.add_argument("--depth", default="auto", choices=views.DEPTH, help="as compare.run")
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples (default 2000)")
@@ -108,6 +111,8 @@ def main(argv=None) -> int:
             raise ValueError(f"--threads must be between 1 and 256, got {a.threads}")
         if a.epochs is not None and not 1 <= a.epochs <= 100_000:
             raise ValueError(f"--epochs must be between 1 and 100000, got {a.epochs}")
+        if a.patience is not None and not 0 <= a.patience <= 100_000:
+            raise ValueError(f"--patience must be between 0 and 100000, got {a.patience}")
         if a.max_test_frames is not None and a.max_test_frames < 1:
             raise ValueError(f"--max-test-frames must be >= 1, got {a.max_test_frames}")
         if a.bootstrap < 100:

@@ -219,16 +219,23 @@ def test_robustness_study_cells_cache_resume_and_outputs(tiny, tmp_path):
 def test_seeds_study_in_a_process_pool(tiny, tmp_path):
     out = tmp_path / "seeds"
     argv = ["seeds", "--data", str(tiny), "--methods", "scalexnet,mcalexnet", "--seeds", "0,1", "--out", str(out),
-            "--quick", "--epochs", "1", "--no-progress", "--workers", "2", "--bootstrap", "200"]
+            "--quick", "--epochs", "2", "--patience", "1", "--no-progress", "--workers", "2", "--bootstrap", "200"]
     assert main(argv) == 0
+    assert all(c["spec"]["patience"] == 1 and c["spec"]["epochs"] == 2 for c in _cells(out))
     _check_files(out, ["seeds.csv", "seeds_per_seed.csv", "ranking.csv", "table_seeds.md", "table_seeds.tex",
                        "table_ranking.md", "table_ranking.tex", "manifest.json"] + FIGS("fig_seeds"))
     per_seed = _read(out / "seeds_per_seed.csv")
     assert sorted((r["method"], r["seed"]) for r in per_seed) == [("mcalexnet", "0"), ("mcalexnet", "1"),
                                                                    ("scalexnet", "0"), ("scalexnet", "1")]
+    for r in per_seed:           # the epochs each network trained (at most --epochs) and the one it kept
+        assert 1 <= int(r["best_epoch"]) <= int(r["epochs_trained"]) <= 2
+        assert r["stopped_early"] == str(int(r["epochs_trained"]) - int(r["best_epoch"]) >= 1)
+        assert float(r["training_epoch_seconds"]) > 0
     summary = {r["method"]: r for r in _read(out / "seeds.csv")}
     for name, r in summary.items():
         v = [float(s["mre_fc"]) for s in per_seed if s["method"] == name]
+        assert float(r["epochs_trained_mean"]) == pytest.approx(np.mean([int(s["epochs_trained"]) for s in per_seed
+                                                                          if s["method"] == name]))
         assert float(r["mre_fc_mean"]) == pytest.approx(np.mean(v))
         assert float(r["mre_fc_std"]) == pytest.approx(np.std(v, ddof=1))
     assert len(_read(out / "ranking.csv")) == 1

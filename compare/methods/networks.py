@@ -31,9 +31,14 @@ class NetworkMethod(Method):
     model_name = ""
 
     def _epochs(self) -> dict:
+        """The training length overrides of this run: epochs, PWM pre-training epochs, early-stopping patience."""
         if self.config.epochs is not None:
-            return {"epochs": int(self.config.epochs), "pretrain_epochs": max(1, int(self.config.epochs) // 2)}
-        return dict(RUN_EPOCHS[bool(self.config.quick)])
+            out = {"epochs": int(self.config.epochs), "pretrain_epochs": max(1, int(self.config.epochs) // 2)}
+        else:
+            out = dict(RUN_EPOCHS[bool(self.config.quick)])
+        if self.config.patience is not None:
+            out["patience"] = int(self.config.patience)
+        return out
 
     def fit(self, train, meta):
         """Train on the training sequences (resumes/reuses a finished run in the workdir) or load a checkpoint."""
@@ -58,8 +63,8 @@ class NetworkMethod(Method):
                 reused = False
                 path = self._train(train, out)
                 self.predictor = learned.load_predictor(path, device="cpu", expected_name=self.model_name)
-            self.record("trained", {"config": "small", **self._epochs(), "patience": learned.get_config("small").patience,
-                                    "checkpoint": str(path),
+            self.record("trained", {"config": "small", "patience": learned.get_config("small").patience,
+                                    **self._epochs(), "checkpoint": str(path),
                                     "seconds_this_run": time.perf_counter() - t0,
                                     "reused_finished_checkpoint": reused})
         else:
@@ -73,9 +78,26 @@ class NetworkMethod(Method):
         history = getattr(self.predictor, "history", []) or []
         self.record("epochs_trained", len(history))
         self.record("best_epoch", learned.training.best_epoch(history))
+        cfg = self.predictor.config
+        self.record("stopped_early", learned.training.stopped_early(history, cfg.patience))
+        pwm = self._pwm_history(path)
+        if pwm is not None:
+            self.record("pretrain_epochs_trained", len(pwm))
+            self.record("pretrain_best_epoch", learned.training.best_epoch(pwm))
         self.record("training_epoch_seconds", float(sum(h.get("seconds", 0.0) for h in history)))
         if history and "val_rmse" in history[-1]:
             self.record("final_val_rmse_N", history[-1]["val_rmse"])
+
+    @staticmethod
+    def _pwm_history(path) -> list | None:
+        """The PWM pre-training history of the run that wrote checkpoint ``path`` (None: none, or not found)."""
+        pwm = Path(path).with_name("pwmnet.pt")
+        if not pwm.is_file():
+            return None
+        try:
+            return list(learned.load_checkpoint(pwm, expected_name="pwmnet").get("history", []))
+        except ValueError:
+            return None
 
     def _train(self, train, out: Path) -> Path:
         """learned.train_model with the small config and the run's epochs into out -> checkpoint path."""
