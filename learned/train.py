@@ -1,8 +1,10 @@
 """Command line: ``python -m learned.train --model NAME --data DIR --config small --epochs N --out DIR``.
 
 Runs the PWM pre-training stage when the model needs it, then the force stage, with tqdm
-progress, per-epoch validation and resumable checkpoints in --out. Under ``torchrun
---nproc_per_node=K -m learned.train ...`` it trains with DistributedDataParallel.
+progress, per-epoch validation and resumable checkpoints in --out. The network sees the mask and depth
+that ``compare.run`` feeds it (``--segmentation``, ``--depth``, the same backends and defaults), so a
+checkpoint trained here is the one ``compare.run --checkpoint`` expects. Under ``torchrun
+--nproc_per_node=K -m learned.train ... --threads 1`` it trains with DistributedDataParallel.
 """
 from __future__ import annotations
 
@@ -10,6 +12,10 @@ import argparse
 import sys
 
 from .model import MODEL_NAMES
+
+# the backends compare.run feeds every method (compare.views); named here so that --help needs no import of it
+SEGMENTATION = ("auto", "stored", "fcn", "classical", "oracle")
+DEPTH = ("auto", "relative", "dpt", "oracle")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -29,9 +35,25 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=None, help="learning rate (config default)")
     p.add_argument("--stop-after", type=int, default=None,
                    help="run at most this many epochs per stage now (resume later)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's own, one per core)")
+    p.add_argument("--segmentation", default="auto", choices=SEGMENTATION,
+                   help="segmentation backend the network is fed, as compare.run (default auto: the dataset's "
+                        "estimated masks, else classical)")
+    p.add_argument("--depth", default="auto", choices=DEPTH,
+                   help="depth backend the network is fed, as compare.run (default auto: the testbed's relative "
+                        "depth aligned on the plate and base)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2, as compare.run; "
+                   "1 per process under torchrun)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bars or epoch lines")
     return p
+
+
+def viewed_training_split(dataset, segmentation: str, depth: str, seed: int, progress: bool) -> list:
+    """A dataset's training sequences as compare.run's networks see them: mask and depth from the named
+    backends (compare.views, seeded like a run) -> list of sequences."""
+    from compare.views import Views, ViewSpec       # the harness's backends: imported only by this command
+    train = list(dataset.split("train"))
+    views = Views(ViewSpec(segmentation, depth), dataset.meta, train, seed=seed, progress=progress)
+    return [views.wrap(s) for s in train]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,13 +70,13 @@ def main(argv: list[str] | None = None) -> int:
 
     from .training import train_model
 
-    if args.threads is not None:
-        if not 1 <= args.threads <= 256:
-            _parser().error(f"--threads must be between 1 and 256, got {args.threads}")
-        torch.set_num_threads(args.threads)
+    if not 1 <= args.threads <= 256:
+        _parser().error(f"--threads must be between 1 and 256, got {args.threads}")
+    torch.set_num_threads(args.threads)
     data = args.data if args.data is not None else testbed.default_dataset()
     dataset = testbed.load_dataset(data)
-    path = train_model(args.model, dataset, config=args.config, epochs=args.epochs,
+    train = viewed_training_split(dataset, args.segmentation, args.depth, args.seed, not args.no_progress)
+    path = train_model(args.model, train, config=args.config, epochs=args.epochs,
                        out_dir=args.out, seed=args.seed, device=args.device,
                        progress=not args.no_progress, pretrain_epochs=args.pretrain_epochs,
                        stop_after=args.stop_after, batch_size=args.batch_size, lr=args.lr,

@@ -184,6 +184,7 @@ def test_gloo_world_of_one_trains_like_a_single_process(tmp_path):
 
 
 def test_train_cli_uses_testbed_load_dataset(tmp_path, monkeypatch, capsys):
+    import compare.views  # noqa: F401  (the views' own imports of testbed, before testbed is faked)
     ds = tiny_dataset(2, frames=6, height=16, width=16)
     fake = types.ModuleType("testbed")
     fake.load_dataset = lambda d: ds if str(d) == "DATA" else pytest.fail(f"wrong dir {d}")
@@ -191,10 +192,39 @@ def test_train_cli_uses_testbed_load_dataset(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "testbed", fake)
     from learned.train import main
     assert main(["--model", "scalexnet", "--data", "DATA", "--config", "small", "--epochs", "1",
-                 "--out", str(tmp_path), "--no-progress", "--batch-size", "8"]) == 0
+                 "--out", str(tmp_path), "--no-progress", "--batch-size", "8", "--segmentation", "oracle",
+                 "--depth", "oracle", "--threads", "1"]) == 0
     printed = capsys.readouterr().out.strip().splitlines()[-1]
     assert printed == str(tmp_path / "scalexnet.pt")
     assert learned.load_checkpoint(printed)["epoch"] == 1
+
+
+def test_train_cli_feeds_the_views_compare_feeds(tiny_testbed, tmp_path, capsys):
+    """learned.train's network sees compare.run's mask and depth (here the testbed's estimated mask and its
+    relative depth aligned to metres), not the dataset's true ones: its normalisation statistics say so."""
+    import testbed
+    from compare import views
+    from learned.data import FrameStore, compute_stats
+    from learned.model import ALL_VIEWS
+    from learned.train import DEPTH, SEGMENTATION, main, viewed_training_split
+    from learned.training import split_sequences
+    assert SEGMENTATION == views.SEGMENTATION and DEPTH == views.DEPTH
+    out = tmp_path / "m"
+    assert main(["--model", "mcalexnet", "--data", str(tiny_testbed), "--epochs", "1", "--out", str(out),
+                 "--no-progress", "--batch-size", "8", "--segmentation", "stored", "--depth", "relative",
+                 "--threads", "1"]) == 0
+    norm = learned.load_checkpoint(out / "mcalexnet.pt")["normalisation"]
+    ds = testbed.load_dataset(tiny_testbed)
+    cfg = learned.get_config("small")
+
+    def stats(seqs):
+        train, _ = split_sequences(seqs, cfg.val_fraction, 0)
+        return compute_stats(FrameStore(train, ALL_VIEWS, cfg.image_size))
+
+    seen, raw = stats(viewed_training_split(ds, "stored", "relative", 0, False)), stats(list(ds.split("train")))
+    for key in ("mask_mean", "depth_mean", "depth_std"):
+        np.testing.assert_allclose(norm[key], seen[key], rtol=1e-5)
+    assert not np.allclose(norm["depth_mean"], raw["depth_mean"], rtol=1e-4)     # not the true depth
 
 
 def test_batches_never_leave_a_single_frame_for_batchnorm():
