@@ -6,9 +6,10 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping
 
-__all__ = ["NetConfig", "CONFIGS", "get_config", "PWM_QUERIES"]
+__all__ = ["NetConfig", "CONFIGS", "get_config", "PWM_QUERIES", "PWM_INPUTS"]
 
-PWM_QUERIES = ("elevated", "image", "image+signal")
+PWM_QUERIES = ("elevated", "image", "image+signal", "signal")
+PWM_INPUTS = ("standardised", "raw")
 
 
 @dataclass(frozen=True)
@@ -33,7 +34,10 @@ class NetConfig:
     lstm_layers: int = 1
     pwm_query: str = "elevated"    # Feature-pwm, the cross-attention query (docs/learned.md):
     #   "elevated": the measured PWM lifted into the PWM network's feature space (default);
-    #   "image": the PWM network's feature of the images; "image+signal": that + a PWM embedding
+    #   "image": the PWM network's feature of the images; "image+signal": that + a PWM embedding;
+    #   "signal": a learned embedding of the PWM alone (no PWM pre-training: an ablation)
+    pwm_input: str = "standardised"   # the PWM that MCAlexNet-PWM concatenates: "standardised" over the training
+    #   frames (default), or "raw" as recorded (0-255 duty: the paper's mismatched amplitudes; an ablation)
     elevation_epochs: int = 100    # fitting the PWM -> Feature-pwm elevation (stage 1b)
     # --- training ---
     seq_len: int = 10              # LSTM training window (frames, 5 Hz)
@@ -67,6 +71,8 @@ class NetConfig:
                              f"({self.attn_heads})")
         if self.pwm_query not in PWM_QUERIES:
             raise ValueError(f"pwm_query must be one of {PWM_QUERIES}, got {self.pwm_query!r}")
+        if self.pwm_input not in PWM_INPUTS:
+            raise ValueError(f"pwm_input must be one of {PWM_INPUTS}, got {self.pwm_input!r}")
         for key in ("lr", "weight_decay", "grad_clip", "width", "dropout", "val_fraction"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):

@@ -196,7 +196,7 @@ class ForceNet(nn.Module):
             self.kv_norm = nn.BatchNorm1d(len(ALL_VIEWS) * d)
             self.attn = nn.MultiheadAttention(d, cfg.attn_heads, batch_first=True)
             self.attn_norm = nn.LayerNorm(d)
-            self.pwm_embed = nn.Linear(N_PWM, d) if cfg.pwm_query == "image+signal" else None
+            self.pwm_embed = nn.Linear(N_PWM, d) if cfg.pwm_query in ("image+signal", "signal") else None
             fused = d
         elif spec.fusion == "concat_pwm":
             fused = len(spec.views) * d + N_PWM
@@ -299,6 +299,12 @@ class ForceNet(nn.Module):
                                  f"(learned.pack_physics), got {got}")
         return b, t
 
+    @property
+    def needs_pwm_net(self) -> bool:
+        """True when the network queries with the pre-trained Feature-pwm (cross-attention, pwm_query not
+        "signal"): training runs the PWM pre-training stage first."""
+        return self.spec.needs_pretraining and self.cfg.pwm_query != "signal"
+
     def _all_views(self) -> tuple[str, ...]:
         return ALL_VIEWS if self.spec.fusion == "cross_attention" else self.spec.views
 
@@ -339,7 +345,7 @@ class ForceNet(nn.Module):
              physics: torch.Tensor | None = None) -> torch.Tensor:
         """Raw views (N, C, H, W), pwm (N, 4) and, for a hybrid, physics (N, 13) -> (N, fused_dim) features."""
         query = None
-        if self.spec.fusion == "cross_attention" and self.cfg.pwm_query != "elevated":
+        if self.spec.fusion == "cross_attention" and self.cfg.pwm_query in ("image", "image+signal"):
             with torch.no_grad():
                 query = self.pwm_net.pwm_feature(frames)
         return self.fuse_features(self.view_features(frames), pwm, physics, query)
@@ -353,13 +359,16 @@ class ForceNet(nn.Module):
         if self.spec.fusion == "concat":
             return torch.cat(feats + ([token] if token is not None else []), dim=1)
         if self.spec.fusion == "concat_pwm":
-            return torch.cat(feats + [pwm_n] + ([token] if token is not None else []), dim=1)
-        if query is None:
+            signal = pwm_n if self.cfg.pwm_input == "standardised" else pwm.float()
+            return torch.cat(feats + [signal] + ([token] if token is not None else []), dim=1)
+        if self.cfg.pwm_query == "signal":                 # no Feature-pwm: a learned embedding of the PWM
+            query = self.pwm_embed(pwm_n)
+        elif query is None:
             if self.cfg.pwm_query != "elevated":
                 raise ValueError(f"pwm_query {self.cfg.pwm_query!r} needs the images' Feature-pwm (query=)")
             with torch.no_grad():
                 query = self.pwm_net.elevate(pwm)
-        if self.pwm_embed is not None:
+        elif self.pwm_embed is not None:
             query = query + self.pwm_embed(pwm_n)
         n = query.shape[0]
         tokens = self.kv_norm(torch.cat(feats, dim=1)).view(n, len(feats), -1) + self.view_embed

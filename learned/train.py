@@ -47,13 +47,13 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def viewed_training_split(dataset, segmentation: str, depth: str, seed: int, progress: bool) -> list:
-    """A dataset's training sequences as compare.run's networks see them: mask and depth from the named
-    backends (compare.views, seeded like a run) -> list of sequences."""
-    from compare.views import Views, ViewSpec       # the harness's backends: imported only by this command
+def viewed_splits(dataset, segmentation: str, depth: str, seed: int, progress: bool) -> tuple[list, list]:
+    """A dataset's (training, test) sequences as compare.run's networks see them: mask and depth from the named
+    backends (compare.views, fitted on the training split and seeded like a run), computed when first read."""
+    from compare.views import Views, ViewSpec       # the harness's backends: imported only by these commands
     train = list(dataset.split("train"))
     views = Views(ViewSpec(segmentation, depth), dataset.meta, train, seed=seed, progress=progress)
-    return [views.wrap(s) for s in train]
+    return [views.wrap(s) for s in train], [views.wrap(s) for s in dataset.split("test")]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     data = args.data if args.data is not None else testbed.default_dataset()
     dataset = testbed.load_dataset(data)
-    train = viewed_training_split(dataset, args.segmentation, args.depth, args.seed, not args.no_progress)
+    train, _ = viewed_splits(dataset, args.segmentation, args.depth, args.seed, not args.no_progress)
     path = train_model(args.model, train, config=args.config, epochs=args.epochs,
                        out_dir=args.out, seed=args.seed, device=args.device,
                        progress=not args.no_progress, pretrain_epochs=args.pretrain_epochs,

@@ -30,7 +30,7 @@ _RESUMABLE = {"epochs", "pretrain_epochs", "patience"}
 #: early stopping's learning-rate drop after patience // 2 epochs without a lower validation loss (plateau_lr)
 PLATEAU_FACTOR = 0.2
 # Fields the PWM pre-training network (time-discrete, concat fusion) does not depend on.
-_NOT_PWM_NET = {"seq_len", "lstm_hidden", "lstm_layers", "attn_heads", "pwm_query"}
+_NOT_PWM_NET = {"seq_len", "lstm_hidden", "lstm_layers", "attn_heads", "pwm_query", "pwm_input"}
 
 
 def split_sequences(sequences: SequenceT[Any], val_fraction: float, seed: int
@@ -380,7 +380,7 @@ def train_model(name: str, dataset: Any, config: Any = "small", epochs: int | No
     stats = compute_stats(store)
     names = {"train_names": store.names, "val_names": val_store.names if val_store else []}
     extra: dict[str, Any] = dict(names)
-    if model.spec.needs_pretraining:
+    if model.needs_pwm_net:
         pwm_ckpt = _pretrained_pwm(cfg, seed, store, val_store, stats, ctx, out, stop_after,
                                    progress, names, pwm_checkpoint)
         if pwm_ckpt is None:

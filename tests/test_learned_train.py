@@ -206,7 +206,7 @@ def test_train_cli_feeds_the_views_compare_feeds(tiny_testbed, tmp_path, capsys)
     from compare import views
     from learned.data import FrameStore, compute_stats
     from learned.model import ALL_VIEWS
-    from learned.train import DEPTH, SEGMENTATION, main, viewed_training_split
+    from learned.train import DEPTH, SEGMENTATION, main, viewed_splits
     from learned.training import split_sequences
     assert SEGMENTATION == views.SEGMENTATION and DEPTH == views.DEPTH
     out = tmp_path / "m"
@@ -221,7 +221,7 @@ def test_train_cli_feeds_the_views_compare_feeds(tiny_testbed, tmp_path, capsys)
         train, _ = split_sequences(seqs, cfg.val_fraction, 0)
         return compute_stats(FrameStore(train, ALL_VIEWS, cfg.image_size))
 
-    seen, raw = stats(viewed_training_split(ds, "stored", "relative", 0, False)), stats(list(ds.split("train")))
+    seen, raw = stats(viewed_splits(ds, "stored", "relative", 0, False)[0]), stats(list(ds.split("train")))
     for key in ("mask_mean", "depth_mean", "depth_std"):
         np.testing.assert_allclose(norm[key], seen[key], rtol=1e-5)
     assert not np.allclose(norm["depth_mean"], raw["depth_mean"], rtol=1e-4)     # not the true depth
