@@ -22,13 +22,10 @@ from .data import FrameStore, compute_stats
 from .distributed import DistContext, setup_distributed
 from .model import ALL_VIEWS, HYBRID_SPECS, MODEL_NAMES, ForceNet, build_model, build_pwm_net
 
-__all__ = ["train_model", "split_sequences", "evaluate_store", "fit_elevation", "best_epoch", "stopped_early",
-           "plateau_lr", "PLATEAU_FACTOR"]
+__all__ = ["train_model", "split_sequences", "evaluate_store", "fit_elevation", "best_epoch", "stopped_early"]
 
 # Fields that may change between a run and its resumption (they only extend or shorten it).
 _RESUMABLE = {"epochs", "pretrain_epochs", "patience"}
-#: early stopping's learning-rate drop after patience // 2 epochs without a lower validation loss (plateau_lr)
-PLATEAU_FACTOR = 0.2
 # Fields the PWM pre-training network (time-discrete, concat fusion) does not depend on.
 _NOT_PWM_NET = {"seq_len", "lstm_hidden", "lstm_layers", "attn_heads", "pwm_query", "pwm_input"}
 
@@ -91,29 +88,9 @@ def _finished(ckpt: dict[str, Any], epochs: int, patience: int) -> bool:
     return ckpt["epoch"] >= epochs or stopped_early(list(ckpt.get("history", [])), patience)
 
 
-def _lr(cfg: NetConfig, epoch: int, history: list[dict[str, Any]] | None = None) -> float:
-    """The learning rate of 0-based ``epoch``: the cosine over cfg.epochs, or with ``history`` (early stopping
-    on a validation split) the plateau schedule of plateau_lr. A pure function of its arguments: resumable."""
-    if history is not None:
-        return plateau_lr(cfg, history)
+def _lr(cfg: NetConfig, epoch: int) -> float:
+    """Cosine learning-rate schedule over cfg.epochs (a pure function of the epoch: resumable)."""
     return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * epoch / max(1, cfg.epochs)))
-
-
-def plateau_lr(cfg: NetConfig, history: list[dict[str, Any]]) -> float:
-    """The learning rate after the epochs of ``history`` under early stopping: cfg.lr, divided by
-    1 / PLATEAU_FACTOR each time max(1, patience // 2) epochs in a row pass without a lower validation loss.
-    Training stops after ``patience`` such epochs, so a run drops its rate about once before it stops, and
-    again each time it improves and stalls anew."""
-    wait = max(1, cfg.patience // 2)
-    lr, best, since = cfg.lr, math.inf, 0
-    for h in history:
-        if h["val_loss"] < best:
-            best, since = h["val_loss"], 0
-        else:
-            since += 1
-            if since % wait == 0:
-                lr *= PLATEAU_FACTOR
-    return lr
 
 
 def _epoch_seed(seed: int, epoch: int) -> int:
@@ -240,12 +217,11 @@ def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: 
     length = cfg.seq_len if temporal else 1
     per_batch = max(1, cfg.batch_size // length)
     done_here = 0
-    plateau = cfg.patience > 0 and val_store is not None   # early stopping: the rate drops on plateaus
     for epoch in range(start, cfg.epochs):
         if (stop_after is not None and done_here >= stop_after) or stopped_early(history, cfg.patience):
             break
         torch.manual_seed(_epoch_seed(seed, epoch))          # dropout: a function of (seed, epoch)
-        lr = _lr(cfg, epoch, history if plateau else None)
+        lr = _lr(cfg, epoch)
         for group in opt.param_groups:
             group["lr"] = lr
         rng = np.random.default_rng([seed, epoch])

@@ -42,13 +42,10 @@ def test_early_stopping_stops_after_patience_and_keeps_the_best_epoch(tmp_path, 
     assert best["epoch"] == 4
     assert _equal(ckpt["state"], best["state"])                          # the final checkpoint holds the best
     assert not _equal(ckpt["last_state"], ckpt["state"])                 # the last epoch's weights kept for resume
-    # epoch 4 of a run cut after 4 epochs (the same schedule) has exactly these weights
+    # epoch 4 of an uninterrupted run (same schedule, no early stopping) has exactly these weights
     _scripted_validation(monkeypatch)
-    ref = learned.train_model("scalexnet", ds, out_dir=tmp_path / "ref", stop_after=4, **kw)
+    ref = learned.train_model("scalexnet", ds, out_dir=tmp_path / "ref", stop_after=4, **dict(kw, patience=0))
     assert _equal(learned.load_checkpoint(ref)["state"], ckpt["state"])
-    # the learning rate drops by PLATEAU_FACTOR every patience // 2 = 1 epochs without a lower validation loss
-    lr, f = learned.get_config("small").lr, training.PLATEAU_FACTOR
-    assert [h["lr"] for h in ckpt["history"]] == pytest.approx([lr, lr, lr, lr * f, lr * f, lr * f ** 2, lr * f ** 3])
     # finished: a second call trains nothing (validation is never called again)
     monkeypatch.setattr(training, "evaluate_store", lambda *a, **k: pytest.fail("trained again"))
     again = learned.train_model("scalexnet", ds, out_dir=tmp_path / "es", **kw)
@@ -65,19 +62,6 @@ def test_patience_zero_trains_every_epoch_and_keeps_the_last(tmp_path, monkeypat
     ckpt = learned.load_checkpoint(path)
     assert len(ckpt["history"]) == len(VAL) and not ckpt["stopped_early"] and "last_state" not in ckpt
     assert ckpt["best_epoch"] == len(VAL)
-
-
-def test_plateau_schedule_drops_after_half_the_patience():
-    cfg = learned.get_config("small", patience=6, lr=1.0)
-    f = training.PLATEAU_FACTOR
-    hist = lambda losses: [{"val_loss": v} for v in losses]       # noqa: E731
-    assert training.plateau_lr(cfg, []) == 1.0
-    assert training.plateau_lr(cfg, hist([3, 2, 2.5, 2.1])) == 1.0            # 2 epochs since the best: no drop
-    assert training.plateau_lr(cfg, hist([3, 2, 2.5, 2.1, 2.2])) == pytest.approx(f)        # 3: one drop
-    assert training.plateau_lr(cfg, hist([3, 2, 2.5, 2.1, 2.2, 1.0, 1.1])) == pytest.approx(f)   # improved
-    assert training.plateau_lr(cfg, hist([3, 2, 2.5, 2.1, 2.2, 1.0, 1.1, 1.2, 1.3])) == pytest.approx(f * f)
-    # without early stopping the schedule is the cosine over the epochs
-    assert training._lr(learned.get_config("small", lr=1.0, epochs=10), 5) == pytest.approx(0.5)
 
 
 def test_stopped_early_counts_epochs_since_the_best():
