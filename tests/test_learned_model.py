@@ -127,11 +127,42 @@ def test_only_mcalexnet_pwm_and_the_pwm_models_read_the_pwm_input():
         with torch.no_grad():
             changed = not torch.allclose(model(*x), model(*x2))
         assert changed == reads, name
-    for query, reads in (("elevated", True), ("image", False), ("image+signal", True)):
+    for query, reads in (("elevated", True), ("image", False), ("image+signal", True), ("signal", True)):
         torch.manual_seed(0)
         model = learned.build_model("mcalexpwmnet", "small", pwm_query=query).eval()
         with torch.no_grad():
             assert (not torch.allclose(model(*x), model(*x2))) == reads, query
+
+
+def test_ablation_switches_signal_query_and_raw_pwm():
+    """pwm_query "signal": the query is a learned PWM embedding, the PWM network is not read (no pre-training);
+    pwm_input "raw": MCAlexNet-PWM concatenates the PWM as given instead of standardised."""
+    x = _inputs()
+    torch.manual_seed(0)
+    m = learned.build_model("tmcalexpwmnet", "small", pwm_query="signal").eval()
+    assert not m.needs_pwm_net and learned.build_model("tmcalexpwmnet", "small").needs_pwm_net
+    with torch.no_grad():
+        before = m(*x)
+        for p in m.pwm_net.parameters():          # the (untrained) PWM network plays no part
+            p.add_(0.5)
+        torch.testing.assert_close(m(*x), before)
+        m.pwm_embed.weight.add_(torch.randn_like(m.pwm_embed.weight))   # not a constant (LayerNorm drops those)
+        assert not torch.allclose(m(*x), before)
+    stats = {"pwm_mean": np.full(4, 100.0), "pwm_std": np.full(4, 50.0)}
+    outs = {}
+    for mode in ("standardised", "raw"):
+        torch.manual_seed(0)
+        net = learned.build_model("mcalexnet-pwm", "small", pwm_input=mode).eval()
+        net.set_normalisation({**net.normalisation(), **stats})
+        x4 = list(x)
+        x4[3] = torch.full_like(x[3], 100.0)        # the mean PWM: standardised to 0, raw 100
+        with torch.no_grad():
+            feats = net.fuse({"rgb": x4[0][:, 0], "depth": x4[1][:, 0], "mask": x4[2][:, 0]}, x4[3][:, 0])
+        outs[mode] = feats[:, -4:]
+    torch.testing.assert_close(outs["standardised"], torch.zeros_like(outs["standardised"]))
+    torch.testing.assert_close(outs["raw"], torch.full_like(outs["raw"], 100.0))
+    with pytest.raises(ValueError, match="pwm_input"):
+        learned.get_config("small", pwm_input="scaled")
 
 
 def test_normalisation_buffers_denormalise_outputs():
