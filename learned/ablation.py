@@ -49,7 +49,6 @@ VARIANTS: dict[str, Variant] = {
     "image-feature-pwm": Variant("tmcalexpwmnet", {"pwm_query": "image"}, "tmcalexpwmnet",
                                  "Feature-pwm read from the images by the pre-trained PWM network, not "
                                  "elevated from the measured PWM"),
-    "mcalexpwmnet": Variant("mcalexpwmnet", {}, None, "cross-attention with the pre-trained Feature-pwm"),
     "cross-attention-no-pretraining": Variant("mcalexpwmnet", {"pwm_query": "signal"}, "mcalexnet-pwm",
                                               "cross-attention on a learned PWM embedding, against concatenation "
                                               "of the same standardised PWM"),
