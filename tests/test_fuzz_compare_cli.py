@@ -55,7 +55,8 @@ def test_corrupt_or_nan_checkpoints_are_refused(ckpt, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("extra, fragment", [(["--threads", "0"], "--threads"), (["--threads", "100000"], "--threads"),
-                                             (["--epochs", "0"], "--epochs"), (["--seed", "-1"], "--seed")])
+                                             (["--epochs", "0"], "--epochs"), (["--seed", "-1"], "--seed"),
+                                             (["--patience", "-1"], "--patience")])
 def test_bad_numbers_are_refused(tmp_path, capsys, extra, fragment):
     _fails(capsys, _args(tmp_path, *extra), fragment)
 
@@ -106,6 +107,8 @@ def test_a_stale_lock_file_of_a_dead_run_does_not_block(tmp_path):
     ("learned.train", ["--model", "scalexnet", "--out", "OUT", "--batch-size", "0"], "--batch-size"),
     ("learned.train", ["--model", "scalexnet", "--out", "OUT", "--epochs", "-1"], "--epochs"),
     ("learned.evaluate", ["--out", "OUT", "--threads", "0"], "--threads"),
+    ("learned.ablation", ["--out", "OUT", "--seeds", "-1"], "--seeds"),
+    ("learned.ablation", ["--out", "OUT", "--patience", "-1"], "--patience"),
     ("shape.train_segmentation", ["--threads", "0"], "--threads"),
     ("shape.train_segmentation", ["--lr", "nan"], "--lr"),
 ])
