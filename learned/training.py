@@ -27,7 +27,7 @@ __all__ = ["train_model", "split_sequences", "evaluate_store", "fit_elevation", 
 # Fields that may change between a run and its resumption (they only extend or shorten it).
 _RESUMABLE = {"epochs", "pretrain_epochs", "patience"}
 # Fields the PWM pre-training network (time-discrete, concat fusion) does not depend on.
-_NOT_PWM_NET = {"seq_len", "lstm_hidden", "lstm_layers", "attn_heads", "pwm_query"}
+_NOT_PWM_NET = {"seq_len", "lstm_hidden", "lstm_layers", "attn_heads", "pwm_query", "pwm_input"}
 
 
 def split_sequences(sequences: SequenceT[Any], val_fraction: float, seed: int
@@ -321,7 +321,7 @@ def train_model(name: str, dataset: Any, config: Any = "small", epochs: int | No
     A hybrid network (``learned.HYBRID_SPECS``) takes ``physics`` {sequence name: (T, 13) pack_physics
     array} when it has a physics input, and any model ``loss_weight`` {sequence name: (T,)}: frames of
     weight 0 stay in the input windows but not in its loss (the PWM stage ignores both).
-    Example: ``train_model("mcalexnet", testbed.load_dataset(d), "small", epochs=5, out_dir="runs/m")``.
+    Example: ``train_model("mcalexnet", rigdata.load_dataset(d), "small", epochs=5, out_dir="runs/m")``.
     """
     if not isinstance(name, str) or (name not in MODEL_NAMES and name not in HYBRID_SPECS):
         raise ValueError(f"name must be one of {', '.join(MODEL_NAMES)} or a hybrid ({', '.join(HYBRID_SPECS)}); "
@@ -356,7 +356,7 @@ def train_model(name: str, dataset: Any, config: Any = "small", epochs: int | No
     stats = compute_stats(store)
     names = {"train_names": store.names, "val_names": val_store.names if val_store else []}
     extra: dict[str, Any] = dict(names)
-    if model.spec.needs_pretraining:
+    if model.needs_pwm_net:
         pwm_ckpt = _pretrained_pwm(cfg, seed, store, val_store, stats, ctx, out, stop_after,
                                    progress, names, pwm_checkpoint)
         if pwm_ckpt is None:
