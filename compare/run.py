@@ -27,6 +27,21 @@ RUNTIME_COLUMNS = ["method", "family", "fit_s", "predict_s", "ms_per_frame", "ms
                    "n_frames_total", "n_valid", "n_failed"]
 
 
+def add_training_and_view_options(p: argparse.ArgumentParser) -> None:
+    """Add the options compare.run and compare.study share: the networks' --epochs and --patience, and the
+    --segmentation and --depth backends every method is fed."""
+    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs (default: "
+                   "each network's configured epochs; with --patience: the most they train)")
+    p.add_argument("--patience", type=int, default=None, help="networks' early stopping: epochs without a lower "
+                   "validation loss before training stops, keeping the best epoch (0: off; default: the config's)")
+    p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION,
+                   help="segmentation backend every method is fed (default auto: the dataset's estimated masks "
+                        "- the testbed's FCN-like mask_noisy, a recorded folder's mask/ - else classical)")
+    p.add_argument("--depth", default="auto", choices=views.DEPTH,
+                   help="depth backend every method is fed (default auto: testbed DPT-like relative depth "
+                        "aligned on the plate and base; recorded: the folder's depth/, else dpt)")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m compare.run", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -42,16 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", action="append", default=[], metavar="[NAME=]PATH",
                    help="use a trained network checkpoint instead of training (NAME=PATH; a bare PATH applies "
                         "to the only network named in --methods); repeatable (default: train every network)")
-    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs (default: "
-                   "each network's configured epochs; with --patience: the most they train)")
-    p.add_argument("--patience", type=int, default=None, help="networks' early stopping: epochs without a lower "
-                   "validation loss before training stops, keeping the best epoch (0: off; default: the config's)")
-    p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION,
-                   help="segmentation backend every method is fed (default auto: the dataset's estimated masks "
-                        "- the testbed's FCN-like mask_noisy, a recorded folder's mask/ - else classical)")
-    p.add_argument("--depth", default="auto", choices=views.DEPTH,
-                   help="depth backend every method is fed (default auto: testbed DPT-like relative depth "
-                        "aligned on the plate and base; recorded: the folder's depth/, else dpt)")
+    add_training_and_view_options(p)
     p.add_argument("--fcn-weights", default=None, metavar="FILE", help="trained shape.fcn weights for "
                    "--segmentation fcn (default: train it on the training split's masks)")
     p.add_argument("--dpt-weights", default=None, metavar="DIR", help="local DPT folder (save_pretrained) for "

@@ -17,13 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from softforce import views
-
 from . import perturb, studies, study_outputs
 from .cell_runner import BACKENDS, cell_threads, run_cells
 from .manifest import build_manifest, dataset_hash, write_manifest
 from .registry import parse_method_list
-from .run import _OutLock, open_dataset
+from .run import _OutLock, add_training_and_view_options, open_dataset
 
 ROBUSTNESS_COLUMNS = ["perturbation", "magnitude", "unit", "method", "family", "mre_fc", "delta_mre_fc", "delta_lo",
                       "delta_hi", "delta_significant", "rmse_fc",
@@ -61,14 +59,7 @@ def _parser() -> argparse.ArgumentParser:
                    f"or 'all' ({', '.join(p.name for p in perturb.PERTURBATIONS)}; default all)")
     p.add_argument("--max-test-frames", type=int, default=None, help="evaluate on the first test sequences up to "
                    "about this many frames (default: the whole test split)")
-    p.add_argument("--epochs", type=int, default=None, help="override the networks' training epochs (default: "
-                   "each network's configured epochs; with --patience: the most they train)")
-    p.add_argument("--patience", type=int, default=None, help="networks' early stopping patience in epochs "
-                   "(0: off; default: the config's), as compare.run")
-    p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION,
-                   help="segmentation backend every method is fed, as compare.run (default auto)")
-    p.add_argument("--depth", default="auto", choices=views.DEPTH,
-                   help="depth backend every method is fed, as compare.run (default auto)")
+    add_training_and_view_options(p)
     p.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples (default 2000)")
     p.add_argument("--report-only", action="store_true", help="compute nothing: write the outputs from the cells "
                    "already finished (e.g. of an interrupted study) and list the missing ones in the manifest "
