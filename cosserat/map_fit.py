@@ -340,8 +340,8 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
             whitened = weights.noise is not None or weights.sd is not None     # the cost is then a χ²
             converged = predicted <= max(1e-10 * cost, PREDICTED_DECREASE * whitened) or cost < 1e-20
             message = ("converged (no further decrease)" if converged else
-                       f"no descent step found (the linearised cost predicted a decrease of {predicted:.3g} "
-                       f"{'χ²' if whitened else 'cost'} units that no damped step achieved)")
+                       f"no descent step found; its linear model predicted a {'χ²' if whitened else 'cost'} "
+                       f"decrease of {predicted:.3g}")
             break
         lam = max(lam / 3, 1e-9)
         rel = np.max(np.abs(trial - theta) / (np.abs(theta) + steps * 10))
