@@ -12,6 +12,7 @@ from .actuation import PWMTensionMap
 from .fit import matched_residuals
 from .forward import solve_forward
 from .models import build_model
+from .newton import damped_step
 from .noise import PointNoise, ResidualSample, directions, whitening
 from .robot import TendonRobot
 
@@ -327,7 +328,7 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
         D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-30))
         step_taken = False
         for _ in range(10):
-            dtheta = -np.linalg.solve(H + lam * np.diag(D), g)
+            dtheta = -damped_step(H, g, lam, D)
             trial = theta + dtheta
             trial[:2 * n + len(map_kinds)] = np.maximum(trial[:2 * n + len(map_kinds)], 0.0)
             r_new, _, ok_new, _ = evaluate(trial, False, keep=ok)
