@@ -9,8 +9,9 @@ import shutil
 import sys
 from pathlib import Path
 
+from rigdata.json_values import json_values
+
 from .cells import CELL_VERSION, cell_dir, cell_key, compute_cell, is_done
-from .manifest import _jsonable
 
 __all__ = ["BACKENDS", "run_cells", "cell_threads"]
 
@@ -34,7 +35,7 @@ def _execute(job) -> dict:
     tmp = Path(root) / f".tmp-{key[:16]}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     summary = compute_cell(spec, data, digest, tmp)
-    (tmp / "cell.json").write_text(json.dumps(_jsonable({"key": key, "spec": spec, "dataset_sha256": digest,
+    (tmp / "cell.json").write_text(json.dumps(json_values({"key": key, "spec": spec, "dataset_sha256": digest,
                                                          "version": CELL_VERSION, **summary}), indent=1) + "\n")
     if final.exists():                          # a stale folder of an older key prefix clash or a redo
         shutil.rmtree(final)

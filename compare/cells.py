@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .manifest import _jsonable
+from rigdata.json_values import json_values
 
 __all__ = ["CELL_VERSION", "cell_key", "cell_dir", "is_done", "compute_cell", "load_cell", "train_subset"]
 
@@ -42,8 +42,8 @@ TRAINING_RECORDS = ("epochs_trained", "best_epoch", "stopped_early", "pretrain_e
 
 
 def _digest(obj) -> str:
-    """SHA-256 hex of obj as canonical JSON (manifest._jsonable's conversion, sorted keys)."""
-    return hashlib.sha256(json.dumps(_jsonable(obj), sort_keys=True).encode()).hexdigest()
+    """SHA-256 hex of obj as canonical JSON (rigdata.json_values, sorted keys)."""
+    return hashlib.sha256(json.dumps(json_values(obj), sort_keys=True).encode()).hexdigest()
 
 
 def cell_key(spec: dict, dataset_digest: str) -> str:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
-from rigdata.json_values import json_values as _jsonable   # the one conversion (cell keys hash it)
+from rigdata.json_values import json_values
 
 PACKAGES = ("softforce", "numpy", "scipy", "casadi", "torch", "opencv-python-headless", "pin", "matplotlib",
             "h5py", "tqdm", "scikit-image", "transformers")
@@ -60,7 +60,7 @@ def package_versions() -> dict:
 def build_manifest(args: dict, dataset: dict, methods: dict, timings: dict, records: dict, seed: int,
                    prog: str = "compare.run") -> dict:
     """The manifest dict of one run of module ``prog`` (JSON-serialisable)."""
-    return _jsonable({
+    return json_values({
         "command": " ".join([Path(sys.executable).name, "-m", prog] + sys.argv[1:]),
         "arguments": args, "seeds": {"run": seed, "torch": seed, "calibration_subsample": seed},
         "dataset": dataset, "git": git_state(), "packages": package_versions(),
