@@ -247,6 +247,16 @@ def _in_test() -> bool:
     return "PYTEST_CURRENT_TEST" in os.environ or "pytest" in sys.modules
 
 
+# the self-check guards the loaded file and the parameter layout, which do not depend on the constants' values:
+# it runs once per library file (path, size, modification time) and pattern of zero constants in a process
+_CHECKED: set = set()
+
+
+def _check_key(path: Path, robot: TendonRobot, n_steps: int) -> tuple:
+    st = path.stat()
+    return (str(path), st.st_size, st.st_mtime_ns, tuple(parameter_vector(robot, n_steps) == 0.0))
+
+
 def compiled_problem(robot: TendonRobot, n_steps: int):
     """A CompiledShootingProblem when the backend is selected and available, else None (use the VM)."""
     mode = backend_name()
@@ -262,9 +272,12 @@ def compiled_problem(robot: TendonRobot, n_steps: int):
                       f"(cached in {path.parent}) ...", file=sys.stderr, flush=True)
             build_library(robot.n_tendons)
         problem = CompiledShootingProblem(robot, n_steps, path)
-        err = check_against_rod(problem)
-        if not err <= CHECK_TOL:
-            raise RuntimeError(f"compiled model differs from cosserat.rod (relative {err:.1e})")
+        key = _check_key(path, robot, n_steps)
+        if key not in _CHECKED:
+            err = check_against_rod(problem)
+            if not err <= CHECK_TOL:
+                raise RuntimeError(f"compiled model differs from cosserat.rod (relative {err:.1e})")
+            _CHECKED.add(key)
         return problem
     except Exception as exc:  # noqa: BLE001 - any failure of the optional backend falls back to the VM
         if mode == "compiled":

@@ -26,7 +26,8 @@ _FD_STEP = {"gain": 1e-7, "deadband": 1e-4, "hysteresis": 1e-6, "time_constant":
 
 ALONG_WEIGHT = 0.05    # the end points' along-rod residuals weigh this much (20x their measured std)
 PREDICTED_DECREASE = 1e-3  # a Gauss–Newton step predicted to lower the weighted cost (≈ χ²) by less moves every
-                           # parameter by a few % of its std: a minimum (the rod solves' tolerance hides less)
+                           # parameter by a few % of its std: a minimum (the rod solves' tolerance hides less);
+                           # the fit stops after such a step (or when no step descends and the prediction is that)
 ROBUST_FRAME = 3.0     # frames whose RMS misfit exceeds 3x the median are down-weighted (failed reconstructions)
 
 
@@ -46,46 +47,77 @@ def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobo
                    tendon_offset=float(offset))
 
 
+class _RowMap:
+    """The fixed linear map from one frame's point residuals e (M, 3) to its weighted rows: per-point depth and
+    lateral directions (or a whitening), the end points' tangents, each row's weight."""
+
+    def __init__(self, white=None, d=None, l=None, t=None, end=None, sd=None):
+        self.white, self.d, self.l, self.t, self.end, self.sd = white, d, l, t, end, sd
+
+    def rows(self, e, J):
+        if self.white is not None:
+            r, A = self.white.rows(e, J)
+            r[-2:] *= ALONG_WEIGHT
+            A[-2:] *= ALONG_WEIGHT
+            return r, A
+        if self.d is None:
+            return e.ravel(), J.reshape(-1, J.shape[2])
+        along = ALONG_WEIGHT / self.sd[2]
+        end = self.end
+        rows = [np.einsum("ij,ij->i", e, self.d) / self.sd[0], np.einsum("ij,ij->i", e, self.l) / self.sd[1],
+                np.einsum("ij,ij->i", e[end], self.t) * along]
+        jacs = [np.einsum("ijp,ij->ip", J, self.d) / self.sd[0], np.einsum("ijp,ij->ip", J, self.l) / self.sd[1],
+                np.einsum("ijp,ij->ip", J[end], self.t) * along]
+        return np.concatenate(rows), np.vstack(jacs)
+
+
 class _Weights:
     """Weights of the calibration residuals: 1/σ per direction (depth, lateral, along; anisotropic iid) and a
-    robust per-frame factor min(1, 3 median / rms) that keeps failed reconstructions from steering the fit."""
+    robust per-frame factor min(1, 3 median / rms) that keeps failed reconstructions from steering the fit.
+
+    Each frame's weighting (its directions and tangents, or its whitening) depends on where the points match the
+    model curve. It is taken at the iterate (``refresh``) and held while trial steps from it are judged, as
+    iteratively re-weighted least squares does: the Gauss–Newton model, whose Jacobian holds the weighting
+    fixed, then predicts exactly the cost it is judged by (a weighting that moved with every trial added a term
+    the Jacobian does not see, and stopped the fit where no step seemed to descend).
+    """
 
     def __init__(self, camera_B, noise: PointNoise | None = None):
         self.camera_B = camera_B
         self.sd = None            # (depth, lateral, along) m; None: unit weights (metres)
         self.frame = {}           # frame index -> factor (robust), 1 when absent
         self.noise = noise        # a measured PointNoise: whiten with it (correlated errors count once)
+        self._maps = {}           # frame index -> its _RowMap at the last refresh
 
-    def apply(self, e, J, match, j=None):
-        """Weighted residual rows (r,) and Jacobian (r, p) of point residuals e (M, 3), J (M, 3, p) of frame j."""
+    def apply(self, e, J, match, j=None, refresh: bool = True):
+        """Weighted residual rows (r,) and Jacobian (r, p) of point residuals e (M, 3), J (M, 3, p) of frame j;
+        ``refresh`` False: the frame's weighting as last refreshed (judging a trial step)."""
         w = self.frame.get(j, 1.0)
-        r, A = self._apply(e, J, match)
+        r, A = self._apply(e, J, match, j, refresh)
         return w * r, w * A
 
-    def _apply(self, e, J, match):
+    def _map(self, match):
         # the first and last points always carry an along-rod row (zero where matched inside the curve: the
         # residuals of matched_residuals have no tangential part there), so the row count never changes.
         # Those rows are down-weighted ALONG_WEIGHT: the rod's length (its axial strain) depends on the sum of
         # the tensions, which is what the map gets least right, and would bias the modulus; bending is fitted
-        ends = np.zeros(len(e), bool)
+        ends = np.zeros(len(match.s), bool)
         ends[[0, -1]] = True
         if self.noise is not None:
-            W = whitening(self.noise, match.s, match.points, match.tangents, ends)
-            r, A = W.rows(e, J)
-            r[-2:] *= ALONG_WEIGHT
-            A[-2:] *= ALONG_WEIGHT
-            return r, A
+            return _RowMap(white=whitening(self.noise, match.s, match.points, match.tangents, ends))
         if self.camera_B is None or self.sd is None:
-            return e.ravel(), J.reshape(-1, J.shape[2])
+            return _RowMap()
         d, l = directions(match.points, match.tangents, self.camera_B)
         end = np.flatnonzero(ends)
-        t = match.tangents[end]
-        along = ALONG_WEIGHT / self.sd[2]
-        rows = [np.einsum("ij,ij->i", e, d) / self.sd[0], np.einsum("ij,ij->i", e, l) / self.sd[1],
-                np.einsum("ij,ij->i", e[end], t) * along]
-        jacs = [np.einsum("ijp,ij->ip", J, d) / self.sd[0], np.einsum("ijp,ij->ip", J, l) / self.sd[1],
-                np.einsum("ijp,ij->ip", J[end], t) * along]
-        return np.concatenate(rows), np.vstack(jacs)
+        return _RowMap(d=d, l=l, t=match.tangents[end], end=end, sd=self.sd)
+
+    def _apply(self, e, J, match, j=None, refresh=True):
+        held = None if (refresh or j is None) else self._maps.get(j)
+        if held is None:
+            held = self._map(match)
+            if j is not None:
+                self._maps[j] = held
+        return held.rows(e, J)
 
     def update(self, res: list) -> None:
         """Re-estimate the three scales (m, robust, floored at 1 µm) and the frame factors from residuals
@@ -99,7 +131,7 @@ class _Weights:
             self.sd = tuple(max(float(1.4826 * np.median(np.abs(c))) if c.size else 1e-3, 1e-6) for c in comp)
         rms = {}
         for j, (e, J, mt) in items:
-            r, _ = self._apply(e, np.zeros(e.shape + (1,)), mt)
+            r, _ = self._apply(e, np.zeros(e.shape + (1,)), mt, j)
             rms[j] = float(np.sqrt(np.mean(r**2)))
         med = float(np.median(list(rms.values())))
         self.frame = {j: min(1.0, ROBUST_FRAME * med / v) if v > 0 else 1.0 for j, v in rms.items()}
@@ -135,13 +167,16 @@ def fit_force_scale(robot, m, pwm, frames, time, sequence, camera_B, weights, to
     w.sd = weights.sd
     warms = {}
 
-    def cost(logk):
+    def frame_costs(logk):
+        """Each frame's weighted misfit (F,) at scale exp(logk); NaN where the rod's solve fails."""
         k = float(np.exp(logk))
         rb = replace(robot, youngs_modulus=robot.youngs_modulus * k)
         side = build_model("cosserat", rb)
-        total, res = 0.0, []
+        res = []
         for j, f in enumerate(frames):
             sh = solve_forward(rb, tau0[j] * k, tip_force=f.force, warm_start=warms.get(j))
+            if not sh.converged and j in warms:          # a neighbour's solution can mislead: once cold
+                sh = solve_forward(rb, tau0[j] * k, tip_force=f.force)
             if not sh.converged:
                 res.append(None)
                 continue
@@ -151,20 +186,30 @@ def fit_force_scale(robot, m, pwm, frames, time, sequence, camera_B, weights, to
             res.append((e, None, match))
         if not w.frame:
             w.update(res)
+        out = np.full(len(frames), np.nan)
         for j, x in enumerate(res):
-            if x is None:
-                total += 1e6                     # a load the model cannot carry at this scale
-                continue
-            r, _ = w.apply(x[0], np.zeros(x[0].shape + (1,)), x[2], j)
-            total += float(r @ r)
-        return total + (logk / tolerance) ** 2
+            if x is not None:
+                r, _ = w.apply(x[0], np.zeros(x[0].shape + (1,)), x[2], j)
+                out[j] = float(r @ r)
+        return out
+
+    def totals(xs, per_frame):
+        """The cost at each log k of xs over the frames solved at every one of them (one objective)."""
+        good = np.all(np.isfinite(per_frame), axis=0)
+        if not np.any(good):
+            raise ValueError("the force-scale fit failed: no frame's rod solve converged at every scale tried")
+        return per_frame[:, good].sum(axis=1) + (np.asarray(xs) / tolerance) ** 2, good
 
     grid = np.linspace(-3 * tolerance, 3 * tolerance, 9)
-    values = np.array([cost(g) for g in grid])
+    per_grid = np.array([frame_costs(g) for g in grid])
+    values, _ = totals(grid, per_grid)
     b = int(np.argmin(values))
     lo, hi = max(b - 1, 0), min(b + 1, len(grid) - 1)
     x3 = np.linspace(grid[lo], grid[hi], 5)
-    v3 = np.array([cost(g) for g in x3])
+    # the refinement's parabola is fitted on the frames solved at every scale, the grid's and its own
+    per3 = np.array([frame_costs(g) for g in x3])
+    _, good = totals(np.concatenate([grid, x3]), np.vstack([per_grid, per3]))
+    v3 = per3[:, good].sum(axis=1) + (x3 / tolerance) ** 2
     a2, a1, _ = np.polyfit(x3, v3, 2)
     best = float(np.clip(-a1 / (2 * a2), x3[0], x3[-1])) if a2 > 0 else float(x3[int(np.argmin(v3))])
     sd = float(np.sqrt(2.0 / (2 * a2))) if a2 > 0 else float(tolerance)    # cost = χ²: curvature/2 = 1/σ²
@@ -244,6 +289,8 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
         out = []
         for j in range(len(idx)):
             shape = solve_forward(rb, tau[j], tip_force=forces[j], warm_start=warms.get((key, j)))
+            if not shape.converged and (key, j) in warms:   # a neighbour's solution can mislead: once cold
+                shape = solve_forward(rb, tau[j], tip_force=forces[j])
             if not shape.converged:
                 out.append(None)
                 continue
@@ -252,13 +299,13 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
             out.append((e, J[:, :, 3:] if want_jac else None, match))
         return out
 
-    def stack(res):
+    def stack(res, refresh):
         rows, jacs = [], []
         for j, item in enumerate(res):
             if item is None:
                 continue
             e, J, match = item
-            r, A = weights.apply(e, J if J is not None else np.zeros(e.shape + (n,)), match, j)
+            r, A = weights.apply(e, J if J is not None else np.zeros(e.shape + (n,)), match, j, refresh)
             rows.append(r)
             jacs.append(A)
         return rows, jacs
@@ -271,7 +318,7 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
         res = frame_residuals(rb, tau, want_jac, "base")
         if keep is not None:
             res = [x if keep[j] else None for j, x in enumerate(res)]
-        rows, jacs = stack(res)
+        rows, jacs = stack(res, refresh=want_jac)      # a trial step is judged at the iterate's weighting
         ok = [r is not None for r in res]
         prior_rows = [(theta[kinds.index(k)] - prior_mean[k]) / prior_sd[k] for k in prior_sd if k in kinds]
         r = np.concatenate(rows + [np.asarray(prior_rows, float)])
@@ -301,7 +348,7 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
                 res2 = frame_residuals(rb2, tau, False, (k, sign))
                 # a frame whose solve fails at the varied robot keeps its base residual (no derivative)
                 r2, _ = stack([(res2[i] if res2[i] is not None else res[i]) if ok[i] else None
-                               for i in range(len(idx))])
+                               for i in range(len(idx))], refresh=False)
                 col.append(np.concatenate(r2))
             rod_cols.append((col[0] - col[1]) / (2 * steps[j]))
         if rod_cols:
@@ -326,6 +373,8 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
         cost = float(r @ r)
         H, g = J.T @ J, J.T @ r
         D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-30))
+        predicted = float(g @ np.linalg.lstsq(H, g, rcond=1e-12)[0])     # the Gauss–Newton step's decrease
+        whitened = weights.noise is not None or weights.sd is not None     # the cost is then a χ²
         step_taken = False
         for _ in range(10):
             dtheta = -damped_step(H, g, lam, D)
@@ -337,8 +386,6 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
                 break
             lam *= 10
         if not step_taken:
-            predicted = float(g @ np.linalg.lstsq(H, g, rcond=1e-12)[0])
-            whitened = weights.noise is not None or weights.sd is not None     # the cost is then a χ²
             converged = predicted <= max(1e-10 * cost, PREDICTED_DECREASE * whitened) or cost < 1e-20
             message = ("converged (no further decrease)" if converged else
                        f"no descent step found; its linear model predicted a {'χ²' if whitened else 'cost'} "
@@ -348,7 +395,7 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
         rel = np.max(np.abs(trial - theta) / (np.abs(theta) + steps * 10))
         theta = trial
         r, J, ok, res = evaluate(theta, True)
-        if rel < tol:
+        if rel < tol or (whitened and predicted <= PREDICTED_DECREASE):
             converged, message = True, "converged"
             break
     else:

@@ -259,19 +259,33 @@ class ResidualSample:
     along_end: np.ndarray
 
 
-def _neg_log_lik(params, samples, which):
-    std, corr, white = np.exp(params)
-    total = 0.0
-    for smp in samples:
-        r = getattr(smp, which)
-        K = _kernel(smp.s, std, corr, white)
-        try:
-            C = np.linalg.cholesky(K)
-        except np.linalg.LinAlgError:
-            return np.inf
-        z = np.linalg.solve(C, r)
-        total += 0.5 * float(z @ z) + float(np.sum(np.log(np.diag(C))))
-    return total
+class _Likelihood:
+    """The negative log-likelihood of one direction's residuals of many frames under (std, corr, white), the
+    frames batched by their point count (their distance matrices computed once)."""
+
+    def __init__(self, samples: list, which: str):
+        groups = {}
+        for smp in samples:
+            groups.setdefault(len(smp.s), []).append(smp)
+        self.groups = []
+        for M, smps in groups.items():
+            S = np.stack([np.asarray(x.s, float) for x in smps])
+            R = np.stack([np.asarray(getattr(x, which), float) for x in smps])
+            self.groups.append((np.abs(S[:, :, None] - S[:, None, :]), R[:, :, None], np.eye(M)))
+
+    def __call__(self, params) -> float:
+        std, corr, white = np.exp(params)
+        white = max(white, _WHITE_FLOOR * std, _MIN_STD)       # as _kernel
+        total = 0.0
+        for ds, R, eye in self.groups:
+            K = eye * white**2 + std**2 * (np.exp(-ds / corr) if corr > 0 else eye)
+            try:
+                C = np.linalg.cholesky(K)
+            except np.linalg.LinAlgError:
+                return np.inf
+            z = np.linalg.solve(C, R)
+            total += 0.5 * float(np.sum(z * z)) + float(np.sum(np.log(np.diagonal(C, axis1=1, axis2=2))))
+        return total
 
 
 def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5) -> PointNoise:
@@ -302,10 +316,10 @@ def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5) -> Poin
     for which in ("depth", "lateral"):
         r = np.concatenate([getattr(smp, which) for smp in samples])
         rms = max(float(np.sqrt(np.mean(r**2))), min_std)
-        best = None
+        best, likelihood = None, _Likelihood(samples, which)
         for c0 in (0.05, 0.3, 1.0):            # several correlation lengths (fractions of the visible span)
             x0 = np.log([0.9 * rms, c0 * span, 0.3 * rms])
-            res = minimize(_neg_log_lik, x0, args=(samples, which), method="Nelder-Mead",
+            res = minimize(likelihood, x0, method="Nelder-Mead",
                            options={"xatol": 1e-3, "fatol": 1e-3, "maxiter": 400})
             if best is None or res.fun < best.fun:
                 best = res
