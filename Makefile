@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# test worker processes (pytest-xdist; each runs whole test files, so a file's fixtures are built once)
+TEST_WORKERS ?= 2
 
 .PHONY: run test bench venv clean
 
@@ -21,7 +23,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m cosserat.compiled || echo "compiled rod backend unavailable: the tests use CasADi's VM"
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(PY) $$b || exit 1; done
