@@ -334,23 +334,22 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
         dtau = np.stack(cols, axis=-1) if cols else np.zeros((len(idx), n, 0))
         blocks = [A @ dtau[j] for j, A in zip([j for j in range(len(idx)) if ok[j]], jacs)]
         J = np.vstack(blocks)
-        # rod parameters: central differences over varied robots (each a new compiled problem)
+        # rod parameters: forward differences over varied robots (each a new compiled problem; the steps are
+        # 1e-4 of the modulus and 1 µm of the offset, far inside the residuals' curvature)
         rod_cols = []
+        base_rows = np.concatenate(rows)
         for k in ("log_modulus", "tendon_offset"):
             if k not in kinds:
                 continue
             j = kinds.index(k)
-            col = []
-            for sign in (1.0, -1.0):
-                th = theta.copy()
-                th[j] += sign * steps[j]
-                m2, rb2 = unpack(th)
-                res2 = frame_residuals(rb2, tau, False, (k, sign))
-                # a frame whose solve fails at the varied robot keeps its base residual (no derivative)
-                r2, _ = stack([(res2[i] if res2[i] is not None else res[i]) if ok[i] else None
-                               for i in range(len(idx))], refresh=False)
-                col.append(np.concatenate(r2))
-            rod_cols.append((col[0] - col[1]) / (2 * steps[j]))
+            th = theta.copy()
+            th[j] += steps[j]
+            m2, rb2 = unpack(th)
+            res2 = frame_residuals(rb2, tau, False, k)
+            # a frame whose solve fails at the varied robot keeps its base residual (no derivative)
+            r2, _ = stack([(res2[i] if res2[i] is not None else res[i]) if ok[i] else None
+                           for i in range(len(idx))], refresh=False)
+            rod_cols.append((np.concatenate(r2) - base_rows) / steps[j])
         if rod_cols:
             J = np.hstack([J, np.stack(rod_cols, axis=1)])
         P = np.zeros((len(prior_rows), len(kinds)))

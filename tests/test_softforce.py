@@ -211,15 +211,20 @@ def test_a_public_noise_measurement_for_every_model():
         cosserat.measure_noise("beam", tau, F, pts, robot=robot)
 
 
-def test_the_live_loop_example_runs(tiny, capsys, tmp_path):
+def test_the_live_loop_example_runs(sensor, tiny, capsys, tmp_path, monkeypatch):
     import importlib.util
     from pathlib import Path
     spec = importlib.util.spec_from_file_location("live_loop", Path(__file__).parents[1] / "examples" / "live_loop.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    calls = []
+    # the example's calibration is the module's sensor (softforce.calibrate on the same data, flags and seed:
+    # tested above); the loop, the file round trip and the report are the example's own
+    monkeypatch.setattr(mod.softforce, "calibrate", lambda ds, model, quick: calls.append((model, quick)) or sensor)
     assert mod.main(["--data", str(tiny), "--quick", "--sequences", "1", "--sensor", str(tmp_path / "s")]) == 0
     out = capsys.readouterr().out
     assert "saved and loaded" in out and "frames/s" in out and (tmp_path / "s").is_file()
+    assert calls == [("cosserat", True)]
 
 
 def test_the_noise_scale_moves_off_the_measured_noise_only_for_a_significant_gain():
