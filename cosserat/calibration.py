@@ -152,14 +152,21 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
     # stage 3: the common scale of modulus and tensions, which shapes alone cannot see (they depend on τ/E),
     # fixed by the frames whose tip force the sensor measured. Independent per-direction weights here: a
     # noise model measured before this scale is known has absorbed the scale's own misfit as "noise"
+    at_edge = False
     if fit_modulus and len(loaded) >= 2 and not joint:
-        k, sd = fit_force_scale(rb, m, pwm, loaded, time, sequence, camera_B, stage1_weights, modulus_tolerance)
+        k, sd, at_edge = fit_force_scale(rb, m, pwm, loaded, time, sequence, camera_B, stage1_weights,
+                                         modulus_tolerance)
         rb = replace(rb, youngs_modulus=rb.youngs_modulus * k)
         m = replace(m, gain=m.gain * k, pretension=m.pretension * k, saturation=m.saturation * k)
         params["log_modulus"] = (float(np.log(rb.youngs_modulus / robot.youngs_modulus)), sd)
     if measure_noise and len(frames) >= 4:
         noise = _noise_at(rb, m, pwm, frames, time, runs, camera)
     converged, message = st["converged"], st["message"]
+    if at_edge:
+        converged = False
+        message = (f"the modulus scale reached the edge of its search (×{k:.3g}, ±{3 * modulus_tolerance:.0%} of "
+                   f"the declared {robot.youngs_modulus:.4g} Pa): the loaded frames ask for more; the map fit: "
+                   f"{message}")
     undetermined = undetermined_motors(np.atleast_2d(np.asarray(pwm, float)), np.array([f.index for f in frames]), m)
     if undetermined:
         converged, message = False, f"not determined by these frames: {undetermined}; the other parameters: {message}"

@@ -28,6 +28,8 @@ ALONG_WEIGHT = 0.05    # the end points' along-rod residuals weigh this much (20
 PREDICTED_DECREASE = 1e-3  # a Gauss–Newton step predicted to lower the weighted cost (≈ χ²) by less moves every
                            # parameter by a few % of its std: a minimum (the rod solves' tolerance hides less);
                            # the fit stops after such a step (or when no step descends and the prediction is that)
+STALL_PREDICTED = 0.1     # a step that lowers χ² by < PREDICTED_DECREASE where < 0.1 was predicted has reached the
+                          # rod solves' resolution (each parameter within ~0.3 of its std of the minimum)
 ROBUST_FRAME = 3.0     # frames whose RMS misfit exceeds 3x the median are down-weighted (failed reconstructions)
 
 
@@ -159,7 +161,8 @@ def map_tensions(m: PWMTensionMap, pwm, idx, time, runs) -> np.ndarray:
 
 def fit_force_scale(robot, m, pwm, frames, time, sequence, camera_B, weights, tolerance):
     """The common scale k of modulus and tensions that best explains frames with known forces (log-normal prior
-    of std ``tolerance`` at 1): a grid over log k refined by a parabola; returns (k, std of log k)."""
+    of std ``tolerance`` at 1): a grid over log k (±3 ``tolerance``) refined by a parabola; returns (k, std of
+    log k, whether the minimum lies at the edge of the grid, i.e. the frames ask for a larger change)."""
     idx = np.array([int(f.index) for f in frames])
     runs = sequence_runs(sequence, len(pwm))
     tau0 = map_tensions(m, pwm, idx, time, runs)
@@ -213,7 +216,8 @@ def fit_force_scale(robot, m, pwm, frames, time, sequence, camera_B, weights, to
     a2, a1, _ = np.polyfit(x3, v3, 2)
     best = float(np.clip(-a1 / (2 * a2), x3[0], x3[-1])) if a2 > 0 else float(x3[int(np.argmin(v3))])
     sd = float(np.sqrt(2.0 / (2 * a2))) if a2 > 0 else float(tolerance)    # cost = χ²: curvature/2 = 1/σ²
-    return float(np.exp(best)), sd
+    at_edge = b in (0, len(grid) - 1) and best in (float(grid[0]), float(grid[-1]))
+    return float(np.exp(best)), sd, bool(at_edge)
 
 
 def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresis, fit_time_constant,
@@ -396,6 +400,11 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
         r, J, ok, res = evaluate(theta, True)
         if rel < tol or (whitened and predicted <= PREDICTED_DECREASE):
             converged, message = True, "converged"
+            break
+        if whitened and cost - float(r_new @ r_new) < PREDICTED_DECREASE and predicted < STALL_PREDICTED:
+            converged = True
+            message = (f"converged (χ² stopped decreasing at the rod solves' resolution; the step's predicted "
+                       f"decrease {predicted:.2g})")
             break
     else:
         message = f"iteration limit {max_iterations} reached"
