@@ -200,14 +200,16 @@ def test_robustness_study_cells_cache_resume_and_outputs(tiny, tmp_path):
     assert main(argv) == 0
     assert all(c["status"] == "cached" for c in _cells(out))
     # an interrupted cell (half-written folder) and a deleted one: only the deleted one is computed again
-    victim = next(c for c in cells if c["spec"]["perturbation"] == "tip_cap")
+    # (the depth-noise physics cell: it reuses the baseline's calibration, so redoing it costs its predictions)
+    victim = next(c for c in cells
+                  if c["spec"]["perturbation"] == "depth_noise" and c["spec"]["methods"] == ["cosserat"])
     shutil.rmtree(out / "cells" / victim["key"][:16])
     (out / "cells" / f".tmp-{victim['key'][:16]}-999").mkdir()
     assert main(argv + ["--report-only"]) == 0            # outputs from what is finished, nothing computed
     status = {c["key"]: c["status"] for c in _cells(out)}
     assert status[victim["key"]] == "missing" and "computed" not in status.values()
-    assert ("tip_cap", "swapped", "cosserat") not in {(r["perturbation"], r["magnitude"], r["method"])
-                                                      for r in _read(out / "robustness.csv")}
+    assert ("depth_noise", "1.0", "cosserat") not in {(r["perturbation"], r["magnitude"], r["method"])
+                                                       for r in _read(out / "robustness.csv")}
     assert main(argv) == 0
     status = {c["key"]: c["status"] for c in _cells(out)}
     assert status[victim["key"]] == "computed" and sum(s == "computed" for s in status.values()) == 1
