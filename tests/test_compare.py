@@ -195,11 +195,12 @@ def test_recorded_layout_runs_and_skips_the_oracle(tiny, tmp_path):
     rec = testbed.write_recorded(testbed.load_dataset(tiny), tmp_path / "rec", with_tension=False,
                                  with_centreline=False)       # a real recording has no ground truth
     out = tmp_path / "out"
-    assert main(["--methods", "cosserat-oracle,pcc", "--data", str(rec), "--quick", "--out", str(out),
-                 "--no-progress"]) == 0
+    # (a physics row on a recorded second-source rig: tests/test_recorded_encodings.py)
+    assert main(["--methods", "cosserat-oracle,scalexnet", "--data", str(rec), "--quick", "--out", str(out),
+                 "--epochs", "1", "--threads", "1", "--no-progress"]) == 0
     man = json.loads((out / "manifest.json").read_text())
     assert "skipped" in man["methods"]["cosserat-oracle"]
-    assert [r["method"] for r in _read(out / "metrics.csv")] == ["pcc"]
+    assert [r["method"] for r in _read(out / "metrics.csv")] == ["scalexnet"]
 
 
 def test_force_metrics_by_hand():
