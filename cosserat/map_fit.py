@@ -44,6 +44,15 @@ def sequence_runs(sequence, T: int) -> list[np.ndarray]:
     return [np.flatnonzero(labels == labels[i]) for i in np.sort(first)]
 
 
+def _solve(robot: TendonRobot, tensions, force, warm):
+    """The rod's equilibrium under tensions (n,) N and tip force (3,) N from the warm start ``warm`` (a Shape or
+    None), solved once more cold when it fails from there (a neighbour's solution can mislead)."""
+    shape = solve_forward(robot, tensions, tip_force=force, warm_start=warm)
+    if not shape.converged and warm is not None:
+        shape = solve_forward(robot, tensions, tip_force=force)
+    return shape
+
+
 def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobot:
     return replace(robot, youngs_modulus=robot.youngs_modulus * float(np.exp(log_modulus)),
                    tendon_offset=float(offset))
@@ -177,9 +186,7 @@ def fit_force_scale(robot, m, pwm, frames, time, sequence, camera_B, weights, to
         side = build_model("cosserat", rb)
         res = []
         for j, f in enumerate(frames):
-            sh = solve_forward(rb, tau0[j] * k, tip_force=f.force, warm_start=warms.get(j))
-            if not sh.converged and j in warms:          # a neighbour's solution can mislead: once cold
-                sh = solve_forward(rb, tau0[j] * k, tip_force=f.force)
+            sh = _solve(rb, tau0[j] * k, f.force, warms.get(j))
             if not sh.converged:
                 res.append(None)
                 continue
@@ -292,9 +299,7 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
         side = build_model("cosserat", rb)
         out = []
         for j in range(len(idx)):
-            shape = solve_forward(rb, tau[j], tip_force=forces[j], warm_start=warms.get((key, j)))
-            if not shape.converged and (key, j) in warms:   # a neighbour's solution can mislead: once cold
-                shape = solve_forward(rb, tau[j], tip_force=forces[j])
+            shape = _solve(rb, tau[j], forces[j], warms.get((key, j)))
             if not shape.converged:
                 out.append(None)
                 continue

@@ -123,11 +123,17 @@ class PointNoise:
 
 
 def _kernel(s, std, corr, white, counts=None):
+    return _kernel_at(np.abs(s[:, None] - s[None, :]), std, corr, white, counts)
+
+
+def _kernel_at(ds, std, corr, white, counts=None):
+    """The covariance (..., M, M) of point errors at arc-length distances ds (..., M, M) (a batch of frames
+    with the same point count, or one)."""
     white = max(white, _WHITE_FLOOR * std, _MIN_STD)
-    ds = np.abs(s[:, None] - s[None, :])
-    K = np.eye(len(s)) * white**2 if counts is None else np.diag(white**2 / np.asarray(counts, float))
+    M = ds.shape[-1]
+    K = np.eye(M) * white**2 if counts is None else np.diag(white**2 / np.asarray(counts, float))
     if std > 0:
-        K = K + std**2 * (np.exp(-ds / corr) if corr > 0 else np.eye(len(s)))
+        K = K + std**2 * (np.exp(-ds / corr) if corr > 0 else np.eye(M))
     return K
 
 
@@ -268,19 +274,17 @@ class _Likelihood:
         for smp in samples:
             groups.setdefault(len(smp.s), []).append(smp)
         self.groups = []
-        for M, smps in groups.items():
+        for smps in groups.values():
             S = np.stack([np.asarray(x.s, float) for x in smps])
             R = np.stack([np.asarray(getattr(x, which), float) for x in smps])
-            self.groups.append((np.abs(S[:, :, None] - S[:, None, :]), R[:, :, None], np.eye(M)))
+            self.groups.append((np.abs(S[:, :, None] - S[:, None, :]), R[:, :, None]))
 
     def __call__(self, params) -> float:
         std, corr, white = np.exp(params)
-        white = max(white, _WHITE_FLOOR * std, _MIN_STD)       # as _kernel
         total = 0.0
-        for ds, R, eye in self.groups:
-            K = eye * white**2 + std**2 * (np.exp(-ds / corr) if corr > 0 else eye)
+        for ds, R in self.groups:
             try:
-                C = np.linalg.cholesky(K)
+                C = np.linalg.cholesky(_kernel_at(ds, std, corr, white))
             except np.linalg.LinAlgError:
                 return np.inf
             z = np.linalg.solve(C, R)
