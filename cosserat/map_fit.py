@@ -53,6 +53,26 @@ def _solve(robot: TendonRobot, tensions, force, warm):
     return shape
 
 
+def bounded_step(H, g, lam, D, theta, bounded: int):
+    """The damped Gauss–Newton step of parameters θ (p,) whose first ``bounded`` entries must stay >= 0 -> (step
+    (p,) to add, free (p,) bool). A parameter at its bound that the step would push below it is held there
+    (active) and the step solved for the others; repeated until no held parameter is pushed out (the bound is
+    a constraint of the step, not a clip after it, which would leave a step the linear model never chose)."""
+    p = len(theta)
+    free = np.ones(p, bool)
+    at_bound = np.zeros(p, bool)
+    at_bound[:bounded] = theta[:bounded] <= 0.0
+    step = np.zeros(p)
+    for _ in range(p + 1):
+        step = np.zeros(p)
+        step[free] = -damped_step(H[np.ix_(free, free)], g[free], lam, D[free])
+        pushed = free & at_bound & (step < 0.0)
+        if not pushed.any():
+            break
+        free &= ~pushed
+    return step, free
+
+
 def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobot:
     return replace(robot, youngs_modulus=robot.youngs_modulus * float(np.exp(log_modulus)),
                    tendon_offset=float(offset))
@@ -381,13 +401,17 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
         cost = float(r @ r)
         H, g = J.T @ J, J.T @ r
         D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-30))
-        predicted = float(g @ np.linalg.lstsq(H, g, rcond=1e-12)[0])     # the Gauss–Newton step's decrease
+        bounded = 2 * n + len(map_kinds)      # gains, deadbands and the map's shape parameters are >= 0
+        # the Gauss–Newton step's decrease, over the parameters it may move (not those held at their bound)
+        _, free = bounded_step(H, g, 1e-9, D, theta, bounded)
+        Hf, gf = H[np.ix_(free, free)], g[free]
+        predicted = float(gf @ np.linalg.lstsq(Hf, gf, rcond=1e-12)[0])
         whitened = weights.noise is not None or weights.sd is not None     # the cost is then a χ²
         step_taken = False
         for _ in range(10):
-            dtheta = -damped_step(H, g, lam, D)
-            trial = theta + dtheta
-            trial[:2 * n + len(map_kinds)] = np.maximum(trial[:2 * n + len(map_kinds)], 0.0)
+            trial = theta + bounded_step(H, g, lam, D, theta, bounded)[0]
+            # a free parameter's step may still cross its bound: it stops there (and is held from the next step)
+            trial[:bounded] = np.maximum(trial[:bounded], 0.0)
             r_new, _, ok_new, _ = evaluate(trial, False, keep=ok)
             if ok_new == ok and float(r_new @ r_new) < cost:
                 step_taken = True

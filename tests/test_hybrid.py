@@ -172,7 +172,11 @@ def test_the_hybrids_run_through_the_harness_and_write_their_rows(hybrid_run):
     metrics = {r["method"]: r for r in _rows(hybrid_run / "metrics.csv")}
     assert set(metrics) == {"hybrid-token", "hybrid-fusion"}
     preds = [r for r in _rows(hybrid_run / "predictions.csv")]
-    assert len(preds) == 12 and all(float(r["fz_std"]) > 0 for r in preds)
+    # every frame has a finite std: the token design's Gaussian head always a positive one, the fusion's is ~0
+    # where the physics is certain the tip is free (F = 0 exactly, the free hypothesis)
+    assert len(preds) == 12 and all(np.isfinite(float(r[f"{c}_std"])) and float(r[f"{c}_std"]) >= 0
+                                    for r in preds for c in ("fx", "fy", "fz"))
+    assert all(float(r["fz_std"]) > 0 for r in preds if r["method"] == "hybrid-token")
     for name, r in metrics.items():       # every frame estimated (untrusted physics handled, not dropped)
         assert int(r["n_frames"]) == 6 and np.isfinite(float(r["mre_fc"]))
         mine = [p for p in preds if p["method"] == name]

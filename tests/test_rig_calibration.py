@@ -47,3 +47,45 @@ def test_contact_free_frames_alone_leave_the_modulus_at_its_declared_value():
                         measure_noise=False, camera_B=CAMERA)
     assert cal.converged, cal.message
     assert cal.robot.youngs_modulus == declared.youngs_modulus
+
+
+def test_a_bound_is_a_constraint_of_the_step():
+    # a quadratic cost whose unconstrained minimum has θ0 < 0, from θ0 = 0 (at its bound): the step holds θ0 and
+    # minimises over θ1 given θ0 = 0 (the KKT point), where clipping the free step would not
+    from cosserat.map_fit import bounded_step
+    H = np.array([[2.0, 1.0], [1.0, 2.0]])
+    target = np.array([-1.0, 1.0])                 # cost (θ - target)ᵀ H (θ - target) / 2
+    theta = np.zeros(2)
+    g = H @ (theta - target)
+    step, free = bounded_step(H, g, 1e-12, np.diag(H), theta, bounded=1)
+    assert free.tolist() == [False, True] and step[0] == 0.0
+    assert step[1] == pytest.approx(target[1] + H[1, 0] * target[0] / H[1, 1])      # argmin over θ1 at θ0 = 0
+    cost = lambda th: 0.5 * (th - target) @ H @ (th - target)
+    clipped = np.maximum(theta - np.linalg.solve(H, g), [0.0, -np.inf])
+    assert cost(theta + step) < cost(clipped)
+    # away from the bound, or pulled inwards, nothing is held
+    for th in (np.array([5.0, 0.0]), np.zeros(2)):
+        gi = H @ (th - np.array([1.0, 1.0]))
+        s, f = bounded_step(H, gi, 1e-12, np.diag(H), th, bounded=1)
+        assert f.all()
+        np.testing.assert_allclose(th + s, [1.0, 1.0], atol=1e-9)
+
+
+def test_a_motor_whose_data_ask_for_a_negative_deadband_converges_at_zero():
+    # motor 0 pulls from its first PWM step (tension 0.03 (pwm + 10) N above 0): the best map has its deadband
+    # at the bound 0, and the fit must converge there rather than creep along a clipped step
+    robot = TendonRobot()
+    true_map = PWMTensionMap(np.array([0.0, 15.0, 12.0, 8.0]), np.array([0.03, 0.025, 0.035, 0.03]),
+                             np.full(4, np.inf))
+    rng = np.random.default_rng(5)
+    pwm = rng.uniform(20, 120, (16, 4))
+    pwm[rng.uniform(size=pwm.shape) < 0.4] = 0.0
+    tau = true_map.static(pwm)
+    tau[:, 0] = np.where(pwm[:, 0] > 0, 0.03 * (pwm[:, 0] + 10.0), 0.0)
+    s = np.linspace(0, robot.length, 25)
+    frames = [CalibrationFrame(k, solve_forward(robot, t).at(s)) for k, t in enumerate(tau)]
+    cal = calibrate_rig(robot, pwm, frames, PWMTensionMap.linear(4, 0.02, deadband=10.0), measure_noise=False,
+                        max_iterations=15, camera_B=CAMERA)
+    assert cal.converged, cal.message
+    assert cal.tension_map.deadband[0] == 0.0
+    np.testing.assert_allclose(cal.tension_map.gain[1:], [0.025, 0.035, 0.03], rtol=0.05)   # the others' gains

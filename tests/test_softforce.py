@@ -11,6 +11,8 @@ import cosserat
 import softforce
 from softforce.replay import frames
 
+SLOW_FIXTURES = ("sensor",)   # a sensor calibrated end to end on a generated rig (deselect: -m 'not slow')
+
 
 @pytest.fixture(scope="module")
 def tiny(make_tiny_testbed):
