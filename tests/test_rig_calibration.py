@@ -9,9 +9,10 @@ from cosserat import CalibrationFrame, PWMTensionMap, TendonRobot, calibrate_rig
 CAMERA = (0.3, -0.2, 0.1)      # m in B: the residuals weighed per view direction, as a rig's calibration does
 
 
-def _loaded_rig(n_free: int, n_loaded: int, factor: float = 0.92, seed: int = 5):
+def _loaded_rig(n_free: int, n_loaded: int, factor: float = 0.92, seed: int = 5, motor0=None):
     """Frames of a rod whose modulus is ``factor`` x the declared one: n_free contact-free frames and n_loaded
-    frames with known lateral tip forces (exact centrelines), and the PWM history they come from."""
+    frames with known lateral tip forces (exact centrelines), and the PWM history they come from. ``motor0``
+    (PWM (T,) -> tension (T,) N) replaces motor 0's map."""
     declared = TendonRobot()
     truth = replace(declared, youngs_modulus=declared.youngs_modulus * factor)
     true_map = PWMTensionMap(np.array([10.0, 15.0, 12.0, 8.0]), np.array([0.03, 0.025, 0.035, 0.03]),
@@ -22,7 +23,10 @@ def _loaded_rig(n_free: int, n_loaded: int, factor: float = 0.92, seed: int = 5)
     pwm[rng.uniform(size=(n, 4)) < 0.4] = 0.0
     s = np.linspace(0, declared.length, 25)
     frames = []
-    for k, tau in enumerate(true_map.static(pwm)):
+    tensions = true_map.static(pwm)
+    if motor0 is not None:
+        tensions[:, 0] = motor0(pwm[:, 0])
+    for k, tau in enumerate(tensions):
         F = np.zeros(3) if k < n_free else np.append(rng.uniform(-0.4, 0.4, 2), rng.uniform(-0.1, 0.1))
         frames.append(CalibrationFrame(k, solve_forward(truth, tau, tip_force=F).at(s), F))
     return declared, truth, pwm, frames
@@ -74,16 +78,7 @@ def test_a_bound_is_a_constraint_of_the_step():
 def test_a_motor_whose_data_ask_for_a_negative_deadband_converges_at_zero():
     # motor 0 pulls from its first PWM step (tension 0.03 (pwm + 10) N above 0): the best map has its deadband
     # at the bound 0, and the fit must converge there rather than creep along a clipped step
-    robot = TendonRobot()
-    true_map = PWMTensionMap(np.array([0.0, 15.0, 12.0, 8.0]), np.array([0.03, 0.025, 0.035, 0.03]),
-                             np.full(4, np.inf))
-    rng = np.random.default_rng(5)
-    pwm = rng.uniform(20, 120, (16, 4))
-    pwm[rng.uniform(size=pwm.shape) < 0.4] = 0.0
-    tau = true_map.static(pwm)
-    tau[:, 0] = np.where(pwm[:, 0] > 0, 0.03 * (pwm[:, 0] + 10.0), 0.0)
-    s = np.linspace(0, robot.length, 25)
-    frames = [CalibrationFrame(k, solve_forward(robot, t).at(s)) for k, t in enumerate(tau)]
+    robot, _, pwm, frames = _loaded_rig(16, 0, factor=1.0, motor0=lambda p: np.where(p > 0, 0.03 * (p + 10.0), 0.0))
     cal = calibrate_rig(robot, pwm, frames, PWMTensionMap.linear(4, 0.02, deadband=10.0), measure_noise=False,
                         max_iterations=15, camera_B=CAMERA)
     assert cal.converged, cal.message
