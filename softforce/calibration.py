@@ -250,9 +250,10 @@ def frames_under(tmap: cosserat.PWMTensionMap, data: dict, kind: str, observed: 
 
 def refit_rig(shared: SharedCalibration, keep, max_iterations: int | None = None):
     """The rig fit repeated on the calibration frames at positions ``keep`` (of shared.frames["calibration"])
-    only, with the rig fit's iteration limit unless ``max_iterations`` -> (robot, tension map, record with
-    "frames_used": the kept frames' (sequence index, frame)); cached on ``shared``. Raises ValueError when the
-    calibration holds no fit inputs (a loaded or hand-made one)."""
+    only, started from the whole calibration's map (a start: the fit converges to these frames' own optimum,
+    or its record says it did not), with the rig fit's iteration limit unless ``max_iterations`` -> (robot,
+    tension map, record with "frames_used": the kept frames' (sequence index, frame)); cached on ``shared``.
+    Raises ValueError when the calibration holds no fit inputs (a loaded or hand-made one)."""
     data = shared.fit_data
     if not data:
         raise ValueError("this rig calibration holds no fit inputs (fit_data) to refit on")
@@ -260,7 +261,8 @@ def refit_rig(shared: SharedCalibration, keep, max_iterations: int | None = None
     keep = tuple(sorted(int(j) for j in keep))
     key = (keep, int(max_iterations))
     if key not in shared.refits:
-        robot, tmap, record = _fit_rig(data, [data["frames"][j] for j in keep], max_iterations)
+        robot, tmap, record = _fit_rig(dict(data, initial=shared.tension_map), [data["frames"][j] for j in keep],
+                                       max_iterations)
         record["frames_used"] = [tuple(map(int, data["pairs"]["calibration"][j])) for j in keep]
         shared.refits[key] = (robot, tmap, record)
     return shared.refits[key]
