@@ -3,7 +3,9 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
-# test worker processes (pytest-xdist; each runs whole test files, so a file's fixtures are built once)
+# test worker processes (pytest-xdist; each runs whole test files, so a file's fixtures are built once). The tests
+# run with bytecode caching on, whatever the environment says: the workers and the tests' subprocesses then reuse
+# compiled modules and pytest's rewritten ones instead of compiling them again in every process
 TEST_WORKERS ?= 2
 
 .PHONY: run test bench venv clean
@@ -23,7 +25,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m cosserat.compiled || echo "compiled rod backend unavailable: the tests use CasADi's VM"
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(PY) $$b || exit 1; done
