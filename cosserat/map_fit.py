@@ -62,7 +62,6 @@ def bounded_step(H, g, lam, D, theta, bounded: int):
     free = np.ones(p, bool)
     at_bound = np.zeros(p, bool)
     at_bound[:bounded] = theta[:bounded] <= 0.0
-    step = np.zeros(p)
     for _ in range(p + 1):
         step = np.zeros(p)
         step[free] = -damped_step(H[np.ix_(free, free)], g[free], lam, D[free])
