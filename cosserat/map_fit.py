@@ -72,6 +72,16 @@ def bounded_step(H, g, lam, D, theta, bounded: int):
     return step, free
 
 
+def predicted_decrease(H, g, D, free) -> float:
+    """gᵀH⁻¹g over the parameters ``free`` (p,) bool: the cost decrease of the Gauss–Newton step of H = JᵀJ (p, p),
+    g = Jᵀr (p,), computed in the damping's scaling D (p,) > 0 (gains of ~1e-3 N/PWM beside deadbands of ~10 PWM
+    give H a condition number of ~1e14, and a pseudo-inverse of H itself drops the directions that carry the
+    decrease)."""
+    sc = 1.0 / np.sqrt(D[free])
+    Hs, gs = H[np.ix_(free, free)] * np.outer(sc, sc), g[free] * sc
+    return float(gs @ np.linalg.lstsq(Hs, gs, rcond=1e-12)[0])
+
+
 def _varied(robot: TendonRobot, log_modulus: float, offset: float) -> TendonRobot:
     return replace(robot, youngs_modulus=robot.youngs_modulus * float(np.exp(log_modulus)),
                    tendon_offset=float(offset))
@@ -402,9 +412,8 @@ def fit_map(robot, pwm, frames, initial, time, sequence, camera_B, fit_hysteresi
         D = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-30))
         bounded = 2 * n + len(map_kinds)      # gains, deadbands and the map's shape parameters are >= 0
         # the Gauss–Newton step's decrease, over the parameters it may move (not those held at their bound)
-        _, free = bounded_step(H, g, 1e-9, D, theta, bounded)
-        Hf, gf = H[np.ix_(free, free)], g[free]
-        predicted = float(gf @ np.linalg.lstsq(Hf, gf, rcond=1e-12)[0])
+        free = bounded_step(H, g, 1e-9, D, theta, bounded)[1]
+        predicted = predicted_decrease(H, g, D, free)
         whitened = weights.noise is not None or weights.sd is not None     # the cost is then a χ²
         step_taken = False
         for _ in range(10):

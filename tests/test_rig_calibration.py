@@ -84,3 +84,20 @@ def test_a_motor_whose_data_ask_for_a_negative_deadband_converges_at_zero():
     assert cal.converged, cal.message
     assert cal.tension_map.deadband[0] == 0.0
     np.testing.assert_allclose(cal.tension_map.gain[1:], [0.025, 0.035, 0.03], rtol=0.05)   # the others' gains
+
+
+def test_the_predicted_decrease_is_scale_free():
+    # a residual whose Jacobian columns differ by 1e7 in scale (a gain in N/PWM beside a deadband in PWM): the
+    # Gauss–Newton decrease gᵀH⁻¹g is the squared norm of r's projection on J's columns, whatever their units
+    from cosserat.map_fit import predicted_decrease
+    rng = np.random.default_rng(2)
+    J = rng.normal(size=(50, 4)) * np.array([1e4, 1e4, 1e-3, 1e-3])
+    r = rng.normal(size=50)
+    Q, _ = np.linalg.qr(J)
+    exact = float(np.sum((Q.T @ r) ** 2))
+    H, g = J.T @ J, J.T @ r
+    free = np.ones(4, bool)
+    assert predicted_decrease(H, g, np.diag(H).copy(), free) == pytest.approx(exact, rel=1e-8)
+    held = np.array([True, True, True, False])            # the last parameter held at its bound
+    Qh, _ = np.linalg.qr(J[:, held])
+    assert predicted_decrease(H, g, np.diag(H).copy(), held) == pytest.approx(float(np.sum((Qh.T @ r) ** 2)), rel=1e-8)
