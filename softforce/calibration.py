@@ -222,12 +222,13 @@ def priors_of(loads: list, plate: bool, robot: cosserat.TendonRobot) -> tuple[co
     return prior, pc
 
 
-def _fit_rig(data: dict, frames: list, max_iterations: int, measure_noise: bool = False):
-    """``cosserat.calibrate_rig`` on ``frames`` (CalibrationFrame) with a calibration's inputs ``data`` ->
-    (robot, tension map, record); a failed fit gives the declared robot and the initial map, and says so."""
+def _fit_rig(data: dict, frames: list, max_iterations: int, measure_noise: bool = False, start=None):
+    """``cosserat.calibrate_rig`` on ``frames`` (CalibrationFrame) with a calibration's inputs ``data``, from the
+    map ``start`` (default the initial one) -> (robot, tension map, record); a failed fit gives the declared
+    robot and the initial map (never ``start``, which may have seen other frames), and says so."""
     try:
-        cal = calibrate_rig(data["robot"], data["pwm"], frames, data["initial"], time=data["time"],
-                            sequence=data["sequence"], camera_B=data["camera_B"],
+        cal = calibrate_rig(data["robot"], data["pwm"], frames, data["initial"] if start is None else start,
+                            time=data["time"], sequence=data["sequence"], camera_B=data["camera_B"],
                             fit_modulus=any(np.any(f.force) for f in frames), measure_noise=measure_noise,
                             max_iterations=max_iterations, **RIG_FIT)
     except ValueError as e:
@@ -261,8 +262,8 @@ def refit_rig(shared: SharedCalibration, keep, max_iterations: int | None = None
     keep = tuple(sorted(int(j) for j in keep))
     key = (keep, int(max_iterations))
     if key not in shared.refits:
-        robot, tmap, record = _fit_rig(dict(data, initial=shared.tension_map), [data["frames"][j] for j in keep],
-                                       max_iterations)
+        robot, tmap, record = _fit_rig(data, [data["frames"][j] for j in keep], max_iterations,
+                                       start=shared.tension_map)
         record["frames_used"] = [tuple(map(int, data["pairs"]["calibration"][j])) for j in keep]
         shared.refits[key] = (robot, tmap, record)
     return shared.refits[key]

@@ -184,6 +184,16 @@ def test_few_check_frames_are_cross_validated_with_the_rig_refitted_without_each
     assert len({f["youngs_modulus_Pa"] for f in rec["fold_refits"]}) == 3   # each fold's own fit
 
 
+def test_a_failed_fold_refit_falls_back_to_the_initial_map_not_the_whole_calibration(few_check):
+    # a fold fit starts from the whole calibration's map, but one that fails (here: a single frame) must not
+    # return that map, which has seen the fold's held-out frames
+    from softforce.calibration import refit_rig
+    shared, _ = few_check
+    robot, tmap, rec = refit_rig(shared, [0])
+    assert not rec["converged"] and "calibration failed" in rec["message"]
+    assert tmap is shared.fit_data["initial"] and robot is shared.fit_data["robot"]
+
+
 def test_a_check_on_too_few_components_cannot_pass_and_says_so(few_check, monkeypatch):
     from softforce import error_model
     from softforce.error_model import resolves_target, uncertainty_note
