@@ -24,6 +24,7 @@ __all__ = ["Hypothesis", "HypothesisFit", "FORCE", "CONTACT", "FREE", "FrameProb
 STEP_SIGMA = 0.05              # converged: the undamped step from the iterate is below 5 % of every std,
 STALL_SIGMA = 0.2              # or below 20 % of it when the step just taken (damped) was below 5 %
 _IID_FLOOR = 1e-12             # m: floor of the residual-estimated iid noise scale
+FEASIBILITY_TOL = 1e-8         # relative: a constraint G δ <= h holds within FEASIBILITY_TOL (1 + |h|) (the QP's)
 
 
 # --- hypotheses --------------------------------------------------------------------------------------
@@ -328,7 +329,7 @@ def _solve_qp(H, g, G, h):
         return None
     scale = 1.0 + float(np.max(np.abs(g))) + float(np.max(np.abs(H @ d)))
     slack = h - G @ d
-    tol = 1e-8 * (1.0 + np.abs(h))
+    tol = FEASIBILITY_TOL * (1.0 + np.abs(h))
     ok = (np.max(np.abs(H @ d + g + G.T @ lam)) <= 1e-8 * scale and np.all(lam >= -1e-10 * scale)
           and np.all(slack >= -tol) and np.all(np.abs(lam * slack) <= 1e-8 * scale * (1.0 + np.abs(h))))
     return d if ok else None
@@ -361,11 +362,14 @@ def _step(H, g, G, h):
 
 
 def project_feasible(frame, hyp, layout, theta):
-    """θ moved into the feasible set (cone: F projected onto the cone's axis side; τ clipped at 0)."""
+    """θ moved into the feasible set (cone: F projected onto the cone's axis side; τ clipped at 0).
+
+    A force outside the cone by no more than the step's own feasibility tolerance (FEASIBILITY_TOL, the
+    rounding of a step that ends on the cone's surface) is feasible and kept as it is."""
     theta = np.array(theta, float)
     if hyp.plate == "contact" and layout.nf:
         C = frame.plate.cone_rows()
-        if np.any(C @ theta[:3] > 0):
+        if np.any(C @ theta[:3] > FEASIBILITY_TOL * (1.0 + np.abs(C) @ np.abs(theta[:3]))):
             n = np.asarray(frame.plate.normal)
             theta[:3] = max(float(theta[:3] @ n), 0.0) * n
     if layout.nt:

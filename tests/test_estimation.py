@@ -213,3 +213,27 @@ def test_chord_steps_reach_the_same_equilibrium_and_a_wrong_jacobian_only_costs_
         assert rep.converged and np.allclose(rep.x, (1.0, 0.0), atol=1e-9)
     assert n_near == 0 < n_plain                            # chord steps alone balanced it: no Jacobian evaluated
     assert n_wrong >= n_plain                               # a useless matrix falls back to the damped solver
+
+
+def test_a_step_that_ends_on_the_friction_cone_is_kept_and_a_force_outside_it_is_moved_in():
+    """A contact force at the friction limit sits on the pyramid's surface; the step's QP places it there only
+    within its feasibility tolerance. Such a force is feasible as it is (moving it to the cone's axis would
+    throw the fit 0.3 N away and stall it); a force clearly outside is projected."""
+    from types import SimpleNamespace
+    from cosserat.fit import CONTACT, project_feasible
+    n = np.asarray(PLATE.normal, float)
+    C = PLATE.cone_rows()
+    mu = PLATE.friction * np.cos(np.pi / 16)                # the inscribed pyramid's friction (16 facets)
+    e = C[1] + mu * n                                       # the first facet's direction in the plate's plane
+    F_edge = 0.4 * n + 0.4 * mu * e                         # on that facet: at the friction limit
+    assert np.isclose(np.max(C @ F_edge), 0.0, atol=1e-12)
+    frame = SimpleNamespace(plate=PLATE, tau_hat=np.zeros(4))
+    layout = SimpleNamespace(nf=3, nt=0)
+    for nudge in (0.0, 1e-13, 1e-10):                      # rounding outward of a step that ends on the surface
+        theta = F_edge + nudge * e
+        assert np.max(C @ theta) > 0 or nudge == 0.0
+        np.testing.assert_array_equal(project_feasible(frame, CONTACT, layout, theta), theta)
+    outside = F_edge + 0.05 * e                            # 50 mN beyond the friction limit
+    moved = project_feasible(frame, CONTACT, layout, outside)
+    assert np.max(C @ moved) <= 1e-12
+    np.testing.assert_allclose(moved, (outside @ n) * n, atol=1e-15)
