@@ -18,7 +18,7 @@ from rigdata.geometry import ray_capsule
 from cosserat.validation import as_positive, as_vector
 
 from ._checks import as_depth, as_intrinsics, as_mask, as_rotation
-from .camera import pixel_rays
+from .camera import rays_of
 
 
 @dataclass(frozen=True)
@@ -84,8 +84,8 @@ def fit_depth_alignment(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=N
         if xp.size:
             finite = rel[np.isfinite(rel)]
             x_ref = finite[::max(1, finite.size // 5000)]
-            keep = _ransac_affine(xp, yp, np.random.default_rng(seed), x_all=x_ref, uv=up, anchor=base)
-            _check_order(xp, yp, keep, seed, x_ref, up, base)
+            keep, n_down = _ransac_affine(xp, yp, np.random.default_rng(seed), x_all=x_ref, uv=up, anchor=base)
+            _check_order(int(keep.sum()), n_down)
             xs.append(xp[keep]); ys.append(yp[keep]); uvs.append(up[keep])
             wp = _proximity(mask, up[keep])
             ws.append(wp / max(wp.sum(), 1e-300))
@@ -117,16 +117,13 @@ ORDER_RATIO = 1.2
 MIN_ORDER_SAMPLES = 20
 
 
-def _check_order(xp, yp, keep, seed, x_ref, up, base) -> None:
+def _check_order(n_up: int, n_down: int) -> None:
     """Raise ValueError when the plate's samples follow a *decreasing* map of their known inverse depth.
 
-    The same RANSAC on the negated values (and anchor) finds the consensus that a negated relative depth, or a
-    depth stored in place of an inverse depth, would have. On the testbed's frames the decreasing consensus is
-    0.5-0.8 of the increasing one; negated, 1.3-2.2 of it.
+    ``n_up`` and ``n_down`` are the RANSAC consensus of the increasing map and of the decreasing one (the
+    consensus that a negated relative depth, or a depth stored in place of an inverse depth, would have). On the
+    testbed's frames the decreasing consensus is 0.5-0.8 of the increasing one; negated, 1.3-2.2 of it.
     """
-    n_up = int(keep.sum())
-    mirrored = None if base is None else (-base[0], base[1])
-    n_down = int(_ransac_affine(-xp, yp, np.random.default_rng(seed), x_all=-x_ref, uv=up, anchor=mirrored).sum())
     if n_down >= max(MIN_ORDER_SAMPLES, ORDER_RATIO * n_up):
         raise ValueError(f"rel_inv_depth must grow towards the camera (larger = nearer, as inverse depth): on the "
                          f"plate it falls ({n_down} plate samples follow a decreasing map, {n_up} an increasing "
@@ -171,7 +168,7 @@ def _plane_inverse_depth(K_b: bytes, p_b: bytes, n_b: bytes, H: int, W: int, cen
     K = np.frombuffer(K_b).reshape(3, 3)
     p, n = np.frombuffer(p_b), np.frombuffer(n_b)
     vv, uu = np.mgrid[0:H, 0:W]
-    rays = pixel_rays(np.stack([uu.ravel(), vv.ravel()], axis=1).astype(float), K)
+    rays = rays_of(np.stack([uu.ravel(), vv.ravel()], axis=1).astype(float), K)
     inv = (rays @ n) / (p @ n)                 # 1 / z of the plane along each ray
     ok = inv > 0
     if centre_b is not None:
@@ -199,7 +196,7 @@ def _base_samples(rel, mask, K, R, t, r):
     vv, uu = np.mgrid[v0:v1 + 1, u0:u1 + 1]
     sel = mask[vv, uu] & np.isfinite(rel[vv, uu])
     uvs = np.stack([uu[sel], vv[sel]], axis=1).astype(float)
-    d = pixel_rays(uvs, K)
+    d = rays_of(uvs, K)
     dn = d / np.linalg.norm(d, axis=1, keepdims=True)
     tz = ray_capsule(dn, t, t + seg * axis, r, ends=False) * dn[:, 2]   # z-depth on the straight base cylinder
     ok = np.isfinite(tz)
@@ -219,7 +216,8 @@ def _interior(d, c, axis, r, frac):
 
 def _ransac_affine(x, y, rng, iters=200, tol=0.01, min_spread=0.03, x_all=None, uv=None, anchor=None,
                    anchor_tol=0.1):
-    """Return the inlier mask of the best 2-point affine fit y ~ a x + b (relative tolerance tol on y).
+    """Return (the inlier mask of the best 2-point affine fit y ~ a x + b with a > 0 (relative tolerance tol on
+    y), the consensus of the best fit with a < 0: the same search on -x).
 
     Degenerate consensus is rejected: sets whose y values hardly vary (under min_spread relative, e.g.
     a band of a flat wall that happens to match the plane's depth), and models that would give
@@ -227,29 +225,42 @@ def _ransac_affine(x, y, rng, iters=200, tol=0.01, min_spread=0.03, x_all=None, 
     positions uv, pairs are drawn from neighbouring pixels (likely the same surface). Models must increase
     (larger = nearer) and, with an ``anchor`` (x, y) (the rod's base: its median relative value and known
     inverse depth), predict it within ``anchor_tol`` relative: a background that happens to line up with the
-    infinite plane beyond the plate's edge is not the plate. All hypotheses are scored at once (one
-    (iters, N) comparison), best consensus first.
+    infinite plane beyond the plate's edge is not the plate. The decreasing search mirrors x and the anchor's
+    x and draws the same pairs. All hypotheses are scored at once (one (iters, N) comparison), best consensus
+    first.
     """
     if len(x) < 2:
-        return np.ones(len(x), dtype=bool)
-    x_ref = np.percentile(x if x_all is None else x_all, [1, 99])
+        return np.ones(len(x), dtype=bool), len(x)
+    ref = x if x_all is None else x_all
     i = rng.integers(0, len(x), iters)
     j = rng.integers(0, len(x), iters)
     if uv is not None and len(x) > 10:
         j = _same_cell(uv, i, j, max(0.08 * float(np.ptp(uv, axis=0).max()), 5.0), rng)
-    dx = x[i] - x[j]
-    ok = dx != 0
-    a = np.where(ok, (y[i] - y[j]) / np.where(ok, dx, 1.0), 0.0)
-    b = y[i] - a * x[i]
-    ok &= a > 0                                 # larger = nearer: a relative inverse depth's map increases
-    ok &= np.all(a[:, None] * x_ref[None, :] + b[:, None] > 0, axis=1)
-    if anchor is not None:
-        ok &= np.abs(a * anchor[0] + b - anchor[1]) <= anchor_tol * abs(anchor[1])
-    a, b = a[ok], b[ok]
+    models = []
+    for sign in (1.0, -1.0):
+        xs = sign * x
+        dx = xs[i] - xs[j]
+        ok = dx != 0
+        a = np.where(ok, (y[i] - y[j]) / np.where(ok, dx, 1.0), 0.0)
+        b = y[i] - a * xs[i]
+        ok &= a > 0                             # larger = nearer: a relative inverse depth's map increases
+        x_ref = np.percentile(sign * ref, [1, 99])
+        ok &= np.all(a[:, None] * x_ref[None, :] + b[:, None] > 0, axis=1)
+        if anchor is not None:
+            ok &= np.abs(a * sign * anchor[0] + b - anchor[1]) <= anchor_tol * abs(anchor[1])
+        models.append((xs, a[ok], b[ok]))
+    if all(a.size == 0 for _, a, _ in models):
+        return np.zeros(len(x), dtype=bool), 0
+    sub = rng.choice(len(x), min(len(x), 300), replace=False)
+    keep = [_consensus(xs, y, a, b, sub, tol, min_spread) for xs, a, b in models]
+    return keep[0], int(keep[1].sum())
+
+
+def _consensus(x, y, a, b, sub, tol, min_spread) -> np.ndarray:
+    """The inlier mask of the best of the models y ~ a x + b (preemptive: ranked on the samples ``sub``, the best
+    few scored on all), skipping degenerate ones (see _ransac_affine); all False when none is left."""
     if a.size == 0:
         return np.zeros(len(x), dtype=bool)
-    # preemptive scoring: rank every hypothesis on a random subset, score the best few on all samples
-    sub = rng.choice(len(x), min(len(x), 300), replace=False)
     pre = (np.abs(y[sub][None, :] - (a[:, None] * x[sub][None, :] + b[:, None]))
            <= tol * np.abs(y[sub])[None, :]).sum(axis=1)
     top = np.argsort(-pre, kind="stable")[:24]
@@ -283,8 +294,12 @@ def _huber_lstsq(A, y, w, iters=6, k=1.345):
     ww = w.copy()
     sol = np.zeros(A.shape[1])
     for _ in range(iters):
-        sw = np.sqrt(ww)
-        sol, *_ = np.linalg.lstsq(A * sw[:, None], y * sw, rcond=None)
+        Aw = A * ww[:, None]
+        try:
+            sol = np.linalg.solve(Aw.T @ A, Aw.T @ y)         # the weighted normal equations (2 unknowns)
+        except np.linalg.LinAlgError:
+            sw = np.sqrt(ww)                                    # a degenerate design: the minimum-norm solution
+            sol = np.linalg.lstsq(A * sw[:, None], y * sw, rcond=None)[0]
         res = y - A @ sol
         scale = 1.4826 * np.median(np.abs(res)) + 1e-12
         ww = w * np.minimum(1.0, k * scale / np.maximum(np.abs(res), 1e-300))

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import spline
-from .camera import pixel_rays
+from .camera import rays_of
 from .image_curve import ImageCurve, curve_inside, lookup, normals
 from .skeleton import SkeletonPath
 
@@ -35,7 +35,7 @@ class AxisDepthFit:
 
     def points(self, t) -> np.ndarray:
         """Return (len(t), 3) camera-frame centreline points at curve parameters t."""
-        return spline.evaluate(t, self.knots, self.coef)[:, 0:1] * pixel_rays(self.curve(t), self.K)
+        return spline.evaluate(t, self.knots, self.coef)[:, 0:1] * rays_of(self.curve(t), self.K)
 
 
 def fit_axis_depth(curve: "ImageCurve", depth: np.ndarray, K: np.ndarray, r: float, caps) -> AxisDepthFit:
@@ -46,7 +46,7 @@ def fit_axis_depth(curve: "ImageCurve", depth: np.ndarray, K: np.ndarray, r: flo
     if finite.sum() < 4:
         raise ValueError("depth has too few finite values along the rod (need at least 4 stations)")
     tq = np.linspace(curve.t0, curve.t1, int(np.clip(curve.t1 - curve.t0, 100, 300)))
-    rays_q, rays_s = pixel_rays(curve(tq), K), pixel_rays(curve(ts), K)
+    rays_q, rays_s = rays_of(curve(tq), K), rays_of(curve(ts), K)
     ray_norm = np.linalg.norm(rays_s, axis=1)
     sin_phi = np.ones(len(ts))
     knots = spline.knot_vector(curve.t0, curve.t1, int(np.clip((curve.t1 - curve.t0) / (2 * curve.hw), 4, 16)))

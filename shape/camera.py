@@ -47,7 +47,11 @@ def pixel_rays(uv, K) -> np.ndarray:
     uv = uv.reshape(-1, 2)
     if not np.all(np.isfinite(uv)):
         raise ValueError("uv must be finite pixel coordinates (no NaN or inf)")
-    K = as_intrinsics("K", K)
+    return rays_of(uv, as_intrinsics("K", K))
+
+
+def rays_of(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """pixel_rays without the argument checks, for callers whose pixels (N, 2) and K are already valid."""
     x = (uv[:, 0] - K[0, 2] - K[0, 1] * (uv[:, 1] - K[1, 2]) / K[1, 1]) / K[0, 0]
     y = (uv[:, 1] - K[1, 2]) / K[1, 1]
     return np.stack([x, y, np.ones_like(x)], axis=1)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import spline
-from .camera import pixel_rays
+from .camera import rays_of
 from .skeleton import SkeletonPath
 
 __all__ = ["ImageCurve", "lookup", "normals", "curve_inside", "end_occlusion"]
@@ -167,7 +167,7 @@ def _cut_edge(depth, K, edge_uv, outward, delta, r, plane, occluder) -> np.ndarr
         cut |= lookup(occluder.astype(float), out_uv) > 0.5
     if plane is not None:
         in_uv = edge_uv - delta * outward
-        rays_out, rays_in = pixel_rays(out_uv, K), pixel_rays(in_uv, K)
+        rays_out, rays_in = rays_of(out_uv, K), rays_of(in_uv, K)
         with np.errstate(divide="ignore", invalid="ignore"):
             zp_out = (plane[0] @ plane[1]) / (rays_out @ plane[1])
             zp_in = (plane[0] @ plane[1]) / (rays_in @ plane[1])

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.interpolate import BSpline
+
 _DEGREE = 3
 
 
@@ -75,13 +77,19 @@ def fit(t, y, knots, lam: float = 1e-3, weights=None, huber: float | None = None
 
 
 def _second_difference(knots: np.ndarray, nb: int) -> np.ndarray:
-    """Return the cached Greville second-difference matrix for these knots (see _second_difference_uncached)."""
-    key = (nb, tuple(np.round(knots, 9)))
+    """Return the cached Greville second-difference matrix for these knots (see _second_difference_uncached).
+
+    The matrix is dimensionless (its rows are scaled by the abscissa spacing), so it depends on the knots only
+    through their positions relative to the span: it is cached on the knots mapped onto [0, 1].
+    """
+    span = float(knots[-1] - knots[0])
+    unit = (knots - knots[0]) / span if span > 0 else knots - knots[0]
+    key = (nb, tuple(np.round(unit, 9)))
     D = _PENALTY_CACHE.get(key)
     if D is None:
         if len(_PENALTY_CACHE) > 64:
             _PENALTY_CACHE.clear()
-        D = _PENALTY_CACHE[key] = _second_difference_uncached(knots, nb)
+        D = _PENALTY_CACHE[key] = _second_difference_uncached(unit, nb)
     return D
 
 
@@ -95,7 +103,7 @@ def _second_difference_uncached(knots: np.ndarray, nb: int) -> np.ndarray:
     Scaled by the mean abscissa spacing squared, like plain second differences on uniform knots.
     """
     k = _DEGREE
-    xi = np.array([knots[i + 1:i + k + 1].mean() for i in range(nb)])
+    xi = np.lib.stride_tricks.sliding_window_view(knots[1:], k)[:nb].mean(axis=1)
     h = np.diff(xi)
     h = np.where(h > 0, h, 1e-12)
     D = np.zeros((nb - 2, nb))
@@ -107,14 +115,24 @@ def _second_difference_uncached(knots: np.ndarray, nb: int) -> np.ndarray:
 
 
 def evaluate(t, knots, coef) -> np.ndarray:
-    """Evaluate spline coefficients (n_basis, D) at parameters t; returns (len(t), D)."""
-    return design(t, knots) @ coef
+    """Evaluate spline coefficients (n_basis, D) at parameters t (clipped to the knots); returns (len(t), D).
+
+    The same values as design(t, knots) @ coef, by de Boor's algorithm (SciPy's BSpline) at a tenth of the cost.
+    """
+    return _curve(knots, coef)(_clipped(t, knots))
 
 
 def derivative(t, knots, coef) -> np.ndarray:
-    """Evaluate the first derivative d y / d t of the spline at parameters t; returns (len(t), D)."""
-    k = _DEGREE
-    c = np.asarray(coef, dtype=float).reshape(len(knots) - k - 1, -1)
-    span = (knots[k + 1:k + 1 + len(c) - 1] - knots[1:len(c)])[:, None]
-    dc = k * np.diff(c, axis=0) / np.where(span > 0, span, 1.0)
-    return design(t, knots[1:-1], k - 1) @ dc
+    """Evaluate the first derivative d y / d t of the spline at parameters t (clipped to the knots); returns
+    (len(t), D)."""
+    c = np.asarray(coef, dtype=float).reshape(len(knots) - _DEGREE - 1, -1)
+    return _curve(knots, c)(_clipped(t, knots), nu=1)
+
+
+def _clipped(t, knots) -> np.ndarray:
+    return np.clip(np.asarray(t, dtype=float).reshape(-1), knots[0], knots[-1])
+
+
+def _curve(knots, coef) -> BSpline:
+    """The cubic spline of ``coef`` on the clamped ``knots``, built without re-validating them."""
+    return BSpline.construct_fast(np.asarray(knots, dtype=float), np.asarray(coef, dtype=float), _DEGREE)

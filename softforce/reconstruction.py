@@ -54,6 +54,17 @@ def reconstruct_points(mask, depth, rig: Rig, n_points: int = N_POINTS):
     return pts, tip_observed, rec
 
 
+def check_frame(frame, depth_kind: str) -> None:
+    """Raise FrameError when a frame mapping lacks what a reconstruction needs ("depth", and "mask" or "rgb") or
+    ``depth_kind`` is not one of DEPTH_KINDS."""
+    if depth_kind not in DEPTH_KINDS:
+        raise FrameError(f"depth_kind must be one of {DEPTH_KINDS}, got {depth_kind!r}")
+    if "depth" not in frame:
+        raise FrameError("frame needs 'depth' ((H,W) metric z-depth in m, or the relative depth the rig records)")
+    if frame.get("mask") is None and "rgb" not in frame:
+        raise FrameError("frame needs 'mask' ((H,W) bool) or 'rgb' ((H,W,3) uint8) to segment the rod in")
+
+
 def frame_mask_depth(frame, depth_kind: str, anchors: dict, seed: int = 0):
     """A frame mapping ("rgb", optional "mask", "depth") -> (mask (H,W) bool, metric depth (H,W) m).
 
@@ -61,16 +72,11 @@ def frame_mask_depth(frame, depth_kind: str, anchors: dict, seed: int = 0):
     :func:`alignment_anchors`, RANSAC seeded by ``seed``); "metric": used as is. FrameError names a missing key
     or a wrong shape; ValueError says why a valid frame could not be aligned.
     """
-    if depth_kind not in DEPTH_KINDS:
-        raise FrameError(f"depth_kind must be one of {DEPTH_KINDS}, got {depth_kind!r}")
-    if "depth" not in frame:
-        raise FrameError("frame needs 'depth' ((H,W) metric z-depth in m, or the relative depth the rig records)")
+    check_frame(frame, depth_kind)
     if "mask" in frame and frame["mask"] is not None:
         mask = np.asarray(frame["mask"], bool)
-    elif "rgb" in frame:
-        mask = shape.segment_classical(np.asarray(frame["rgb"]))
     else:
-        raise FrameError("frame needs 'mask' ((H,W) bool) or 'rgb' ((H,W,3) uint8) to segment the rod in")
+        mask = shape.segment_classical(np.asarray(frame["rgb"]))
     depth = np.asarray(frame["depth"], float)
     if depth.shape != mask.shape:
         raise FrameError(f"frame['depth'] has shape {depth.shape}, the mask {mask.shape}: they must match")

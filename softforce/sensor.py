@@ -23,7 +23,7 @@ from rigdata.json_values import json_values
 from . import io as sensor_io
 from .calibration import CALIBRATION_FRAMES, CALIBRATION_ITERATIONS, SharedCalibration, calibrate_shared
 from .error_model import ModelCalibration, calibrate_error_model
-from .reconstruction import FrameError, alignment_anchors, frame_mask_depth, reconstruct_points
+from .reconstruction import FrameError, alignment_anchors, check_frame, frame_mask_depth, reconstruct_points
 from .rig import Rig, rig_meta
 
 
@@ -155,6 +155,7 @@ class Sensor:
         estimate does not converge returns converged False, NaN force and the reason in ``message``.
         ``tensions`` (n,) N replaces the PWM map's (a rig that measures them; "pwm" is then not needed).
         ``self.seconds`` holds the frame's {"reconstruction", "estimate"} times (s)."""
+        check_frame(frame, self.depth_kind)          # a malformed frame is refused before the map advances
         if tensions is None:
             if "pwm" not in frame:
                 raise ValueError("frame needs 'pwm' (one PWM value per motor)")

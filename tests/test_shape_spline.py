@@ -14,6 +14,20 @@ def test_design_matrix_and_derivative_match_scipy():
     assert np.allclose(spline.derivative(t, knots, coef), BSpline(knots, coef, 3).derivative()(t), atol=1e-10)
 
 
+def test_evaluation_is_the_design_matrix_times_the_coefficients_and_its_derivative_their_slope():
+    """evaluate and derivative (de Boor) against the Cox-de Boor design matrix and central differences,
+    including parameters beyond the knots (clipped to the ends, as design clips them)."""
+    knots = spline.knot_vector(0.5, 40.0, 9)
+    coef = np.random.default_rng(3).normal(size=(len(knots) - 4, 3))
+    t = np.concatenate([[-5.0, 0.5], np.random.default_rng(4).uniform(0.5, 40.0, 50), [40.0, 47.0]])
+    np.testing.assert_allclose(spline.evaluate(t, knots, coef), spline.design(t, knots) @ coef, rtol=0, atol=1e-13)
+    inner = t[(t > 0.6) & (t < 39.9)]
+    h = 1e-5
+    fd = (spline.evaluate(inner + h, knots, coef) - spline.evaluate(inner - h, knots, coef)) / (2 * h)
+    np.testing.assert_allclose(spline.derivative(inner, knots, coef), fd, rtol=0, atol=1e-7)
+    assert spline.evaluate(t, knots, coef[:, 0]).shape == (len(t),)
+
+
 def test_fit_extrapolates_linearly_where_there_is_no_data():
     t = np.linspace(0.0, 10.0, 200)
     knots = spline.knot_vector(-3.0, 10.0, 8)           # no data on [-3, 0]
@@ -36,3 +50,14 @@ def test_huber_fit_ignores_outliers():
     err_robust = np.abs(spline.evaluate(t, knots, robust)[:, 0] - np.sin(0.5 * t)).max()
     err_plain = np.abs(spline.evaluate(t, knots, plain)[:, 0] - np.sin(0.5 * t)).max()
     assert err_robust < 0.1 < err_plain
+
+
+def test_the_penalty_depends_on_the_knots_only_relative_to_their_span():
+    """The fits cache the second-difference penalty on knots mapped onto [0, 1]: it must be dimensionless."""
+    from shape.spline import _second_difference, _second_difference_uncached
+    for n in (1, 4, 11):
+        for a, b in ((0.0, 1.0), (-3.5, 12.25), (100.0, 100.5)):
+            knots = spline.knot_vector(a, b, n)
+            nb = len(knots) - 4
+            np.testing.assert_allclose(_second_difference(knots, nb), _second_difference_uncached(knots, nb),
+                                       rtol=1e-12, atol=1e-12)

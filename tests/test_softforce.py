@@ -122,8 +122,13 @@ def test_an_edited_a_corrupted_or_a_foreign_file_is_refused(sensor, tmp_path):
 def test_a_frame_without_depth_or_pwm_is_a_clear_error(sensor, tiny):
     seq = softforce.load_dataset(tiny).split("test")[0]
     frame = next(frames(seq, sensor.depth_kind))
+    state = sensor._map_state                     # wherever earlier tests left the stream
     with pytest.raises(ValueError, match="'depth'"):
         sensor.estimate({k: v for k, v in frame.items() if k != "depth"})
+    with pytest.raises(ValueError, match="'mask'"):
+        sensor.estimate({k: v for k, v in frame.items() if k not in ("mask", "rgb")})
+    assert sensor._map_state is state             # a refused frame does not advance the PWM map
+    sensor.reset()
     with pytest.raises(ValueError, match="'pwm'"):
         sensor.estimate({k: v for k, v in frame.items() if k != "pwm"})
 
