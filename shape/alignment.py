@@ -18,6 +18,7 @@ from rigdata.geometry import ray_capsule
 from cosserat.validation import as_positive, as_vector
 
 from ._checks import as_depth, as_intrinsics, as_mask, as_rotation
+from ._stats import median
 from .camera import rays_of
 
 
@@ -77,7 +78,7 @@ def fit_depth_alignment(rel_inv_depth, mask, K, *, plane=None, R_CB=None, t_CB=N
     if R_CB is not None and t_CB is not None:
         xb, yb, ub = _base_samples(rel, mask, K, as_rotation("R_CB", R_CB), as_vector("t_CB", t_CB, 3), r)
         if xb.size:
-            base = (float(np.median(xb)), float(np.median(yb)))
+            base = (median(xb), median(yb))
     if plane is not None:
         centre = None if t_CB is None else as_vector("t_CB", t_CB, 3)
         xp, yp, up = _plane_samples(rel, mask, K, plane, plane_mask, seed, centre, reach)
@@ -271,7 +272,7 @@ def _consensus(x, y, a, b, sub, tol, min_spread) -> np.ndarray:
         if counts[k] < 2:
             break
         lo, hi = np.percentile(y[inl[k]], [5, 95])
-        if hi - lo >= min_spread * np.median(y[inl[k]]):
+        if hi - lo >= min_spread * median(y[inl[k]]):
             return inl[k]
     return np.zeros(len(x), dtype=bool)
 
@@ -301,7 +302,7 @@ def _huber_lstsq(A, y, w, iters=6, k=1.345):
             sw = np.sqrt(ww)                                    # a degenerate design: the minimum-norm solution
             sol = np.linalg.lstsq(A * sw[:, None], y * sw, rcond=None)[0]
         res = y - A @ sol
-        scale = 1.4826 * np.median(np.abs(res)) + 1e-12
+        scale = 1.4826 * median(np.abs(res)) + 1e-12
         ww = w * np.minimum(1.0, k * scale / np.maximum(np.abs(res), 1e-300))
     return sol
 

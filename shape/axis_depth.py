@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import spline
+from ._stats import median
 from .camera import rays_of
 from .image_curve import ImageCurve, curve_inside, lookup, normals
 from .skeleton import SkeletonPath
@@ -64,7 +65,7 @@ def fit_axis_depth(curve: "ImageCurve", depth: np.ndarray, K: np.ndarray, r: flo
         sin_phi = _sin_angle(rays_s, T_s)
         ext = _end_extents(rays_q, tangent, Pq, r, f, caps, 0.25 * (curve.t1 - curve.t0))
     res = (z_c - (B_s @ coef)[:, 0])[sel]
-    return AxisDepthFit(curve, K, knots, coef, tq, ts[sel], ext, float(1.4826 * np.median(np.abs(res))))
+    return AxisDepthFit(curve, K, knots, coef, tq, ts[sel], ext, 1.4826 * median(np.abs(res)))
 
 
 def check_depth_on_rod(depth: np.ndarray, path: SkeletonPath, K=None, r: float = 0.0) -> None:
@@ -79,7 +80,7 @@ def check_depth_on_rod(depth: np.ndarray, path: SkeletonPath, K=None, r: float =
         raise ValueError("depth has no finite positive values on the rod pixels (all NaN, inf or <= 0)")
     if K is None:
         return
-    z = float(np.median(vals[ok]))
+    z = median(vals[ok])
     if z > MAX_DEPTH_M:
         raise ValueError(f"depth on the rod is {z:.4g} (median), more than {MAX_DEPTH_M:g} m: depth must be metres "
                          "(millimetres? divide by 1000)")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import spline
+from ._stats import median
 from .camera import rays_of
 from .skeleton import SkeletonPath
 
@@ -80,13 +81,13 @@ class ImageCurve:
             return self
         two = both & c_pos & c_neg
         if two.sum() >= 4:
-            med = np.median(width[two])
+            med = median(width[two])
             two &= (width >= 0.75 * med) & (width <= 1.25 * med)   # ends cut or normals tilted by spurs
         # near the base, normals may meet the end cut (the clamp edge) instead of a side
         two &= ts >= self.t0 + 1.2 * self.hw
         near_tip = ts > self.t1 - _TIP_GUARD[tip_cap] * self.hw
         centre = p + (0.5 * (e_pos - e_neg))[:, None] * nrm
-        hw = float(np.median(0.5 * width[two])) if two.sum() >= 4 else self.hw
+        hw = median(0.5 * width[two]) if two.sum() >= 4 else self.hw
         if r > 0:
             z_axis = lookup(depth, p) + r
             hw_loc = r * float(np.sqrt(K[0, 0] * K[1, 1])) / z_axis

@@ -13,6 +13,7 @@ from skimage.morphology import skeletonize
 from cosserat.validation import as_vector
 
 from ._checks import as_mask
+from ._stats import median
 
 _OFFSETS = np.array([(0, 1), (1, -1), (1, 0), (1, 1)])  # half of the 8-neighbourhood (row, col)
 MIN_ROD_ELONGATION = 8.0   # area / (inscribed radius)² of a rod region: 2 length / radius (a disc: π, a square: 4)
@@ -104,7 +105,7 @@ def trace_skeleton(mask, base_uv) -> SkeletonPath:
     rr, cc = np.nonzero(skel)
     if rr.size < 2:
         raise ValueError("mask is too thin or too small to hold a rod (skeleton has < 2 pixels)")
-    half_width = float(np.median(dist[np.minimum(rr * step + step // 2, comp.shape[0] - 1),
+    half_width = float(median(dist[np.minimum(rr * step + step // 2, comp.shape[0] - 1),
                                       np.minimum(cc * step + step // 2, comp.shape[1] - 1)]))
     local_base = (base - (cs.start, rs.start) - step // 2) / step
     order = _geodesic_path(skel, rr, cc, local_base)

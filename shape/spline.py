@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import BSpline
 
+from ._stats import median
+
 _DEGREE = 3
 
 
@@ -70,7 +72,7 @@ def fit(t, y, knots, lam: float = 1e-3, weights=None, huber: float | None = None
         if not huber:
             break
         res = np.linalg.norm(y2 - B @ coef, axis=1)
-        scale = 1.4826 * np.median(res[w0 > 0]) + 1e-12
+        scale = 1.4826 * median(res[w0 > 0]) + 1e-12
         cut = huber * scale
         w = w0 * np.where(res <= cut, 1.0, cut / np.maximum(res, 1e-300))
     return coef
