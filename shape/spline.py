@@ -136,5 +136,10 @@ def _clipped(t, knots) -> np.ndarray:
 
 
 def _curve(knots, coef) -> BSpline:
-    """The cubic spline of ``coef`` on the clamped ``knots``, built without re-validating them."""
-    return BSpline.construct_fast(np.asarray(knots, dtype=float), np.asarray(coef, dtype=float), _DEGREE)
+    """The cubic spline of ``coef`` on the clamped ``knots`` (SciPy's fast constructor: only the shapes are
+    checked, here)."""
+    knots, coef = np.asarray(knots, dtype=float), np.asarray(coef, dtype=float)
+    if coef.ndim == 0 or coef.shape[0] != len(knots) - _DEGREE - 1:
+        raise ValueError(f"coef must hold one row per basis function ({len(knots) - _DEGREE - 1} for "
+                         f"{len(knots)} knots), got shape {coef.shape}")
+    return BSpline.construct_fast(knots, coef, _DEGREE)

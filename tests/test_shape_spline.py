@@ -1,6 +1,7 @@
 """The P-spline helpers against SciPy's B-splines and on a smoothing task."""
 
 import numpy as np
+import pytest
 from scipy.interpolate import BSpline
 
 from shape import spline
@@ -26,6 +27,8 @@ def test_evaluation_is_the_design_matrix_times_the_coefficients_and_its_derivati
     fd = (spline.evaluate(inner + h, knots, coef) - spline.evaluate(inner - h, knots, coef)) / (2 * h)
     np.testing.assert_allclose(spline.derivative(inner, knots, coef), fd, rtol=0, atol=1e-7)
     assert spline.evaluate(t, knots, coef[:, 0]).shape == (len(t),)
+    with pytest.raises(ValueError, match="one row per basis function"):
+        spline.evaluate(t, knots, coef[:-1])
 
 
 def test_fit_extrapolates_linearly_where_there_is_no_data():
