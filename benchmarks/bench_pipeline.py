@@ -1,6 +1,6 @@
 """The monocular physics pipeline per frame through the library: a softforce.Sensor on a live stream of frames.
 
-``python benchmarks/bench_pipeline.py [--sequences N] [--quick] [--model cosserat|pcc|prbm]`` calibrates a
+``python benchmarks/bench_pipeline.py [--sequences N] [--quick] [--model cosserat|pcc|prbm] [--repeat K]`` calibrates a
 Sensor on the default dataset's training split (as ``compare.run`` does), replays the first N test sequences
 frame by frame (RGB, estimated mask, DPT-like relative depth, PWM, time) and times ``Sensor.estimate`` on
 each: the depth alignment and reconstruction, and the estimate with the plate (two hypotheses) warm-started
@@ -30,6 +30,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sequences", type=int, default=4, help="test sequences to time (default 4)")
     ap.add_argument("--quick", action="store_true", help="the quick default dataset")
     ap.add_argument("--model", default="cosserat", choices=("cosserat", "pcc", "prbm"))
+    ap.add_argument("--repeat", type=int, default=0, help="further passes over the frames, timed whole (default 0)")
     a = ap.parse_args(argv)
     try:
         import torch
@@ -68,7 +69,24 @@ def main(argv=None) -> int:
     per_frame = np.mean(ms["frame"])
     print(f"pipeline (Sensor.estimate: align + reconstruct + warm estimate): {per_frame:.1f} ms CPU per frame = "
           f"{1e3 / per_frame:.0f} frames/s on one core")
+    if a.repeat > 0:
+        passes = [1e3 * _stream(sensor, test) for _ in range(a.repeat)]
+        print(f"{a.repeat} more passes, mean CPU ms per frame: {' '.join(f'{p:.1f}' for p in passes)}; median "
+              f"{np.median(passes):.1f} ({1e3 / np.median(passes):.0f} frames/s), best {min(passes):.1f} "
+              f"({1e3 / min(passes):.0f} frames/s)")
     return 0
+
+
+def _stream(sensor, sequences) -> float:
+    """Mean CPU seconds of Sensor.estimate per frame over the sequences, each from a reset sensor."""
+    cpu = []
+    for seq in sequences:
+        sensor.reset()
+        for frame in frames(seq, sensor.depth_kind):
+            c0 = time.process_time()
+            sensor.estimate(frame)
+            cpu.append(time.process_time() - c0)
+    return float(np.mean(cpu))
 
 
 if __name__ == "__main__":
