@@ -105,8 +105,8 @@ def trace_skeleton(mask, base_uv) -> SkeletonPath:
     rr, cc = np.nonzero(skel)
     if rr.size < 2:
         raise ValueError("mask is too thin or too small to hold a rod (skeleton has < 2 pixels)")
-    half_width = float(median(dist[np.minimum(rr * step + step // 2, comp.shape[0] - 1),
-                                      np.minimum(cc * step + step // 2, comp.shape[1] - 1)]))
+    half_width = median(dist[np.minimum(rr * step + step // 2, comp.shape[0] - 1),
+                             np.minimum(cc * step + step // 2, comp.shape[1] - 1)])
     local_base = (base - (cs.start, rs.start) - step // 2) / step
     order = _geodesic_path(skel, rr, cc, local_base)
     uv = np.stack([cc[order] * step + step // 2 + cs.start, rr[order] * step + step // 2 + rs.start], axis=1)

@@ -73,7 +73,7 @@ def frame_mask_depth(frame, depth_kind: str, anchors: dict, seed: int = 0):
     or a wrong shape; ValueError says why a valid frame could not be aligned.
     """
     check_frame(frame, depth_kind)
-    if "mask" in frame and frame["mask"] is not None:
+    if frame.get("mask") is not None:
         mask = np.asarray(frame["mask"], bool)
     else:
         mask = shape.segment_classical(np.asarray(frame["rgb"]))
