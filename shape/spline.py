@@ -20,7 +20,7 @@ def design(t: np.ndarray, knots: np.ndarray, k: int = _DEGREE) -> np.ndarray:
     """Return the dense (len(t), n_basis) B-spline design matrix of degree k at parameters t (clipped to the knots).
 
     Vectorised Cox-de Boor recursion (The NURBS Book, A2.2) over all parameters at once (basis-major arrays,
-    so each recursion step is a few contiguous row operations; it runs ~30 times per reconstructed frame).
+    so each recursion step is a few contiguous row operations; the fits build four per reconstructed frame).
     """
     t = np.asarray(t, dtype=float).reshape(-1)
     t = np.minimum(np.maximum(t, knots[0]), knots[-1])
