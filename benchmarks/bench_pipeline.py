@@ -43,15 +43,8 @@ def main(argv=None) -> int:
     sensor = calibrated(ds, quick=a.quick, model=a.model)
     t_cal = time.perf_counter() - t0
     times = {"frame": [], "reconstruct": [], "warm": [], "cold": []}
+    _stream(sensor, test, times)
     for seq in test:
-        sensor.reset()
-        for frame in frames(seq, sensor.depth_kind):
-            c0 = time.process_time()
-            est = sensor.estimate(frame)
-            times["frame"].append(time.process_time() - c0)
-            times["reconstruct"].append(sensor.seconds["reconstruction"])
-            if est.converged and sensor.seconds["estimate"] > 0:
-                times["warm"].append(sensor.seconds["estimate"])
         state = None                         # the same frames, each estimated cold (reset: no warm start)
         for frame in frames(seq, sensor.depth_kind):
             tau, state = sensor.tension_map.step(state, frame["pwm"], frame["time"])
@@ -70,23 +63,27 @@ def main(argv=None) -> int:
     print(f"pipeline (Sensor.estimate: align + reconstruct + warm estimate): {per_frame:.1f} ms CPU per frame = "
           f"{1e3 / per_frame:.0f} frames/s on one core")
     if a.repeat > 0:
-        passes = [1e3 * _stream(sensor, test) for _ in range(a.repeat)]
+        passes = [1e3 * _stream(sensor, test, {"frame": [], "reconstruct": [], "warm": []}) for _ in range(a.repeat)]
         print(f"{a.repeat} more passes, mean CPU ms per frame: {' '.join(f'{p:.1f}' for p in passes)}; median "
               f"{np.median(passes):.1f} ({1e3 / np.median(passes):.0f} frames/s), best {min(passes):.1f} "
               f"({1e3 / min(passes):.0f} frames/s)")
     return 0
 
 
-def _stream(sensor, sequences) -> float:
-    """Mean CPU seconds of Sensor.estimate per frame over the sequences, each from a reset sensor."""
-    cpu = []
+def _stream(sensor, sequences, times: dict) -> float:
+    """Stream the sequences through the sensor, each from a reset, appending to ``times`` each frame's CPU
+    seconds ("frame"), its reconstruction's and its trusted warm estimate's wall seconds -> the mean of "frame"."""
+    start = len(times["frame"])
     for seq in sequences:
         sensor.reset()
         for frame in frames(seq, sensor.depth_kind):
             c0 = time.process_time()
-            sensor.estimate(frame)
-            cpu.append(time.process_time() - c0)
-    return float(np.mean(cpu))
+            est = sensor.estimate(frame)
+            times["frame"].append(time.process_time() - c0)
+            times["reconstruct"].append(sensor.seconds["reconstruction"])
+            if est.converged and sensor.seconds["estimate"] > 0:
+                times["warm"].append(sensor.seconds["estimate"])
+    return float(np.mean(times["frame"][start:]))
 
 
 if __name__ == "__main__":
