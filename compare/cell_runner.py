@@ -13,7 +13,7 @@ from rigdata.json_values import json_values
 
 from .cells import CELL_VERSION, cell_dir, cell_key, compute_cell, is_done
 
-__all__ = ["BACKENDS", "run_cells", "cell_threads"]
+__all__ = ["BACKENDS", "run_cells", "cell_threads", "init_worker"]
 
 BACKENDS = ("process", "ray", "serial")
 
@@ -43,7 +43,8 @@ def _execute(job) -> dict:
     return {"key": key, "status": "computed", "seconds": summary["seconds"]}
 
 
-def _init_worker(threads: int) -> None:
+def init_worker(threads: int) -> None:
+    """A worker process's set-up: ``threads`` torch threads, one BLAS and one OpenCV thread."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import torch
     torch.set_num_threads(max(1, int(threads)))
@@ -104,7 +105,7 @@ def run_cells(specs: list, data, digest: str, root, backend: str = "process", wo
 
     try:
         if todo and (backend == "serial" or workers == 1):
-            _init_worker(threads)
+            init_worker(threads)
             for job in todo:
                 try:
                     done(job, _execute(job))
@@ -114,7 +115,7 @@ def run_cells(specs: list, data, digest: str, root, backend: str = "process", wo
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor, as_completed
             ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=_init_worker,
+            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=init_worker,
                                      initargs=(threads,)) as ex:
                 futures = {ex.submit(_execute, job): job for job in todo}
                 for f in as_completed(futures):
@@ -131,7 +132,7 @@ def run_cells(specs: list, data, digest: str, root, backend: str = "process", wo
 
 
 def _ray_execute(job, threads):
-    _init_worker(threads)
+    init_worker(threads)
     return _execute(job)
 
 

@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from .background import BackgroundTraining, background_models
 from .method import Method, Prediction, RunConfig
 from .metrics import Predictions
 from .registry import create_method
@@ -15,7 +17,8 @@ from softforce.views import ViewSpec, Views, describe
 
 @dataclass
 class RunResult:
-    """Everything a run produced: predictions, per-method runtime rows, methods run, skipped methods {name: why}."""
+    """Everything a run produced: predictions, per-method runtime rows, methods run, skipped methods {name: why},
+    and the order the methods ran in (``fit_order``)."""
 
     predictions: Predictions
     runtime: list = field(default_factory=list)
@@ -54,7 +57,7 @@ def run_method(method: Method, train: list, test: list, meta: dict, predictions:
     method.record("views", {"label": views.label, **describe(views.spec)})
     t0 = time.perf_counter()
     method.fit(train, meta)
-    fit_s = time.perf_counter() - t0
+    fit_s = time.perf_counter() - t0 + method.background_fit_s
     frame_s, valid, wall, infos, stages = [], [], 0.0, {}, {}
     for seq in tqdm(test, desc=f"{method.name}: test sequences", disable=not progress):
         true = np.asarray(seq["force"], float)
@@ -90,30 +93,62 @@ def _true_contact(seq) -> np.ndarray | None:
     return np.asarray(seq["contact"], bool) if "contact" in seq.keys() else None
 
 
-def run_comparison(dataset, names: list, config: RunConfig, progress: bool = True) -> RunResult:
-    """Fit and evaluate each named method on dataset's train/test split -> RunResult.
+def run_comparison(dataset, names: list, config: RunConfig, progress: bool = True, train_workers: int = 0,
+                   train_threads: int = 1) -> RunResult:
+    """Fit and evaluate each named method on dataset's train/test split -> RunResult (methods in ``names`` order).
 
     A method that cannot run on this dataset (its fit or predict raises ValueError, e.g. the oracle on data
     without ground-truth centrelines) is skipped with the reason; the others still run.
+    ``train_workers`` > 0 (and a dataset read from a folder): the networks train in that many background
+    processes of ``train_threads`` torch threads each while the physics methods run here
+    (compare.background); the other methods start when those trainings are done, and this process uses one
+    torch thread until then.
     """
     train, test = list(dataset.split("train")), list(dataset.split("test"))
     if not test:
         raise ValueError("dataset has no test sequences (split['test'] is empty)")
+    if isinstance(train_workers, bool) or not isinstance(train_workers, int) or train_workers < 0:
+        raise ValueError(f"train_workers must be a non-negative integer, got {train_workers!r}")
+    methods = {name: create_method(name, config) for name in names}
+    models = background_models(list(methods.values())) if train_workers else []
+    background = None
+    order = list(names)
+    if models and getattr(dataset, "root", None) is not None:
+        import torch
+        threads = torch.get_num_threads()
+        background = BackgroundTraining(dataset.root, models, config, train_workers, train_threads)
+        order = sorted(names, key=lambda n: methods[n].family != "physics")    # the physics first, beside them
+        torch.set_num_threads(1)
+    done: dict = {}
     result = RunResult(Predictions())
-    for name in names:
-        method = create_method(name, config)
-        scratch = Predictions()
-        try:
-            row = run_method(method, train, test, dataset.meta, scratch, progress)
-        except ValueError as e:
-            result.skipped[name] = str(e)
-            print(f"compare: skipped {name}: {e}", flush=True)
-            continue
-        result.predictions.rows.extend(scratch.rows)
-        result.predictions.notes.update(scratch.notes)
-        result.runtime.append(row)
-        result.methods[name] = method
-        if progress:
-            print(f"compare: {name} done: fit {row['fit_s']:.1f} s, {row['ms_per_frame']:.1f} ms/frame, "
-                  f"{row['n_failed']} of {row['n_frames_total']} frames without a trusted estimate", flush=True)
+    with background if background is not None else nullcontext():
+        for name in order:
+            method = methods[name]
+            if background is not None and method.family != "physics":
+                background.close()             # every training done before this process uses torch again
+                config.cache.trained.update(background.done)
+                torch.set_num_threads(threads)
+                background = None
+            scratch = Predictions()
+            try:
+                row = run_method(method, train, test, dataset.meta, scratch, progress)
+            except ValueError as e:
+                result.skipped[name] = str(e)
+                print(f"compare: skipped {name}: {e}", flush=True)
+                continue
+            done[name] = (scratch, row)
+            result.fit_order.append(name)
+            if progress:
+                where = " in a background process" if method.background_fit_s else ""
+                print(f"compare: {name} done: fit {row['fit_s']:.1f} s{where}, {row['ms_per_frame']:.1f} ms/frame, "
+                      f"{row['n_failed']} of {row['n_frames_total']} frames without a trusted estimate", flush=True)
+    if background is not None:         # only physics methods ran after all
+        torch.set_num_threads(threads)
+    for name in names:                 # in the order asked for, whatever order they ran in
+        if name in done:
+            scratch, row = done[name]
+            result.predictions.rows.extend(scratch.rows)
+            result.predictions.notes.update(scratch.notes)
+            result.runtime.append(row)
+            result.methods[name] = methods[name]
     return result

@@ -31,8 +31,10 @@ class Reconstructed:
 class RunCache:
     """What the methods of one run share, by name: the views per ViewSpec, reconstructions per (views label,
     sequence), rig calibrations per views label, rod-model error models per (views label, model), the
-    fitted centrelines per (method, sequence) {frame: (K, 3) m} that the overlay figure shows, and the
-    physics methods' estimates per (method, views label, sequence), which the hybrid methods reuse."""
+    fitted centrelines per (method, sequence) {frame: (K, 3) m} that the overlay figure shows, the
+    physics methods' estimates per (method, views label, sequence), which the hybrid methods reuse, and the
+    networks trained in background processes per model name {"path", "seconds", "pid", "checkpoint_existed"}
+    (compare.background)."""
 
     views: dict = field(default_factory=dict)
     reconstruction: dict = field(default_factory=dict)
@@ -40,6 +42,7 @@ class RunCache:
     model_calibration: dict = field(default_factory=dict)
     fitted_shapes: dict = field(default_factory=dict)
     estimates: dict = field(default_factory=dict)   # a physics method's Prediction per (method, views, sequence)
+    trained: dict = field(default_factory=dict)     # model name -> what its background training returned
 
 
 @dataclass
@@ -153,6 +156,7 @@ class Method:
     uncertainty_note = ""         # what the method's uncertainty cannot promise, set by fit ("" when nothing)
     own = False                   # True for this toolkit's own methods (labelled so in the tables)
     views = None                  # None: the run's segmentation and depth; a softforce.views.ViewSpec otherwise
+    background_fit_s = 0.0        # seconds of this method's fit spent in a background process (set by its fit)
 
     def __init__(self, config: RunConfig):
         if not isinstance(config, RunConfig):

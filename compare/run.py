@@ -63,6 +63,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--dpt-weights", default=None, metavar="DIR", help="local DPT folder (save_pretrained) for "
                    "--depth dpt (default: none; --depth dpt then refuses to run)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads of the whole run (default 2)")
+    p.add_argument("--train-workers", type=int, default=None, metavar="N", help="background processes that train "
+                   "the networks while the physics methods run, sharing --threads (default: one per thread when "
+                   "--threads is 2 or more, else 0: the networks train in this process)")
     p.add_argument("--fresh", action="store_true", help="discard trained networks cached in OUT/work first "
                    "(default: reuse them)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (default: bars on)")
@@ -189,6 +192,8 @@ def _main(argv, locks: list) -> int:
             raise ValueError(f"--seed must be >= 0, got {a.seed}")
         if not 1 <= a.threads <= MAX_THREADS:
             raise ValueError(f"--threads must be between 1 and {MAX_THREADS}, got {a.threads}")
+        if a.train_workers is not None and not 0 <= a.train_workers <= a.threads:
+            raise ValueError(f"--train-workers must be between 0 and --threads ({a.threads}), got {a.train_workers}")
         if a.epochs is not None and not 1 <= a.epochs <= 100_000:
             raise ValueError(f"--epochs must be between 1 and 100000, got {a.epochs}")
         if a.patience is not None and not 0 <= a.patience <= 100_000:
@@ -223,7 +228,9 @@ def _main(argv, locks: list) -> int:
                        epochs=a.epochs, patience=a.patience, views=spec, fcn_weights=a.fcn_weights,
                        dpt_weights=a.dpt_weights)
     t0 = time.perf_counter()
-    result = run_comparison(ds, names, config, progress=progress)
+    workers = (a.threads if a.threads >= 2 else 0) if a.train_workers is None else a.train_workers
+    result = run_comparison(ds, names, config, progress=progress, train_workers=workers,
+                            train_threads=max(1, a.threads // max(workers, 1)))
     timings["methods_s"] = time.perf_counter() - t0
     if not result.runtime:
         print("compare: no method could run on this dataset: " + "; ".join(f"{k}: {v}" for k, v in

@@ -56,7 +56,9 @@ def test_corrupt_or_nan_checkpoints_are_refused(ckpt, tmp_path, capsys):
 
 @pytest.mark.parametrize("extra, fragment", [(["--threads", "0"], "--threads"), (["--threads", "100000"], "--threads"),
                                              (["--epochs", "0"], "--epochs"), (["--seed", "-1"], "--seed"),
-                                             (["--patience", "-1"], "--patience")])
+                                             (["--patience", "-1"], "--patience"),
+                                             (["--train-workers", "-1"], "--train-workers"),
+                                             (["--threads", "2", "--train-workers", "3"], "--train-workers")])
 def test_bad_numbers_are_refused(tmp_path, capsys, extra, fragment):
     _fails(capsys, _args(tmp_path, *extra), fragment)
 

@@ -98,6 +98,11 @@ class HybridMethod(NetworkMethod):
         self.scale, self.fused_scale = np.ones(3), np.ones(3)
         self._calibrate_variance(train)
 
+    def background_models(self) -> list[str]:
+        """The base network (trained as its own row is: one shared file), which a background process may train
+        first (compare.background); none when this hybrid is given a checkpoint."""
+        return [] if self.config.checkpoints.get(self.name) else [self.base_name]
+
     def _train(self, train, out):
         """The base network (TMCAlexPWMNet, trained as its own row is: shared file), then this design's heads on
         its frozen encoder (learned.train_hybrid) with the physics inputs and loss weights -> checkpoint path."""

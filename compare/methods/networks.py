@@ -40,15 +40,23 @@ class NetworkMethod(Method):
             out["patience"] = int(self.config.patience)
         return out
 
+    def background_models(self) -> list[str]:
+        """The networks this method's fit trains that a background process may train first (compare.background):
+        its own, unless it is given a checkpoint."""
+        return [] if self.config.checkpoints.get(self.name) else [self.model_name]
+
     def fit(self, train, meta):
-        """Train on the training sequences (resumes/reuses a finished run in the workdir) or load a checkpoint."""
+        """Train on the training sequences (resumes/reuses a finished run in the workdir, or loads what a
+        background process of this run trained) or load a checkpoint."""
         super().fit(train, meta)
         torch.manual_seed(self.config.seed)
         path = self.config.checkpoints.get(self.name)
         t0 = time.perf_counter()
         if path is None:
             out = Path(self.config.workdir) / "learned"
-            reused = (out / f"{self.model_name}.pt").exists()
+            background = self.config.cache.trained.get(self.model_name)
+            self.background_fit_s = float(background["seconds"]) if background else 0.0
+            reused = background["checkpoint_existed"] if background else (out / f"{self.model_name}.pt").exists()
             try:
                 path = self._train(train, out)
                 self.predictor = learned.load_predictor(path, device="cpu", expected_name=self.model_name)
@@ -65,7 +73,8 @@ class NetworkMethod(Method):
                 self.predictor = learned.load_predictor(path, device="cpu", expected_name=self.model_name)
             self.record("trained", {"config": "small", "patience": learned.get_config("small").patience,
                                     **self._epochs(), "checkpoint": str(path),
-                                    "seconds_this_run": time.perf_counter() - t0,
+                                    "seconds_this_run": time.perf_counter() - t0 + self.background_fit_s,
+                                    "trained_in_background_process": background is not None,
                                     "reused_finished_checkpoint": reused})
         else:
             if not Path(path).is_file():
