@@ -77,8 +77,9 @@ class BackgroundTraining:
     """The networks of one run training in ``workers`` processes of ``threads`` torch threads each.
 
     ``wait(name)`` blocks until that model is trained and returns its {"path", "seconds", "pid",
-    "checkpoint_existed"} (None when it was not trained here, or its worker failed: the caller then trains it); ``close()`` waits for all of them
-    and ends the workers. Use as a context manager.
+    "checkpoint_existed"} (None when it was not trained here, or its worker failed: the caller then trains
+    it); ``ready(name)`` and ``finished()`` ask without waiting; ``close()`` waits for all of them and ends
+    the workers. Use as a context manager.
 
     Example: ``with BackgroundTraining(ds.root, ["scalexnet", "mcalexnet"], config) as bg: bg.wait("mcalexnet")``.
     """
@@ -122,6 +123,15 @@ class BackgroundTraining:
             print(f"compare: warning: the background training of {name} failed ({why}); training it in the "
                   "main process", flush=True)
         return self.done.get(name)
+
+    def ready(self, name: str) -> bool:
+        """True when model ``name`` needs no waiting: trained, failed, or not trained here."""
+        fut = self._future.get(name)
+        return fut is None or fut.done()
+
+    def finished(self) -> bool:
+        """True when every training of this pool has ended (trained or failed)."""
+        return all(f.done() for f in self._future.values())
 
     def close(self) -> None:
         """Wait for every model (failures reported as in ``wait``) and end the worker processes."""

@@ -93,6 +93,16 @@ def _true_contact(seq) -> np.ndarray | None:
     return np.asarray(seq["contact"], bool) if "contact" in seq.keys() else None
 
 
+def _next_method(queue: list, methods: dict, background) -> str:
+    """Take the next method to run from ``queue`` (names): the first physics method, else the first whose
+    background trainings are done, else the first (whose trainings the caller then waits for)."""
+    ready = [n for n in queue if methods[n].family == "physics"] or [
+        n for n in queue if all(background.ready(m) for m in getattr(methods[n], "background_models", list)())]
+    name = ready[0] if ready else queue[0]
+    queue.remove(name)
+    return name
+
+
 def run_comparison(dataset, names: list, config: RunConfig, progress: bool = True, train_workers: int = 0,
                    train_threads: int = 1) -> RunResult:
     """Fit and evaluate each named method on dataset's train/test split -> RunResult (methods in ``names`` order).
@@ -100,9 +110,9 @@ def run_comparison(dataset, names: list, config: RunConfig, progress: bool = Tru
     A method that cannot run on this dataset (its fit or predict raises ValueError, e.g. the oracle on data
     without ground-truth centrelines) is skipped with the reason; the others still run.
     ``train_workers`` > 0 (and a dataset read from a folder): the networks train in that many background
-    processes of ``train_threads`` torch threads each while the physics methods run here
-    (compare.background); the other methods start when those trainings are done, and this process uses one
-    torch thread until then.
+    processes of ``train_threads`` torch threads each (compare.background) while this process runs the
+    physics methods, then each other method as soon as the networks it needs are trained; it uses one torch
+    thread until every training is done.
     """
     train, test = list(dataset.split("train")), list(dataset.split("test"))
     if not test:
@@ -112,23 +122,31 @@ def run_comparison(dataset, names: list, config: RunConfig, progress: bool = Tru
     methods = {name: create_method(name, config) for name in names}
     models = background_models(list(methods.values())) if train_workers else []
     background = None
-    order = list(names)
     if models and getattr(dataset, "root", None) is not None:
         import torch
         threads = torch.get_num_threads()
         background = BackgroundTraining(dataset.root, models, config, train_workers, train_threads)
-        order = sorted(names, key=lambda n: methods[n].family != "physics")    # the physics first, beside them
         torch.set_num_threads(1)
+    queue = list(names)
     done: dict = {}
     result = RunResult(Predictions())
     with background if background is not None else nullcontext():
-        for name in order:
+        while queue:
+            name = queue.pop(0) if background is None else _next_method(queue, methods, background)
             method = methods[name]
-            if background is not None and method.family != "physics":
-                background.close()             # every training done before this process uses torch again
+            if background is not None:
+                for model in getattr(method, "background_models", list)():
+                    try:
+                        background.wait(model)
+                    except ValueError:
+                        pass           # bad input: the method's own fit meets it again and is skipped for it
+                finished = background.finished()
+                if finished:
+                    background.close()         # collects every training's record and ends the workers
                 config.cache.trained.update(background.done)
-                torch.set_num_threads(threads)
-                background = None
+                if finished:                   # no worker left: this process gets its torch threads back
+                    torch.set_num_threads(threads)
+                    background = None
             scratch = Predictions()
             try:
                 row = run_method(method, train, test, dataset.meta, scratch, progress)
@@ -142,8 +160,9 @@ def run_comparison(dataset, names: list, config: RunConfig, progress: bool = Tru
                 where = " in a background process" if method.background_fit_s else ""
                 print(f"compare: {name} done: fit {row['fit_s']:.1f} s{where}, {row['ms_per_frame']:.1f} ms/frame, "
                       f"{row['n_failed']} of {row['n_frames_total']} frames without a trusted estimate", flush=True)
-    if background is not None:         # only physics methods ran after all
-        torch.set_num_threads(threads)
+        if background is not None:         # only methods without networks ran after all
+            background.close()
+            torch.set_num_threads(threads)
     for name in names:                 # in the order asked for, whatever order they ran in
         if name in done:
             scratch, row = done[name]

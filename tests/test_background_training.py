@@ -50,7 +50,9 @@ def test_background_training_gives_the_same_networks_in_the_order_asked_for(data
     here = run_comparison(ds, METHODS, _config(tmp_path, "here"), progress=False)
     apart = run_comparison(ds, METHODS, _config(tmp_path, "apart"), progress=False, train_workers=2)
     assert [r["method"] for r in apart.runtime] == METHODS == [r["method"] for r in here.runtime]
-    assert apart.fit_order == ["cosserat-oracle", "scalexnet", "tmcalexpwmnet", "mcalexpwmnet"]
+    # the physics first, beside the trainings; then each network as soon as it is trained
+    assert apart.fit_order[0] == "cosserat-oracle" and sorted(apart.fit_order) == sorted(METHODS)
+    assert apart.fit_order.index("tmcalexpwmnet") < apart.fit_order.index("mcalexpwmnet")   # one task, in turn
     assert here.fit_order == METHODS
     assert torch.get_num_threads() == 1          # the run's own thread count is given back
     assert apart.predictions.methods() == METHODS
