@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing as mp
 import os
+import queue
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -50,6 +51,15 @@ def _tasks(models: list[str]) -> list[list[str]]:
     return ([pwm] if pwm else []) + [[n] for n in rest]
 
 
+_EVENTS = None       # in a worker: the queue on which it announces each model it has trained
+
+
+def _init_worker(threads: int, events) -> None:
+    global _EVENTS
+    _EVENTS = events
+    init_worker(threads)
+
+
 def _train_task(root: str, names: list[str], config: RunConfig) -> dict:
     """Worker: train ``names`` on the dataset at ``root`` as their methods' ``fit`` would -> {name: {"path",
     "seconds", "pid", "checkpoint_existed"}} (a finished checkpoint already there returns at once)."""
@@ -68,6 +78,8 @@ def _train_task(root: str, names: list[str], config: RunConfig) -> dict:
         path = method._train([views.wrap(s) for s in train], folder)
         out[name] = {"path": str(path), "seconds": time.perf_counter() - t0, "pid": os.getpid(),
                      "checkpoint_existed": existed}
+        if _EVENTS is not None:      # the next model of this task may take long: say this one is ready now
+            _EVENTS.put((name, out[name]))
         if config.progress:
             print(f"compare: {name} trained in a background process ({out[name]['seconds']:.0f} s)", flush=True)
     return out
@@ -95,22 +107,36 @@ class BackgroundTraining:
         # the workers get a copy of the run's settings without its shared state (views, caches, records)
         quiet = dataclasses.replace(config, cache=RunCache(), records={})
         ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+        self._events = ctx.Queue()
         self._pool = ProcessPoolExecutor(max(1, min(workers, len(tasks))), mp_context=ctx,
-                                         initializer=init_worker, initargs=(threads,)) if tasks else None
+                                         initializer=_init_worker, initargs=(threads, self._events)) if tasks else None
         self._future = {}
         for task in tasks:
             fut = self._pool.submit(_train_task, str(root), task, quiet)
             for name in task:
                 self._future[name] = fut
 
+    def _collect(self, timeout: float = 0.0) -> None:
+        """Take the workers' announcements of trained models (waiting up to ``timeout`` s for the first)."""
+        try:
+            while True:
+                name, record = self._events.get(timeout=timeout) if timeout else self._events.get_nowait()
+                self.done[name] = record
+                timeout = 0.0
+        except queue.Empty:
+            pass
+
     def wait(self, name: str) -> dict | None:
-        """Block until model ``name`` is trained -> {"path", "seconds", "pid", "checkpoint_existed"}; None if it is not trained here or its
-        worker failed (reported once). A ValueError of the training (bad input) is raised here."""
+        """Block until model ``name`` is trained -> {"path", "seconds", "pid", "checkpoint_existed"}; None if it
+        is not trained here or its worker failed (reported once). A ValueError of its training (bad input) is
+        raised here."""
         fut = self._future.get(name)
-        if fut is None:
+        if fut is None or name in self.failed:
             return None
-        if name in self.done or name in self.failed:
-            return self.done.get(name)
+        while name not in self.done and not fut.done():
+            self._collect(timeout=1.0)
+        if name in self.done:
+            return self.done[name]
         try:
             self.done.update(fut.result())
         except ValueError:
@@ -118,7 +144,7 @@ class BackgroundTraining:
         except Exception as e:       # a broken worker (killed, out of memory): the main process trains instead
             why = f"{type(e).__name__}: {e}"
             for n, f in self._future.items():
-                if f is fut:
+                if f is fut and n not in self.done:
                     self.failed[n] = why
             print(f"compare: warning: the background training of {name} failed ({why}); training it in the "
                   "main process", flush=True)
@@ -127,7 +153,8 @@ class BackgroundTraining:
     def ready(self, name: str) -> bool:
         """True when model ``name`` needs no waiting: trained, failed, or not trained here."""
         fut = self._future.get(name)
-        return fut is None or fut.done()
+        self._collect()
+        return fut is None or name in self.done or fut.done()
 
     def finished(self) -> bool:
         """True when every training of this pool has ended (trained or failed)."""
@@ -144,11 +171,7 @@ class BackgroundTraining:
                 except ValueError:
                     pass            # the method's own fit raises it again, and the harness reports it
         finally:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-
-    def __enter__(self):
-        return self
+            self._end()
 
     def terminate(self) -> None:
         """End the workers now, trainings unfinished (what they saved is resumed by a later run)."""
@@ -156,8 +179,15 @@ class BackgroundTraining:
             return
         for proc in list(getattr(self._pool, "_processes", {}).values()):   # the executor has no public kill
             proc.terminate()
+        self._end()
+
+    def _end(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._pool = None
+        self._events.close()
+
+    def __enter__(self):
+        return self
 
     def __exit__(self, kind, value, tb):
         if kind is not None:            # an error or an interrupt in the main process: do not wait for them
