@@ -43,7 +43,8 @@ def background_models(methods: list) -> list[str]:
 def _tasks(models: list[str]) -> list[list[str]]:
     """Models -> tasks (lists trained one after the other in one worker), the longest first: the models that
     need the PWM pre-training share one task (the temporal network first: it is the longest and the hybrids'
-    base), every other model is a task of its own, the later Table I (larger) ones first."""
+    base), every other model is a task of its own, the later ones of ``models`` first (in Table I's order, the
+    larger networks)."""
     import learned
     nets = {n: learned.build_model(n, "small") for n in models}
     pwm = sorted((n for n in models if nets[n].needs_pwm_net), key=lambda n: not nets[n].spec.temporal)
@@ -55,8 +56,11 @@ _EVENTS = None       # in a worker: the queue on which it announces each model i
 
 
 def _init_worker(threads: int, events) -> None:
+    """A worker's set-up: the lowest CPU priority, ``threads`` torch threads, the queue it announces models on."""
     global _EVENTS
     _EVENTS = events
+    if hasattr(os, "nice"):
+        os.nice(19)
     init_worker(threads)
 
 
@@ -65,7 +69,6 @@ def _train_task(root: str, names: list[str], config: RunConfig) -> dict:
     "seconds", "pid", "checkpoint_existed"}} (a finished checkpoint already there returns at once)."""
     import rigdata
     from .harness import views_for
-    os.nice(19)
     ds = rigdata.load_dataset(root)
     train = list(ds.split("train"))
     out = {}

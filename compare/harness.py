@@ -112,7 +112,8 @@ def run_comparison(dataset, names: list, config: RunConfig, progress: bool = Tru
     ``train_workers`` > 0 (and a dataset read from a folder): the networks train in that many background
     processes of ``train_threads`` torch threads each (compare.background) while this process runs the
     physics methods, then each other method as soon as the networks it needs are trained; it uses one torch
-    thread until every training is done.
+    thread until every training is done. The workers are started processes (forkserver or spawn), so a script
+    that calls this with ``train_workers`` > 0 needs Python's ``if __name__ == "__main__":`` guard.
     """
     train, test = list(dataset.split("train")), list(dataset.split("test"))
     if not test:
