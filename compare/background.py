@@ -17,14 +17,13 @@ the worker saved.
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing as mp
 import os
 import queue
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from .cell_runner import init_worker
+from .cell_runner import init_worker, worker_context
 from .method import RunCache, RunConfig
 from .registry import create_method
 
@@ -109,7 +108,7 @@ class BackgroundTraining:
         tasks = _tasks(self.models)
         # the workers get a copy of the run's settings without its shared state (views, caches, records)
         quiet = dataclasses.replace(config, cache=RunCache(), records={})
-        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+        ctx = worker_context()
         self._events = ctx.Queue()
         self._pool = ProcessPoolExecutor(max(1, min(workers, len(tasks))), mp_context=ctx,
                                          initializer=_init_worker, initargs=(threads, self._events)) if tasks else None

@@ -13,7 +13,7 @@ from rigdata.json_values import json_values
 
 from .cells import CELL_VERSION, cell_dir, cell_key, compute_cell, is_done
 
-__all__ = ["BACKENDS", "run_cells", "cell_threads", "init_worker"]
+__all__ = ["BACKENDS", "run_cells", "cell_threads", "init_worker", "worker_context"]
 
 BACKENDS = ("process", "ray", "serial")
 
@@ -41,6 +41,13 @@ def _execute(job) -> dict:
         shutil.rmtree(final)
     os.replace(tmp, final)
     return {"key": key, "status": "computed", "seconds": summary["seconds"]}
+
+
+def worker_context():
+    """The multiprocessing context of this package's worker processes: forkserver where the platform has it,
+    else spawn (never fork: the parent holds torch's and OpenCV's threads)."""
+    import multiprocessing as mp
+    return mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
 
 
 def init_worker(threads: int) -> None:
@@ -112,10 +119,8 @@ def run_cells(specs: list, data, digest: str, root, backend: str = "process", wo
                 except Exception as e:       # a failed cell is reported; the others still run
                     done(job, failed(job, e))
         elif todo and backend == "process":
-            import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor, as_completed
-            ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx, initializer=init_worker,
+            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=worker_context(), initializer=init_worker,
                                      initargs=(threads,)) as ex:
                 futures = {ex.submit(_execute, job): job for job in todo}
                 for f in as_completed(futures):

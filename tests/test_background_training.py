@@ -47,6 +47,7 @@ def test_methods_name_the_networks_their_fit_trains(tmp_path):
 
 def test_background_training_gives_the_same_networks_in_the_order_asked_for(data, tmp_path):
     ds = rigdata.load_dataset(data)
+    torch.set_num_threads(1)                     # other test files of this process may have set another count
     here = run_comparison(ds, METHODS, _config(tmp_path, "here"), progress=False)
     apart = run_comparison(ds, METHODS, _config(tmp_path, "apart"), progress=False, train_workers=2)
     assert [r["method"] for r in apart.runtime] == METHODS == [r["method"] for r in here.runtime]
