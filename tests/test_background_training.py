@@ -91,3 +91,15 @@ def test_bad_input_in_a_worker_is_raised_where_the_network_is_waited_for(tmp_pat
             bg.wait("scalexnet")
     with pytest.raises(ValueError, match="workers"):
         BackgroundTraining(tmp_path, ["scalexnet"], cfg, workers=0)
+
+
+def test_compare_run_trains_in_the_background_by_default_on_two_threads(data, tmp_path):
+    import json
+    from compare.run import main
+    for extra, expected in (([], True), (["--train-workers", "0"], False)):
+        out = tmp_path / f"out{len(extra)}"
+        assert main(["--methods", "scalexnet", "--data", str(data), "--quick", "--epochs", "1", "--threads", "2",
+                     "--out", str(out), "--no-progress", *extra]) == 0
+        records = json.loads((out / "manifest.json").read_text())["records"]["scalexnet"]
+        assert records["trained"]["trained_in_background_process"] is expected
+    torch.set_num_threads(1)
