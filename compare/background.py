@@ -32,11 +32,8 @@ __all__ = ["BackgroundTraining", "background_models"]
 
 def background_models(methods: list) -> list[str]:
     """The model names that ``methods`` (Method instances) would train in their ``fit``, in order, duplicates
-    removed: each method's ``background_models()`` (none for methods without one)."""
-    names: list[str] = []
-    for m in methods:
-        names.extend(getattr(m, "background_models", lambda: [])())
-    return list(dict.fromkeys(names))
+    removed: each method's ``background_models()``."""
+    return list(dict.fromkeys(name for m in methods for name in m.background_models()))
 
 
 def _tasks(models: list[str]) -> list[list[str]]:

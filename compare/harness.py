@@ -97,7 +97,7 @@ def _next_method(queue: list, methods: dict, background) -> str:
     """Take the next method to run from ``queue`` (names): the first physics method, else the first whose
     background trainings are done, else the first (whose trainings the caller then waits for)."""
     ready = [n for n in queue if methods[n].family == "physics"] or [
-        n for n in queue if all(background.ready(m) for m in getattr(methods[n], "background_models", list)())]
+        n for n in queue if all(background.ready(m) for m in methods[n].background_models())]
     name = ready[0] if ready else queue[0]
     queue.remove(name)
     return name
@@ -136,7 +136,7 @@ def run_comparison(dataset, names: list, config: RunConfig, progress: bool = Tru
             name = queue.pop(0) if background is None else _next_method(queue, methods, background)
             method = methods[name]
             if background is not None:
-                for model in getattr(method, "background_models", list)():
+                for model in method.background_models():
                     try:
                         background.wait(model)
                     except ValueError:

@@ -172,6 +172,11 @@ class Method:
         """Estimate the tip force (T, 3) N in B for every frame of one sequence."""
         raise NotImplementedError
 
+    def background_models(self) -> list[str]:
+        """The networks (learned model names) this method's ``fit`` would train that a background process may
+        train first (compare.background); none unless the method says so."""
+        return []
+
     def record(self, key: str, value) -> None:
         """Store a JSON-serialisable value under this method's entry of the run manifest."""
         self.config.records.setdefault(self.name, {})[key] = value
