@@ -75,12 +75,20 @@ def _finite(name: str, value, shape: tuple, what: str) -> np.ndarray:
     return arr
 
 
+_LAST_ROW, _EYE3 = np.array([0.0, 0.0, 1.0]), np.eye(3)
+
+
+def _close(a: np.ndarray, b: np.ndarray, atol: float = 1e-8, rtol: float = 1e-5) -> bool:
+    """np.allclose(a, b, rtol, atol) for finite arrays, without its ~15 µs of wrappers (the rig is checked each frame)."""
+    return bool(np.all(np.abs(a - b) <= atol + rtol * np.abs(b)))
+
+
 def as_intrinsics(name: str, K) -> np.ndarray:
     """Return `K` as a (3, 3) float pinhole matrix (fx, fy > 0, last row 0 0 1) or raise ValueError."""
     arr = _finite(name, K, (3, 3), "a 3x3 intrinsic matrix")
     if arr[0, 0] <= 0 or arr[1, 1] <= 0:
         raise ValueError(f"{name} must have positive focal lengths, got fx={arr[0, 0]}, fy={arr[1, 1]}")
-    if not np.allclose(arr[2], [0.0, 0.0, 1.0]) or abs(arr[1, 0]) > 1e-12:
+    if not _close(arr[2], _LAST_ROW) or abs(arr[1, 0]) > 1e-12:
         raise ValueError(f"{name} must be upper triangular with last row (0, 0, 1), got {arr.tolist()}")
     return arr
 
@@ -102,7 +110,7 @@ def check_field_of_view(name: str, K: np.ndarray, shape_hw: tuple[int, int]) -> 
 def as_rotation(name: str, R) -> np.ndarray:
     """Return `R` as a (3, 3) proper rotation matrix or raise ValueError."""
     arr = _finite(name, R, (3, 3), "a 3x3 rotation matrix")
-    if not np.allclose(arr @ arr.T, np.eye(3), atol=1e-6) or np.linalg.det(arr) < 0:
+    if not _close(arr @ arr.T, _EYE3, atol=1e-6) or np.linalg.det(arr) < 0:
         raise ValueError(f"{name} is not a proper rotation (R R^T != I or det < 0)")
     return arr
 

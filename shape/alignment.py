@@ -18,7 +18,7 @@ from rigdata.geometry import ray_capsule
 from cosserat.validation import as_positive, as_vector
 
 from ._checks import as_depth, as_intrinsics, as_mask, as_rotation
-from ._stats import median
+from ._stats import median, percentiles
 from .camera import rays_of
 
 
@@ -245,7 +245,7 @@ def _ransac_affine(x, y, rng, iters=200, tol=0.01, min_spread=0.03, x_all=None, 
         a = np.where(ok, (y[i] - y[j]) / np.where(ok, dx, 1.0), 0.0)
         b = y[i] - a * xs[i]
         ok &= a > 0                             # larger = nearer: a relative inverse depth's map increases
-        x_ref = np.percentile(sign * ref, [1, 99])
+        x_ref = percentiles(sign * ref, [1, 99])
         ok &= np.all(a[:, None] * x_ref[None, :] + b[:, None] > 0, axis=1)
         if anchor is not None:
             ok &= np.abs(a * sign * anchor[0] + b - anchor[1]) <= anchor_tol * abs(anchor[1])
@@ -271,7 +271,7 @@ def _consensus(x, y, a, b, sub, tol, min_spread) -> np.ndarray:
     for k in np.argsort(-counts, kind="stable"):
         if counts[k] < 2:
             break
-        lo, hi = np.percentile(y[inl[k]], [5, 95])
+        lo, hi = percentiles(y[inl[k]], [5, 95])
         if hi - lo >= min_spread * median(y[inl[k]]):
             return inl[k]
     return np.zeros(len(x), dtype=bool)
