@@ -51,7 +51,9 @@ def worker_context():
 
 
 def init_worker(threads: int) -> None:
-    """A worker process's set-up: ``threads`` torch threads, one BLAS and one OpenCV thread."""
+    """A worker process's set-up: ``threads`` torch threads, one BLAS and one OpenCV thread, and an exit when the
+    process that started it ends (killed, it cannot shut its pool down: its workers would train on, unseen)."""
+    _exit_with_parent()
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import torch
     torch.set_num_threads(max(1, int(threads)))
@@ -60,6 +62,21 @@ def init_worker(threads: int) -> None:
         cv2.setNumThreads(1)
     except ImportError:
         pass
+
+
+def _exit_with_parent() -> None:
+    """In a worker process: a daemon thread that ends the process (exit status 1) once its parent has exited."""
+    import multiprocessing as mp
+    import threading
+    parent = mp.parent_process()
+    if parent is None:                          # not a multiprocessing worker (the serial backend)
+        return
+
+    def watch():
+        parent.join()                           # returns when the parent's sentinel closes: it has exited
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _label(spec: dict) -> str:

@@ -103,3 +103,43 @@ def test_compare_run_trains_in_the_background_by_default_on_two_threads(data, tm
         records = json.loads((out / "manifest.json").read_text())["records"]["scalexnet"]
         assert records["trained"]["trained_in_background_process"] is expected
     torch.set_num_threads(1)
+
+
+_ORPHAN_SCRIPT = """
+import sys, time
+from concurrent.futures import ProcessPoolExecutor
+from compare.cell_runner import init_worker, worker_context
+import os
+
+def pid_then_sleep():
+    return os.getpid()
+
+if __name__ == "__main__":
+    pool = ProcessPoolExecutor(1, mp_context=worker_context(), initializer=init_worker, initargs=(1,))
+    print(pool.submit(pid_then_sleep).result(), flush=True)
+    pool.submit(time.sleep, 120)
+    time.sleep(120)
+"""
+
+
+def test_a_worker_exits_when_the_process_that_started_it_is_killed(tmp_path):
+    """SIGKILL on a study or a run cannot shut its pool down: its workers end themselves, not train on unseen."""
+    import subprocess
+    import sys
+    script = tmp_path / "orphan.py"
+    script.write_text(_ORPHAN_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    worker = int(proc.stdout.readline())
+    os.kill(worker, 0)                                  # alive while its parent is
+    proc.kill()
+    proc.wait(10)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        os.kill(worker, signal.SIGKILL)
+        pytest.fail(f"worker {worker} still runs 20 s after its parent was killed")
