@@ -193,7 +193,7 @@ def seeds_table(summary: list, out, label: str, n_seeds: int, n_seq: int) -> Non
                 f"Table I over {n_seeds} seeds, measured on {label}: MRE (%) mean ± std over seeds; 95 % bootstrap "
                 f"interval of |Fc| MRE resampling the {n_seq} test sequences and the seeds.",
                 "Physics seeds change the calibration frames drawn; network seeds the training (initialisation, "
-                "batches, validation split). No interval (–) from fewer than "
+                "dropout, batches; the validation split is the data's). No interval (–) from fewer than "
                 f"{MIN_SEQUENCES} test sequences.")
 
 

@@ -48,6 +48,8 @@ class NetConfig:
     pretrain_epochs: int = 100     # PWM pre-training stage (Feature-pwm)
     grad_clip: float = 1.0
     val_fraction: float = 0.1      # fraction of training sequences held out for validation
+    split_seed: int = 0            # which ones: the validation split is part of the data, as the test split is,
+    #   so a training seed changes only the initialisation, dropout and batch order
     patience: int = 0              # early stopping: stop after this many epochs without a lower validation
     #   loss and keep the best epoch's weights (0: train all epochs, keep the last epoch's)
 
@@ -58,7 +60,7 @@ class NetConfig:
             value = getattr(self, key)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{key} must be a positive integer, got {value!r}")
-        for key in ("epochs", "pretrain_epochs", "elevation_epochs", "patience"):
+        for key in ("epochs", "pretrain_epochs", "elevation_epochs", "patience", "split_seed"):
             value = getattr(self, key)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"{key} must be a non-negative integer, got {value!r}")

@@ -108,7 +108,8 @@ def train_hybrid(name: str, sequences: list, base_checkpoint: str | Path, out_di
                  seed: int = 0, progress: bool = True, lr: float = HEAD_LR) -> Path:
     """Train hybrid ``name``'s heads on a trained base network's frozen encoder -> Path of its checkpoint.
 
-    ``sequences``: the training sequences the base was trained on (same validation split, by seed);
+    ``sequences``: the training sequences the base was trained on (the same validation split, by the base's
+    ``split_seed``);
     ``physics`` {sequence name: (T, 13) pack_physics} for a network with a physics input; ``loss_weight``
     {name: (T,)} (0: in the input windows, not in the loss). The checkpoint ``out_dir/<name>.pt`` holds the
     epoch of lowest validation loss; a finished one for the same base, seed and epochs is returned at once.
@@ -136,7 +137,7 @@ def train_hybrid(name: str, sequences: list, base_checkpoint: str | Path, out_di
         if done.get("hybrid") == tag:
             return path
     cfg = get_config(base["config"])
-    train_seqs, val_seqs = split_sequences(list(sequences), cfg.val_fraction, int(seed))
+    train_seqs, val_seqs = split_sequences(list(sequences), cfg.val_fraction, cfg.split_seed)
     if [str(getattr(s, "name", "")) for s in train_seqs] != list(base.get("train_names", [])):
         raise ValueError(f"base checkpoint {str(base_checkpoint)!r} was trained on other sequences")
     torch.manual_seed(seed)

@@ -32,7 +32,8 @@ _NOT_PWM_NET = {"seq_len", "lstm_hidden", "lstm_layers", "attn_heads", "pwm_quer
 
 def split_sequences(sequences: SequenceT[Any], val_fraction: float, seed: int
                     ) -> tuple[list[Any], list[Any]]:
-    """Sequences -> (train, validation) lists, validation = a seeded fraction of whole sequences."""
+    """Sequences -> (train, validation) lists, validation = a seeded fraction of whole sequences (the networks
+    draw it with ``NetConfig.split_seed``)."""
     sequences = list(sequences)
     n = len(sequences)
     n_val = int(round(val_fraction * n))
@@ -118,7 +119,7 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 
 
 def _check_resumable(ckpt: dict[str, Any], cfg: NetConfig, seed: int, path: Path) -> None:
-    old = ckpt["config"]
+    old = {"split_seed": ckpt.get("seed"), **ckpt["config"]}    # before split_seed, the training seed drew it
     diff = sorted(k for k, v in cfg.to_dict().items() if k not in _RESUMABLE and old.get(k) != v)
     if diff:
         raise ValueError(f"checkpoint {str(path)!r} was trained with a different config "
@@ -346,7 +347,7 @@ def train_model(name: str, dataset: Any, config: Any = "small", epochs: int | No
     if ctx.device.type == "cuda":
         torch.backends.cudnn.benchmark = False
     sequences = _train_sequences(dataset)
-    train_seqs, val_seqs = split_sequences(sequences, cfg.val_fraction, seed)
+    train_seqs, val_seqs = split_sequences(sequences, cfg.val_fraction, cfg.split_seed)
     torch.manual_seed(seed)
     model = build_model(name, cfg)
     views = ALL_VIEWS if model.spec.needs_pretraining else model.spec.views

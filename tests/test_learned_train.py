@@ -214,13 +214,46 @@ def test_train_cli_feeds_the_views_compare_feeds(tiny_testbed, tmp_path, capsys)
     cfg = learned.get_config("small")
 
     def stats(seqs):
-        train, _ = split_sequences(seqs, cfg.val_fraction, 0)
+        train, _ = split_sequences(seqs, cfg.val_fraction, cfg.split_seed)
         return compute_stats(FrameStore(train, ALL_VIEWS, cfg.image_size))
 
     seen, raw = stats(viewed_splits(ds, "stored", "relative", 0, False)[0]), stats(list(ds.split("train")))
     for key in ("mask_mean", "depth_mean", "depth_std"):
         np.testing.assert_allclose(norm[key], seen[key], rtol=1e-5)
     assert not np.allclose(norm["depth_mean"], raw["depth_mean"], rtol=1e-4)     # not the true depth
+
+
+def test_the_validation_split_is_the_datas_not_the_training_seeds(tmp_path):
+    """Training seeds change the initialisation and the batches; the held-out sequences are drawn by split_seed."""
+    ds = tiny_dataset(6, frames=8, height=16, width=16, seed=4)
+    kw = dict(epochs=1, val_fraction=0.34, **TINY)
+    names = {}
+    for seed, split_seed in ((0, 0), (1, 0), (0, 1)):
+        ckpt = learned.load_checkpoint(learned.train_model("scalexnet", ds, out_dir=tmp_path / f"{seed}-{split_seed}",
+                                                           seed=seed, split_seed=split_seed, **kw))
+        names[seed, split_seed] = (ckpt["train_names"], ckpt["val_names"])
+    assert len(names[0, 0][1]) == 2
+    assert names[1, 0] == names[0, 0]                       # another training seed, the same split
+    assert names[0, 1][1] != names[0, 0][1]                 # another split seed, another split
+    a = learned.load_checkpoint(tmp_path / "0-0" / "scalexnet.pt")
+    b = learned.load_checkpoint(tmp_path / "1-0" / "scalexnet.pt")
+    weights = [k for k in a["state"] if k.endswith(".weight")]
+    assert weights and all(not torch.equal(a["state"][k], b["state"][k]) for k in weights)   # another initialisation
+
+
+def test_a_checkpoint_from_before_split_seed_resumes_only_with_the_split_it_was_drawn_with(tmp_path):
+    """Before split_seed the training seed drew the validation split: such a checkpoint of seed 1 is resumed with
+    split_seed=1 and refused with the default 0 (another split, other training sequences)."""
+    from learned.checkpoint import save_checkpoint
+    ds = tiny_dataset(4, frames=8, height=16, width=16, seed=5)
+    path = learned.train_model("scalexnet", ds, out_dir=tmp_path, seed=1, split_seed=1, epochs=1, **TINY)
+    ckpt = learned.load_checkpoint(path)
+    del ckpt["config"]["split_seed"]
+    save_checkpoint(path, ckpt)
+    assert learned.train_model("scalexnet", ds, out_dir=tmp_path, seed=1, split_seed=1, epochs=2, **TINY) == path
+    assert learned.load_checkpoint(path)["epoch"] == 2
+    with pytest.raises(ValueError, match="split_seed"):
+        learned.train_model("scalexnet", ds, out_dir=tmp_path, seed=1, epochs=3, **TINY)
 
 
 def test_batches_never_leave_a_single_frame_for_batchnorm():

@@ -138,7 +138,7 @@ class HybridMethod(NetworkMethod):
         validation frames are used when fewer than MIN_CONTACT_FRAMES are in contact).
         """
         cfg = learned.get_config("small")
-        _, val = split_sequences(list(train), cfg.val_fraction, int(self.config.seed))
+        _, val = split_sequences(list(train), cfg.val_fraction, cfg.split_seed)
         err, var, cal, truth, touch = [], [], [], [], []
         for seq in val:
             phys = self.estimates[str(seq.name)]
