@@ -106,17 +106,13 @@ def test_compare_run_trains_in_the_background_by_default_on_two_threads(data, tm
 
 
 _ORPHAN_SCRIPT = """
-import sys, time
+import os, time
 from concurrent.futures import ProcessPoolExecutor
 from compare.cell_runner import init_worker, worker_context
-import os
-
-def pid_then_sleep():
-    return os.getpid()
 
 if __name__ == "__main__":
     pool = ProcessPoolExecutor(1, mp_context=worker_context(), initializer=init_worker, initargs=(1,))
-    print(pool.submit(pid_then_sleep).result(), flush=True)
+    print(pool.submit(os.getpid).result(), flush=True)
     pool.submit(time.sleep, 120)
     time.sleep(120)
 """
