@@ -15,7 +15,7 @@ from tqdm.auto import tqdm
 from softforce.calibration import (CALIBRATION_FRAMES, CALIBRATION_ITERATIONS, SharedCalibration,  # noqa: F401
                                    calibrate_shared, contact_of, frame_of, initial_tension_map)
 from softforce.error_model import (COVERAGE_TARGET, ModelCalibration, calibrate_error_model,  # noqa: F401
-                                   coverage_tolerance)
+                                   coverage_tolerance, error_model_summary)
 from softforce.reconstruction import N_POINTS, reconstruct_points  # noqa: F401
 from softforce.rig import Rig, resolution, robot_from_meta  # noqa: F401
 from softforce import sensor as _sensor
@@ -66,6 +66,8 @@ def calibrate_model(shared: SharedCalibration, name: str, side, estimator, confi
     if key not in cache:
         cache[key] = calibrate_error_model(shared, name, side, estimator, frames=frames, robot=robot,
                                            progress=config.progress)
+        if config.progress:
+            print(f"{name}: {error_model_summary(cache[key].record)}", flush=True)
     return cache[key]
 
 

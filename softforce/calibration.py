@@ -28,6 +28,9 @@ CALIBRATION_FRAMES = {False: {"free": 50, "contact": 50, "check": 80}, True: {"f
 CALIBRATION_ITERATIONS = {False: 15, True: 8}
 #: what ``cosserat.calibrate_rig`` fits (beside the modulus, fitted when some frame has a known force)
 RIG_FIT = {"fit_hysteresis": True, "fit_time_constant": True, "fit_exponent": True, "fit_tendon_offset": False}
+#: the datasheet's relative tolerance on Young's modulus: the modulus prior's std, and the force scale's
+#: uncertainty when no frame of known load fixes it
+MODULUS_TOLERANCE = 0.06
 
 
 def contact_of(seq) -> np.ndarray:
@@ -194,6 +197,10 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
                             for i in used}}
     robot_c, tmap, fit = _fit_rig(fit_data, frames, max_iterations, measure_noise=True)
     record.update(fit)
+    if progress:
+        print(f"rig model ({label}): Young's modulus {robot_c.youngs_modulus / 1e6:.4g} MPa (declared "
+              f"{robot.youngs_modulus / 1e6:.4g}, fit's std {100 * fitted_scale_std(record):.2g} %); "
+              f"{record.get('message', '')}", flush=True)
     fit_data["loads"] = [(np.asarray(s["force"], float), contact_of(s)) for s in train]
     prior, pc = priors_of(fit_data["loads"], rig.plate is not None, robot_c)
     record.update(force_prior={"mean_N": list(prior.mean), "std_N": prior.std.tolist()}, contact_probability=pc,
@@ -207,6 +214,21 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
     ids = {kind: [(str(train[i].name), int(k)) for i, k in pairs]
            for kind, pairs in (("calibration", pick_free + pick_touch), ("check", pick_check))}
     return SharedCalibration(rig, robot_c, tmap, prior, pc, groups, record, ids, seq_of, fit_data)
+
+
+def fitted_scale_std(record: dict) -> float:
+    """The standard deviation of log(modulus) that a rig calibration's ``record`` reports from its own fit (the
+    Gauss–Newton curvature under the measured noise), or the datasheet's MODULUS_TOLERANCE when no frame of known
+    load fixed the modulus. A fit that did not converge (the modulus at the edge of its search, the iteration
+    limit) says nothing of where its optimum lies: then at least the datasheet's tolerance and the distance the
+    fit moved the modulus from its declared value. Shapes fix only τ/E and F/E: this is the uncertainty of the
+    one scale that every force estimate on the rig shares (softforce.error_model adds it to the covariance)."""
+    fitted = (record.get("parameters") or {}).get("log_modulus")
+    if fitted is None or not np.isfinite(fitted[1]):
+        return MODULUS_TOLERANCE
+    if not rig_converged(record)[0]:
+        return max(float(fitted[1]), abs(float(fitted[0])), MODULUS_TOLERANCE)
+    return float(fitted[1])
 
 
 def priors_of(loads: list, plate: bool, robot: cosserat.TendonRobot) -> tuple[cosserat.ForcePrior, float]:
@@ -230,7 +252,7 @@ def _fit_rig(data: dict, frames: list, max_iterations: int, measure_noise: bool 
         cal = calibrate_rig(data["robot"], data["pwm"], frames, data["initial"] if start is None else start,
                             time=data["time"], sequence=data["sequence"], camera_B=data["camera_B"],
                             fit_modulus=any(np.any(f.force) for f in frames), measure_noise=measure_noise,
-                            max_iterations=max_iterations, **RIG_FIT)
+                            max_iterations=max_iterations, modulus_tolerance=MODULUS_TOLERANCE, **RIG_FIT)
     except ValueError as e:
         return data["robot"], data["initial"], {"converged": False,
                                                 "message": f"calibration failed, nominal model used: {e}"}

@@ -16,6 +16,11 @@
   :func:`_cv_folds`). A check on too few force components to resolve its target never counts as reached.
   When the target cannot be reached, resolved or checked, :func:`uncertainty_note` says so, and so does
   every table and console that shows it.
+- **force scale** — shapes fix only τ/E and F/E, so the modulus (with the map's gains, fitted with it) is one
+  scale that every force estimate on the rig shares: its uncertainty σ (of log E) enters each covariance as
+  σ² F Fᵀ (:func:`with_scale_uncertainty`), before the check. σ is the rig fit's own, or, where the check's
+  folds refit the rig model, the jackknife over those refits when that is larger (the fit's curvature does
+  not see errors shared by a sequence's frames).
 """
 from __future__ import annotations
 
@@ -27,7 +32,7 @@ import numpy as np
 import cosserat
 from cosserat.calibration import contact_gap_std
 
-from .calibration import SharedCalibration, frames_under, priors_of, refit_rig, rig_converged
+from .calibration import SharedCalibration, fitted_scale_std, frames_under, priors_of, refit_rig, rig_converged
 from .rig import resolution
 
 COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
@@ -46,6 +51,49 @@ def scaled_prior(prior: cosserat.ForcePrior, factor: float) -> cosserat.ForcePri
     if factor == 1.0:
         return prior
     return cosserat.ForcePrior(prior.mean, tuple(map(tuple, (np.asarray(prior.covariance) * factor**2).tolist())))
+
+
+def with_scale_uncertainty(force, covariance, scale_std: float) -> np.ndarray:
+    """Force (3,) N, its covariance (3, 3) N² and the std of the rig's force scale (log E) -> covariance (3, 3)
+    N² + scale_std² F Fᵀ (the force estimate's uncertainty through the modulus and map scale it was made at).
+
+    >>> with_scale_uncertainty([0.1, 0.0, 0.0], np.zeros((3, 3)), 0.05)[0, 0]
+    2.5000000000000005e-05
+    """
+    F, C = np.asarray(force, float), np.asarray(covariance, float)
+    if scale_std <= 0.0 or not np.all(np.isfinite(F)):
+        return C
+    return C + scale_std**2 * np.outer(F, F)
+
+
+def jackknife_std(values) -> float:
+    """Leave-one-group-out estimates (n,) -> their jackknife standard error sqrt((n-1)/n Σ (v - mean)²) (NaN
+    below 2 values).
+
+    >>> round(jackknife_std([1.0, 2.0, 3.0]), 6)
+    1.154701
+    """
+    v = np.asarray(values, float)
+    if v.size < 2:
+        return float("nan")
+    return float(np.sqrt((v.size - 1) / v.size * np.sum((v - v.mean()) ** 2)))
+
+
+def scale_uncertainty(rig_record: dict, refits: list) -> tuple[float, str]:
+    """The std of the force scale (log E) -> (std, how it was measured): the rig fit's own, or the jackknife
+    over the check's per-fold rig refits (``refits``: their records, with "youngs_modulus_Pa") when larger."""
+    fitted = fitted_scale_std(rig_record)
+    if not (rig_record.get("parameters") or {}).get("log_modulus"):
+        how = "the datasheet's tolerance (no frame of known load fixed the modulus)"
+    elif not rig_converged(rig_record)[0]:
+        how = "the rig fit did not converge: at least the datasheet's tolerance and the modulus's departure from it"
+    else:
+        how = "the rig fit's"
+    logs = [np.log(r["youngs_modulus_Pa"]) for r in refits if r.get("youngs_modulus_Pa")]
+    jack = jackknife_std(logs)
+    if np.isfinite(jack) and jack > fitted:
+        return jack, f"jackknife over {len(logs)} per-fold rig refits"
+    return fitted, how
 
 
 def better_noise_scale(norms: dict) -> tuple[float, list]:
@@ -100,7 +148,8 @@ def trivially_covered(force, std) -> bool:
 class ModelCalibration:
     """A rod model's error model on this rig: noise, tension error, the noise's scale factor, the plate as this
     model sees it, the force prior it uses (tempered if it had to be) and ``std_scale``, the factor on the
-    reported standard deviations that the coverage check found (1: the estimator's own covariance)."""
+    reported standard deviations that the coverage check found (1: the estimator's own covariance) and
+    ``scale_std``, the std of the rig's force scale (log E) whose σ² F Fᵀ each covariance carries."""
 
     noise: cosserat.PointNoise | None
     tension_prior: cosserat.TensionPrior | None
@@ -109,6 +158,7 @@ class ModelCalibration:
     plate: cosserat.Plate | None = None
     prior: cosserat.ForcePrior | None = None
     std_scale: float = 1.0
+    scale_std: float = 0.0
 
 
 def _measure(side, frames: list, rig) -> cosserat.PointNoise | None:
@@ -217,6 +267,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     else:
         refit = own and robot is shared.robot and bool(shared.fit_data) and name in cosserat.MODEL_NAMES
         folds, how, record["fold_refits"] = _cv_folds(shared, name, side, frames, groups, robot, refit)
+    scale_std, scale_how = scale_uncertainty(shared.record, record.get("fold_refits") or [])
     scale, inflation, prior_inflation, coverage = 1.0, 1.0, 1.0, float("nan")
     tried, accuracy = [], []
 
@@ -245,7 +296,8 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                     trivial += 1
                     continue
                 err.append(np.abs(est.force - F))
-                std.append(est.std)
+                cov = with_scale_uncertainty(est.force, est.covariance, scale_std)
+                std.append(np.sqrt(np.clip(np.diag(cov), 0.0, None)))
         return np.reshape(err, (-1, 3)), np.reshape(std, (-1, 3)), trivial, norms
 
     def reached(cov, n) -> bool:
@@ -275,7 +327,8 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
             plate = replace(plate, position_std=plate.position_std * inflation)
     prior = scaled_prior(shared.prior, prior_inflation)
     n_checked = tried[-1][3] if tried else 0
-    record.update(inflation=inflation, noise_scale_mean_error_N=accuracy, std_scale=scale,
+    record.update(scale_std=scale_std, scale_std_from=scale_how,
+                  inflation=inflation, noise_scale_mean_error_N=accuracy, std_scale=scale,
                   prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
                   check_frames=len(check), check=how, checked_frames=n_checked,
                   frames_left_out=tried[-1][4] if tried else 0, tried=tried,
@@ -284,7 +337,17 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                   checked_components=3 * n_checked,
                   coverage_target_reached=reached(coverage, 3 * n_checked) and resolves_target(3 * n_checked))
     record["uncertainty_note"] = uncertainty_note(shared.record, record)
-    return ModelCalibration(noise, tprior, inflation, record, plate, prior, scale)
+    return ModelCalibration(noise, tprior, inflation, record, plate, prior, scale, scale_std)
+
+
+def error_model_summary(record: dict) -> str:
+    """One console line of an error model's record: the force scale's std, the check and its factors."""
+    cov = record.get("check_coverage_2sigma", float("nan"))
+    checked = (f"coverage {cov:.2f} on {record.get('checked_frames', 0)} frames" if np.isfinite(cov)
+               else "no coverage measured")
+    return (f"force scale (modulus) ±{100 * record.get('scale_std', 0.0):.2g} % ({record.get('scale_std_from', '')}); "
+            f"check {record.get('check', '')}: {checked}, σ ×{record.get('std_scale', 1.0):g}, noise "
+            f"×{record.get('inflation', 1.0):g}, prior ×{record.get('prior_inflation', 1.0):g}")
 
 
 def uncertainty_note(rig_record: dict, model_record: dict) -> str:

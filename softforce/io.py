@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 FORMAT = "softforce.sensor"
-VERSION = 1
+VERSION = 2              # written; 2 adds the force-scale term ("scale_std")
+READS = (1, 2)           # versions this softforce reads (a version-1 sensor has no force-scale term)
 ENTRIES = ("sensor.json", "arrays.npz")
 
 
@@ -62,9 +63,9 @@ def read_archive(path) -> tuple[dict, dict]:
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise ValueError(f"sensor file {path}: format {header.get('format') if isinstance(header, dict) else None!r}"
                          f" is not {FORMAT!r}")
-    if header.get("version") != VERSION:
+    if header.get("version") not in READS:
         raise ValueError(f"sensor file {path} has format version {header.get('version')!r}; this softforce reads "
-                         f"version {VERSION}: calibrate again or use the softforce that wrote it")
+                         f"versions {', '.join(map(str, READS))}: calibrate again or use the softforce that wrote it")
     sums = header.get("sha256") or {}
     for n, b in blobs.items():
         if sums.get(n) != _digest(b):

@@ -284,3 +284,56 @@ def test_a_rig_fit_that_did_not_converge_is_said_whatever_stopped_it():
                 "not determined by these frames: gain and deadband of motor 3"):
         note = uncertainty_note({"converged": False, "message": why}, checked)
         assert note == f"rig calibration did not converge ({why})"
+
+
+def test_the_force_scale_uncertainty_is_the_larger_of_the_rig_fit_and_the_fold_refits():
+    from softforce.calibration import MODULUS_TOLERANCE
+    from softforce.error_model import scale_uncertainty
+    fit = {"parameters": {"log_modulus": [-0.05, 0.004]}}
+    refits = [{"youngs_modulus_Pa": e} for e in (0.96e6, 0.93e6, 0.94e6, 0.95e6)]
+    logs = np.log([0.96e6, 0.93e6, 0.94e6, 0.95e6])
+    jack = np.sqrt(3 / 4 * np.sum((logs - logs.mean()) ** 2))
+    assert scale_uncertainty(fit, refits) == pytest.approx((jack, "jackknife over 4 per-fold rig refits"))
+    close = [{"youngs_modulus_Pa": 0.95e6 * (1 + 1e-4 * k)} for k in range(4)]
+    assert scale_uncertainty(fit, close) == (0.004, "the rig fit's")
+    assert scale_uncertainty(fit, []) == (0.004, "the rig fit's")
+    # no frame of known load fixed the modulus (or the fit failed): the datasheet's tolerance, unless wider
+    assert jack < MODULUS_TOLERANCE
+    std, how = scale_uncertainty({"converged": False, "message": "calibration failed, nominal model used"}, refits)
+    assert std == MODULUS_TOLERANCE and how.startswith("the datasheet's tolerance")
+
+
+def test_every_covariance_carries_the_force_scale_through_the_modulus():
+    # shapes fix F/E: an estimate's force is uncertain by its scale's sigma along F itself
+    from softforce.sensor import Statistics, estimate_one
+    robot = cosserat.TendonRobot()
+    tau, F = np.array([1.5, 0.0, 0.3, 0.0]), np.array([0.08, -0.05, 0.02])
+    points = cosserat.solve_forward(robot, tau, tip_force=F).at(np.linspace(0.01, robot.length, 25))
+    noise = cosserat.PointNoise.isotropic(0.3e-3)
+    plain = Statistics(noise, None, cosserat.ForcePrior.for_robot(robot), None, 0.5)
+    est0, msg0 = estimate_one(cosserat.estimate_tip_force, robot, plain, tau, points, True)
+    est1, msg1 = estimate_one(cosserat.estimate_tip_force, robot, replace(plain, scale_std=0.03, std_scale=1.6),
+                              tau, points, True)
+    assert msg0 == msg1 == ""
+    np.testing.assert_array_equal(est0.force, est1.force)              # the estimate itself is unchanged
+    np.testing.assert_allclose(est1.covariance, 1.6**2 * (est0.covariance + 0.03**2 * np.outer(est0.force, est0.force)),
+                               rtol=1e-12, atol=0)
+    assert np.all(est1.std > 1.6 * est0.std)
+
+
+def test_a_version_1_sensor_file_loads_without_the_force_scale_term(sensor, tmp_path):
+    from softforce import io as sensor_io
+    path = tmp_path / "rig.sensor"
+    sensor.save(path)
+    payload, arrays = sensor_io.read_archive(path)
+    assert payload["scale_std"] == sensor.stats.scale_std > 0
+    del payload["scale_std"]
+    old = tmp_path / "v1.sensor"
+    written = sensor_io.VERSION
+    try:
+        sensor_io.VERSION = 1
+        sensor_io.write_archive(old, payload, arrays)
+    finally:
+        sensor_io.VERSION = written
+    again = softforce.load(old)
+    assert again.stats.scale_std == 0.0 and again.stats.std_scale == sensor.stats.std_scale
