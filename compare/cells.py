@@ -34,6 +34,9 @@ from rigdata.json_values import json_values
 __all__ = ["CELL_VERSION", "cell_key", "cell_dir", "is_done", "compute_cell", "load_cell", "train_subset"]
 
 CELL_VERSION = 1          # bump when a change of the code changes what a cell computes
+#: bump when a change of the physics pipeline (softforce: calibration, error model, estimates) changes what a
+#: method calibrated on it computes (PhysicsMethod, HybridMethod); part of the key of cells that run one
+PHYSICS_VERSION = 2       # 2: every covariance carries the rig's force scale
 _SHARED: "OrderedDict[str, object]" = OrderedDict()    # per worker process: share key -> RunCache parts
 _SHARED_MAX = 2
 #: what a network cell's cell.json keeps of its training (compare/methods/networks.py records them)
@@ -46,10 +49,19 @@ def _digest(obj) -> str:
     return hashlib.sha256(json.dumps(json_values(obj), sort_keys=True).encode()).hexdigest()
 
 
+def _uses_physics(methods) -> bool:
+    from .registry import method_class
+    return any(getattr(method_class(m), "uses_physics", False) for m in methods)
+
+
 def cell_key(spec: dict, dataset_digest: str) -> str:
-    """SHA-256 hex key of a cell: its spec (without "runtime"), the dataset's hash and CELL_VERSION."""
+    """SHA-256 hex key of a cell: its spec (without "runtime"), the dataset's hash and CELL_VERSION (and
+    PHYSICS_VERSION when one of its methods is calibrated on the physics pipeline)."""
     body = {k: v for k, v in spec.items() if k != "runtime"}
-    return _digest({"spec": body, "dataset": dataset_digest, "version": CELL_VERSION})
+    key = {"spec": body, "dataset": dataset_digest, "version": CELL_VERSION}
+    if _uses_physics(spec.get("methods", ())):
+        key["physics_version"] = PHYSICS_VERSION
+    return _digest(key)
 
 
 def cell_dir(root, key: str) -> Path:

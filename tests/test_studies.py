@@ -150,6 +150,16 @@ def test_train_subsets_are_nested_and_cell_keys_ignore_runtime_paths():
     assert cell_key(spec, "d") != cell_key(dict(spec, seed=1), "d") != cell_key(spec, "e")
 
 
+def test_a_physics_pipeline_change_invalidates_the_cells_that_use_it_only(monkeypatch):
+    from compare import cells
+    specs = {m: {"study": "seeds", "methods": [m], "seed": 0} for m in ("cosserat", "hybrid-fusion", "mcalexnet")}
+    before = {m: cell_key(s, "d") for m, s in specs.items()}
+    monkeypatch.setattr(cells, "PHYSICS_VERSION", cells.PHYSICS_VERSION + 1)
+    after = {m: cell_key(s, "d") for m, s in specs.items()}
+    assert after["cosserat"] != before["cosserat"] and after["hybrid-fusion"] != before["hybrid-fusion"]
+    assert after["mcalexnet"] == before["mcalexnet"]       # a network's cell does not depend on the physics
+
+
 # --- the studies on tiny data ----------------------------------------------------------------------------
 def _redraws_the_same(out, stems, tmp_path):
     """python -m compare.figures on a study folder draws its figures again, the same PNGs, from its CSVs alone."""

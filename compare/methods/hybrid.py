@@ -75,6 +75,7 @@ class HybridMethod(NetworkMethod):
     """Physics (Cosserat) + a Gaussian-head network of the learned family; ``design`` "token" or "fusion"."""
 
     family = "learned"
+    uses_physics = True           # its physics token is the Cosserat pipeline's (compare.cells.PHYSICS_VERSION)
     own = True
     inputs = InputTypes(multi_inputs=True, pwm_info=True, time_series=True)
     approach = "Hybrid (physics + learned)"

@@ -36,6 +36,7 @@ class PhysicsMethod(Method):
     """
 
     family = "physics"
+    uses_physics = True           # calibrated on the physics pipeline (compare.cells.PHYSICS_VERSION)
     inputs = InputTypes(multi_inputs=True, pwm_info=True, time_series=False)
     sensor = "Monocular-vision (mask + depth) + PWM"
     model = "cosserat"
