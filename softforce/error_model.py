@@ -57,7 +57,7 @@ def with_scale_uncertainty(force, covariance, scale_std: float) -> np.ndarray:
     """Force (3,) N, its covariance (3, 3) N² and the std of the rig's force scale (log E) -> covariance (3, 3)
     N² + scale_std² F Fᵀ (the force estimate's uncertainty through the modulus and map scale it was made at).
 
-    >>> float(np.sqrt(with_scale_uncertainty([0.1, 0.0, 0.0], np.zeros((3, 3)), 0.05)[0, 0]))   # 5 % of 0.1 N
+    >>> round(float(np.sqrt(with_scale_uncertainty([0.1, 0.0, 0.0], np.zeros((3, 3)), 0.05)[0, 0])), 12)  # 5 % of 0.1 N
     0.005
     """
     F, C = np.asarray(force, float), np.asarray(covariance, float)
