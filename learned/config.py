@@ -10,6 +10,7 @@ __all__ = ["NetConfig", "CONFIGS", "get_config", "PWM_QUERIES", "PWM_INPUTS"]
 
 PWM_QUERIES = ("elevated", "image", "image+signal", "signal")
 PWM_INPUTS = ("standardised", "raw")
+PRECISIONS = ("fp32", "bf16", "auto")
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,10 @@ class NetConfig:
     #   so a training seed changes only the initialisation, dropout and batch order
     patience: int = 0              # early stopping: stop after this many epochs without a lower validation
     #   loss and keep the best epoch's weights (0: train all epochs, keep the last epoch's)
+    precision: str = "fp32"        # the training steps' arithmetic: "fp32", "bf16" (autocast: convolutions, matrix
+    #   products and the LSTM in bfloat16, weights, optimiser and loss in float32) or "auto" (bf16 where the
+    #   device computes it natively: a CUDA GPU with bf16, a CPU with AVX512-BF16/AMX; else fp32). Evaluation and
+    #   prediction always run in float32
 
     def __post_init__(self) -> None:
         positive_ints = ("image_size", "stem_stride", "pool_size", "feature_dim", "head_hidden",
@@ -75,6 +80,8 @@ class NetConfig:
             raise ValueError(f"pwm_query must be one of {PWM_QUERIES}, got {self.pwm_query!r}")
         if self.pwm_input not in PWM_INPUTS:
             raise ValueError(f"pwm_input must be one of {PWM_INPUTS}, got {self.pwm_input!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         for key in ("lr", "weight_decay", "grad_clip", "width", "dropout", "val_fraction"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):

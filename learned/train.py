@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .config import PRECISIONS
 from .model import MODEL_NAMES
 
 # the backends compare.run feeds every method (softforce.views); named here so that --help needs no import of it
@@ -33,6 +34,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: CUDA if present)")
     p.add_argument("--batch-size", type=int, default=None, help="frames per step (config default)")
     p.add_argument("--lr", type=float, default=None, help="learning rate (config default)")
+    p.add_argument("--precision", default=None, choices=PRECISIONS,
+                   help="training-step arithmetic: fp32, bf16 (autocast) or auto (bf16 where native; config default fp32)")
     p.add_argument("--stop-after", type=int, default=None,
                    help="run at most this many epochs per stage now (resume later)")
     p.add_argument("--segmentation", default="auto", choices=SEGMENTATION,
@@ -80,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
                        out_dir=args.out, seed=args.seed, device=args.device,
                        progress=not args.no_progress, pretrain_epochs=args.pretrain_epochs,
                        stop_after=args.stop_after, batch_size=args.batch_size, lr=args.lr,
-                       patience=args.patience)
+                       patience=args.patience, precision=args.precision)
     print(path)
     return 0
 

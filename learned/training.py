@@ -129,6 +129,31 @@ def _check_resumable(ckpt: dict[str, Any], cfg: NetConfig, seed: int, path: Path
                          f"not {seed}; use the same seed or another out_dir")
 
 
+def bf16_native(device: torch.device) -> bool:
+    """True when ``device`` computes bfloat16 natively (a CUDA GPU that supports it; a CPU with AVX512-BF16 or
+    AMX, as oneDNN reports): there autocast to bf16 is faster, elsewhere it is emulated and slower."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type == "cpu":
+        try:
+            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        except (AttributeError, RuntimeError):
+            return False
+    return False
+
+
+def training_precision(cfg: NetConfig, device: torch.device) -> str:
+    """The arithmetic of the training steps, "fp32" or "bf16", for ``cfg.precision`` on ``device``."""
+    if cfg.precision == "auto":
+        return "bf16" if bf16_native(device) else "fp32"
+    return cfg.precision
+
+
+def autocast(precision: str, device: torch.device):
+    """The autocast context of a training step at ``precision`` ("fp32": none)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
 def _to(inputs: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
     return {k: v.to(device, non_blocking=True) for k, v in inputs.items()}
 
@@ -215,6 +240,7 @@ def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: 
             net = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
         net = DistributedDataParallel(net, device_ids=ids)
     temporal = model.spec.temporal
+    precision = training_precision(cfg, ctx.device)
     length = cfg.seq_len if temporal else 1
     per_batch = max(1, cfg.batch_size // length)
     done_here = 0
@@ -240,8 +266,9 @@ def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: 
             inputs, target, valid = store.batch(samples[order[i:j]], length)
             inputs = _to(inputs, ctx.device)
             target, valid = target.to(ctx.device), valid.to(ctx.device)
-            pred = _run(net, model, inputs)
-            loss, count = _masked_loss(model, pred, target, valid)
+            with autocast(precision, ctx.device):
+                pred = _run(net, model, inputs)
+            loss, count = _masked_loss(model, pred.float(), target, valid)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:

@@ -265,3 +265,21 @@ def test_batches_never_leave_a_single_frame_for_batchnorm():
     bounds = _batches(97, 8, 1)
     assert bounds[0][0] == 0 and bounds[-1][1] == 97
     assert all(a[1] == b[0] for a, b in zip(bounds, bounds[1:]))
+
+
+def test_bf16_training_steps_learn_and_keep_float32_weights(tmp_path):
+    ds = tiny_dataset(4, frames=16, seed=1)
+    path = learned.train_model("mcalexnet", ds, epochs=12, out_dir=tmp_path / "bf16", precision="bf16", **TINY)
+    ckpt = learned.load_checkpoint(path)
+    assert ckpt["config"]["precision"] == "bf16"
+    assert ckpt["history"][-1]["train_loss"] < 0.5 * ckpt["history"][0]["train_loss"]
+    assert all(v.dtype == torch.float32 for v in ckpt["state"].values() if v.is_floating_point())
+    one = {p: learned.load_checkpoint(learned.train_model("mcalexnet", ds, epochs=1, out_dir=tmp_path / p,
+                                                          precision=p, **TINY))["history"][0] for p in ("fp32", "bf16")}
+    assert one["fp32"]["train_loss"] != one["bf16"]["train_loss"]      # the same start, other arithmetic
+    with pytest.raises(ValueError, match="precision must be one of"):
+        learned.get_config("small", precision="fp16")
+    from learned.training import training_precision
+    cpu = torch.device("cpu")
+    assert training_precision(learned.get_config("small", precision="auto"), cpu) in ("fp32", "bf16")
+    assert training_precision(learned.get_config("small"), cpu) == "fp32"
