@@ -165,7 +165,8 @@ def compute_cell(spec: dict, data: str, digest: str, out: Path) -> dict:
     spec_views = ViewSpec(spec["segmentation"], spec["depth"])
     config = RunConfig(quick=spec["quick"], seed=spec["seed"], checkpoints=dict(runtime.get("checkpoints", {})),
                        progress=False, workdir=Path(runtime.get("workdir", out / "work")), epochs=spec.get("epochs"),
-                       patience=spec.get("patience"), views=spec_views, calibration_frames=spec.get("calibration_frames"))
+                       patience=spec.get("patience"), precision=spec.get("precision"), views=spec_views,
+                       calibration_frames=spec.get("calibration_frames"))
     config.cache = _run_cache(_share_key(spec, meta, digest))
     if spec.get("input"):
         from .perturbed_inputs import InputPerturbed, NoisyDepthViews

@@ -7,6 +7,12 @@ from pathlib import Path
 import numpy as np
 
 
+def learned_precisions() -> tuple:
+    """The networks' training precisions (learned.config.PRECISIONS; imported late: torch is heavy)."""
+    from learned.config import PRECISIONS
+    return PRECISIONS
+
+
 @dataclass(frozen=True)
 class InputTypes:
     """Table I input-type columns: several image channels, PWM information, time series (None: not applicable)."""
@@ -62,6 +68,7 @@ class RunConfig:
     records: dict = field(default_factory=dict)
     epochs: int | None = None            # override of the networks' training epochs
     patience: int | None = None          # override of the networks' early-stopping patience (0: off)
+    precision: str | None = None         # override of the networks' training arithmetic (learned.NetConfig.precision)
     views: object = None                 # the run's softforce.views.ViewSpec (None: auto, auto)
     fcn_weights: str | None = None       # a trained shape.fcn file for --segmentation fcn
     dpt_weights: str | None = None       # a local DPT folder for --depth dpt
@@ -76,6 +83,8 @@ class RunConfig:
         if self.patience is not None and (isinstance(self.patience, bool) or int(self.patience) != self.patience
                                           or self.patience < 0):
             raise ValueError(f"patience must be a non-negative integer or None, got {self.patience!r}")
+        if self.precision is not None and self.precision not in learned_precisions():
+            raise ValueError(f"precision must be one of {learned_precisions()} or None, got {self.precision!r}")
         if self.calibration_frames is not None:
             cf = dict(self.calibration_frames)
             if set(cf) != {"free", "contact", "check"} or any(isinstance(v, bool) or int(v) != v or v < 0

@@ -34,6 +34,8 @@ def add_training_and_view_options(p: argparse.ArgumentParser) -> None:
                    "each network's configured epochs; with --patience: the most they train)")
     p.add_argument("--patience", type=int, default=None, help="networks' early stopping: epochs without a lower "
                    "validation loss before training stops, keeping the best epoch (0: off; default: the config's)")
+    p.add_argument("--precision", default=None, choices=("fp32", "bf16", "auto"),
+                   help="networks' training-step arithmetic (learned.NetConfig.precision; default: the config's, fp32)")
     p.add_argument("--segmentation", default="auto", choices=views.SEGMENTATION,
                    help="segmentation backend every method is fed (default auto: the dataset's estimated masks "
                         "- the testbed's FCN-like mask_noisy, a recorded folder's mask/ - else classical)")
@@ -214,7 +216,8 @@ def _main(argv, locks: list) -> int:
     timings["hash_s"] = time.perf_counter() - t0
     spec = views.ViewSpec(a.segmentation, a.depth)
     work = out / "work" / (f"{digest[:12]}-{'quick' if a.quick else 'default'}-e{a.epochs or 'cfg'}-s{a.seed}"
-                           f"-{a.segmentation}-{a.depth}{'' if a.patience is None else f'-p{a.patience}'}")
+                           f"-{a.segmentation}-{a.depth}{'' if a.patience is None else f'-p{a.patience}'}"
+                           f"{'' if a.precision is None else f'-{a.precision}'}")
     if a.fresh and work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
@@ -225,7 +228,8 @@ def _main(argv, locks: list) -> int:
         if value is not None and not Path(value).exists():
             parser.error(f"{flag} {value}: not found")
     config = RunConfig(quick=a.quick, seed=a.seed, checkpoints=checkpoints, progress=progress, workdir=work,
-                       epochs=a.epochs, patience=a.patience, views=spec, fcn_weights=a.fcn_weights,
+                       epochs=a.epochs, patience=a.patience, precision=a.precision, views=spec,
+                       fcn_weights=a.fcn_weights,
                        dpt_weights=a.dpt_weights)
     t0 = time.perf_counter()
     workers = (a.threads if a.threads >= 2 else 0) if a.train_workers is None else a.train_workers

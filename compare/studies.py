@@ -40,11 +40,15 @@ def family_of(name: str) -> str:
 
 
 def base_spec(study: str, args) -> dict:
-    """The spec fields every cell of a study shares (mode, epochs, early-stopping patience, views)."""
-    return {"study": study, "quick": bool(args.quick), "epochs": args.epochs,
+    """The spec fields every cell of a study shares (mode, epochs, early-stopping patience, views; the networks'
+    precision only when given, so that the keys of cells without it stay those of earlier studies)."""
+    spec = {"study": study, "quick": bool(args.quick), "epochs": args.epochs,
             "patience": getattr(args, "patience", None), "segmentation": args.segmentation,
             "depth": args.depth, "perturbation": perturb.BASELINE, "magnitude": None, "input": False,
             "seed": int(getattr(args, "seed", 0)), "n_train": None, "calibration_frames": None, "max_test_frames": args.max_test_frames}
+    if getattr(args, "precision", None) is not None:
+        spec["precision"] = args.precision
+    return spec
 
 
 def _split(methods: list) -> tuple[list, list]:

@@ -293,3 +293,17 @@ def test_bad_options_are_named(tiny, tmp_path, capsys):
         with pytest.raises(SystemExit):
             main(argv + ["--data", str(tiny), "--out", str(tmp_path / "bad")])
         assert word in capsys.readouterr().err
+
+
+def test_the_networks_precision_enters_a_cells_key_only_when_given():
+    import argparse
+    from compare.method import RunConfig
+    from compare.studies import base_spec
+    args = argparse.Namespace(quick=True, epochs=None, patience=None, segmentation="auto", depth="auto",
+                              max_test_frames=None, precision=None)
+    plain = base_spec("seeds", args)
+    assert "precision" not in plain                       # the keys of earlier studies' cells stay valid
+    bf16 = base_spec("seeds", argparse.Namespace(**{**vars(args), "precision": "bf16"}))
+    assert bf16["precision"] == "bf16" and cell_key(bf16, "d") != cell_key(plain, "d")
+    with pytest.raises(ValueError, match="precision must be one of"):
+        RunConfig(precision="fp16")

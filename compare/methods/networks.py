@@ -31,13 +31,15 @@ class NetworkMethod(Method):
     model_name = ""
 
     def _epochs(self) -> dict:
-        """The training length overrides of this run: epochs, PWM pre-training epochs, early-stopping patience."""
+        """The training overrides of this run: epochs, PWM pre-training epochs, early-stopping patience, precision."""
         if self.config.epochs is not None:
             out = {"epochs": int(self.config.epochs), "pretrain_epochs": max(1, int(self.config.epochs) // 2)}
         else:
             out = dict(RUN_EPOCHS[bool(self.config.quick)])
         if self.config.patience is not None:
             out["patience"] = int(self.config.patience)
+        if self.config.precision is not None:
+            out["precision"] = str(self.config.precision)
         return out
 
     def background_models(self) -> list[str]:
