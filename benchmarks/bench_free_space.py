@@ -54,7 +54,7 @@ def main(argv=None) -> int:
         sensor = calibrated(ds, frames={"free": a.frames, "contact": a.frames, "check": 0})
         rec = sensor.record["error_model"]
         print(f"calibration {time.perf_counter() - t0:.0f} s on {a.frames} known-load frames: modulus "
-              f"{sensor.robot.youngs_modulus / 1e6:.3f} MPa ± {100 * rec['scale_std']:.2g} % ({rec['scale_std_from']}; "
+              f"{sensor.robot.youngs_modulus / 1e6:.3f} MPa ± {100 * rec['force_scale_std']:.2g} % ({rec['force_scale_std_from']}; "
               f"declared {ds.meta['robot']['youngs_modulus'] / 1e6:.3f}), "
               f"sigma x{rec['std_scale']:g} ({rec['check']}){'; ' + sensor.uncertainty_note if sensor.uncertainty_note else ''}")
         perp, tang, ok, loads, rec_s, within = [], [], [], [], [], []

@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     sensor = softforce.calibrate(ds, model=a.model, quick=a.quick)
     print(f"calibrated {a.model} on {len(ds.split('train'))} training sequences in {time.perf_counter() - t0:.1f} s: "
-          f"Young's modulus {sensor.robot.youngs_modulus / 1e6:.3g} MPa ± {100 * sensor.stats.scale_std:.2g} %"
+          f"Young's modulus {sensor.robot.youngs_modulus / 1e6:.3g} MPa ± {100 * sensor.stats.force_scale_std:.2g} %"
           f"{'' if not sensor.uncertainty_note else ' (' + sensor.uncertainty_note + ')'}")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(a.sensor) if a.sensor else Path(tmp) / "rig.sensor"

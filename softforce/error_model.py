@@ -53,17 +53,17 @@ def scaled_prior(prior: cosserat.ForcePrior, factor: float) -> cosserat.ForcePri
     return cosserat.ForcePrior(prior.mean, tuple(map(tuple, (np.asarray(prior.covariance) * factor**2).tolist())))
 
 
-def with_scale_uncertainty(force, covariance, scale_std: float) -> np.ndarray:
+def with_scale_uncertainty(force, covariance, force_scale_std: float) -> np.ndarray:
     """Force (3,) N, its covariance (3, 3) N² and the std of the rig's force scale (log E) -> covariance (3, 3)
-    N² + scale_std² F Fᵀ (the force estimate's uncertainty through the modulus and map scale it was made at).
+    N² + force_scale_std² F Fᵀ (the force estimate's uncertainty through the modulus and map scale it was made at).
 
     >>> round(float(np.sqrt(with_scale_uncertainty([0.1, 0.0, 0.0], np.zeros((3, 3)), 0.05)[0, 0])), 12)  # 5 % of 0.1 N
     0.005
     """
     F, C = np.asarray(force, float), np.asarray(covariance, float)
-    if scale_std <= 0.0 or not np.all(np.isfinite(F)):
+    if force_scale_std <= 0.0 or not np.all(np.isfinite(F)):
         return C
-    return C + scale_std**2 * np.outer(F, F)
+    return C + force_scale_std**2 * np.outer(F, F)
 
 
 def jackknife_std(values) -> float:
@@ -149,7 +149,7 @@ class ModelCalibration:
     """A rod model's error model on this rig: noise, tension error, the noise's scale factor, the plate as this
     model sees it, the force prior it uses (tempered if it had to be) and ``std_scale``, the factor on the
     reported standard deviations that the coverage check found (1: the estimator's own covariance) and
-    ``scale_std``, the std of the rig's force scale (log E) whose σ² F Fᵀ each covariance carries."""
+    ``force_scale_std``, the std of the rig's force scale (log E) whose σ² F Fᵀ each covariance carries."""
 
     noise: cosserat.PointNoise | None
     tension_prior: cosserat.TensionPrior | None
@@ -158,7 +158,7 @@ class ModelCalibration:
     plate: cosserat.Plate | None = None
     prior: cosserat.ForcePrior | None = None
     std_scale: float = 1.0
-    scale_std: float = 0.0
+    force_scale_std: float = 0.0
 
 
 def _measure(side, frames: list, rig) -> cosserat.PointNoise | None:
@@ -267,7 +267,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     else:
         refit = own and robot is shared.robot and bool(shared.fit_data) and name in cosserat.MODEL_NAMES
         folds, how, record["fold_refits"] = _cv_folds(shared, name, side, frames, groups, robot, refit)
-    scale_std, scale_how = scale_uncertainty(shared.record, record.get("fold_refits") or [])
+    force_scale_std, scale_how = scale_uncertainty(shared.record, record.get("fold_refits") or [])
     scale, inflation, prior_inflation, coverage = 1.0, 1.0, 1.0, float("nan")
     tried, accuracy = [], []
 
@@ -296,7 +296,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                     trivial += 1
                     continue
                 err.append(np.abs(est.force - F))
-                cov = with_scale_uncertainty(est.force, est.covariance, scale_std)
+                cov = with_scale_uncertainty(est.force, est.covariance, force_scale_std)
                 std.append(np.sqrt(np.clip(np.diag(cov), 0.0, None)))
         return np.reshape(err, (-1, 3)), np.reshape(std, (-1, 3)), trivial, norms
 
@@ -327,7 +327,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
             plate = replace(plate, position_std=plate.position_std * inflation)
     prior = scaled_prior(shared.prior, prior_inflation)
     n_checked = tried[-1][3] if tried else 0
-    record.update(scale_std=scale_std, scale_std_from=scale_how,
+    record.update(force_scale_std=force_scale_std, force_scale_std_from=scale_how,
                   inflation=inflation, noise_scale_mean_error_N=accuracy, std_scale=scale,
                   prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
                   check_frames=len(check), check=how, checked_frames=n_checked,
@@ -337,7 +337,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                   checked_components=3 * n_checked,
                   coverage_target_reached=reached(coverage, 3 * n_checked) and resolves_target(3 * n_checked))
     record["uncertainty_note"] = uncertainty_note(shared.record, record)
-    return ModelCalibration(noise, tprior, inflation, record, plate, prior, scale, scale_std)
+    return ModelCalibration(noise, tprior, inflation, record, plate, prior, scale, force_scale_std)
 
 
 def error_model_summary(record: dict) -> str:
@@ -345,7 +345,7 @@ def error_model_summary(record: dict) -> str:
     cov = record.get("check_coverage_2sigma", float("nan"))
     checked = (f"coverage {cov:.2f} on {record.get('checked_frames', 0)} frames" if np.isfinite(cov)
                else "no coverage measured")
-    return (f"force scale (modulus) ±{100 * record.get('scale_std', 0.0):.2g} % ({record.get('scale_std_from', '')}); "
+    return (f"force scale (modulus) ±{100 * record.get('force_scale_std', 0.0):.2g} % ({record.get('force_scale_std_from', '')}); "
             f"check {record.get('check', '')}: {checked}, σ ×{record.get('std_scale', 1.0):g}, noise "
             f"×{record.get('inflation', 1.0):g}, prior ×{record.get('prior_inflation', 1.0):g}")
 

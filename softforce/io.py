@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 FORMAT = "softforce.sensor"
-VERSION = 2              # written; 2 adds the force-scale term ("scale_std")
+VERSION = 2              # written; 2 adds the force-scale term ("force_scale_std")
 READS = (1, 2)           # versions this softforce reads (a version-1 sensor has no force-scale term)
 ENTRIES = ("sensor.json", "arrays.npz")
 

@@ -44,20 +44,20 @@ class Statistics:
     plate: cosserat.Plate | None
     contact_probability: float
     std_scale: float = 1.0          # the coverage check's factor on the reported standard deviations
-    scale_std: float = 0.0          # std of the rig's force scale (log E): σ² F Fᵀ in every covariance
+    force_scale_std: float = 0.0          # std of the rig's force scale (log E): σ² F Fᵀ in every covariance
 
     @classmethod
     def of(cls, shared: SharedCalibration, model: ModelCalibration) -> "Statistics":
         """The statistics of a rig calibration and a rod model's error model."""
         return cls(model.noise, model.tension_prior, model.prior if model.prior is not None else shared.prior,
                    model.plate if model.plate is not None else shared.rig.plate, shared.contact_probability,
-                   float(getattr(model, "std_scale", 1.0)), float(getattr(model, "scale_std", 0.0)))
+                   float(getattr(model, "std_scale", 1.0)), float(getattr(model, "force_scale_std", 0.0)))
 
 
 def estimate_one(estimator, robot, stats: Statistics, tau, points, tip_observed: bool, warm=None):
     """One frame's estimate -> (ForceEstimate or None, message); the message is "" only for a trusted estimate
     (converged, finite). None: the estimator refused the points (the message says why). The covariance is the
-    estimator's plus the force scale's ``stats.scale_std``² F Fᵀ, times ``stats.std_scale``² (the coverage
+    estimator's plus the force scale's ``stats.force_scale_std``² F Fᵀ, times ``stats.std_scale``² (the coverage
     check's factor)."""
     try:
         est = estimator(robot, tau, points, warm_start=warm, noise=stats.noise, tension_prior=stats.tension_prior,
@@ -65,8 +65,8 @@ def estimate_one(estimator, robot, stats: Statistics, tau, points, tip_observed:
                         tip_observed=bool(tip_observed))
     except ValueError as e:                 # points the estimator refuses (it says why)
         return None, str(e)
-    if stats.std_scale != 1.0 or stats.scale_std > 0.0:
-        cov = with_scale_uncertainty(est.force, est.covariance, stats.scale_std)
+    if stats.std_scale != 1.0 or stats.force_scale_std > 0.0:
+        cov = with_scale_uncertainty(est.force, est.covariance, stats.force_scale_std)
         est = dataclasses.replace(est, covariance=cov * stats.std_scale**2)
     if est.converged and np.all(np.isfinite(est.force)):
         return est, ""
@@ -203,7 +203,7 @@ class Sensor:
             "tension_prior": None if s.tension_prior is None else dataclasses.asdict(s.tension_prior),
             "prior": {"mean": list(s.prior.mean), "covariance": [list(r) for r in s.prior.covariance]},
             "plate": None if s.plate is None else dataclasses.asdict(s.plate),
-            "contact_probability": s.contact_probability, "std_scale": s.std_scale, "scale_std": s.scale_std,
+            "contact_probability": s.contact_probability, "std_scale": s.std_scale, "force_scale_std": s.force_scale_std,
             "record": json_values(self.record, keep_nonfinite=True)}
         arrays = {"deadband": m.deadband, "gain": m.gain, "saturation": m.saturation}
         sensor_io.write_archive(path, payload, arrays)
@@ -221,7 +221,7 @@ class Sensor:
             prior = cosserat.ForcePrior(tuple(p["prior"]["mean"]), tuple(map(tuple, p["prior"]["covariance"])))
             plate = None if p["plate"] is None else cosserat.Plate(**p["plate"])
             stats = Statistics(noise, tprior, prior, plate, float(p["contact_probability"]), float(p["std_scale"]),
-                               float(p.get("scale_std", 0.0)))     # version 1 files: no force-scale term
+                               float(p.get("force_scale_std", 0.0)))     # version 1 files: no force-scale term
             return cls(p["model"], p["meta"], robot, tmap, stats, p["depth_kind"], p["seed"], p["record"])
         except (KeyError, TypeError) as e:
             raise ValueError(f"sensor file {path}: field {e} missing or malformed") from None

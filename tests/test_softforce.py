@@ -312,7 +312,7 @@ def test_every_covariance_carries_the_force_scale_through_the_modulus():
     noise = cosserat.PointNoise.isotropic(0.3e-3)
     plain = Statistics(noise, None, cosserat.ForcePrior.for_robot(robot), None, 0.5)
     est0, msg0 = estimate_one(cosserat.estimate_tip_force, robot, plain, tau, points, True)
-    est1, msg1 = estimate_one(cosserat.estimate_tip_force, robot, replace(plain, scale_std=0.03, std_scale=1.6),
+    est1, msg1 = estimate_one(cosserat.estimate_tip_force, robot, replace(plain, force_scale_std=0.03, std_scale=1.6),
                               tau, points, True)
     assert msg0 == msg1 == ""
     np.testing.assert_array_equal(est0.force, est1.force)              # the estimate itself is unchanged
@@ -326,8 +326,8 @@ def test_a_version_1_sensor_file_loads_without_the_force_scale_term(sensor, tmp_
     path = tmp_path / "rig.sensor"
     sensor.save(path)
     payload, arrays = sensor_io.read_archive(path)
-    assert payload["scale_std"] == sensor.stats.scale_std > 0
-    del payload["scale_std"]
+    assert payload["force_scale_std"] == sensor.stats.force_scale_std > 0
+    del payload["force_scale_std"]
     old = tmp_path / "v1.sensor"
     written = sensor_io.VERSION
     try:
@@ -336,4 +336,4 @@ def test_a_version_1_sensor_file_loads_without_the_force_scale_term(sensor, tmp_
     finally:
         sensor_io.VERSION = written
     again = softforce.load(old)
-    assert again.stats.scale_std == 0.0 and again.stats.std_scale == sensor.stats.std_scale
+    assert again.stats.force_scale_std == 0.0 and again.stats.std_scale == sensor.stats.std_scale
