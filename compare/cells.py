@@ -33,7 +33,8 @@ from rigdata.json_values import json_values
 
 __all__ = ["CELL_VERSION", "cell_key", "cell_dir", "is_done", "compute_cell", "load_cell", "train_subset"]
 
-CELL_VERSION = 1          # bump when a change of the code changes what a cell computes
+CELL_VERSION = 2          # bump when a change of the code changes what a cell computes (2: the small networks
+#                           train in bf16 where the CPU computes it natively, learned.NetConfig.precision "auto")
 #: bump when a change of the physics pipeline (softforce: calibration, error model, estimates) changes what a
 #: method calibrated on it computes (PhysicsMethod, HybridMethod); part of the key of cells that run one
 PHYSICS_VERSION = 2       # 2: every covariance carries the rig's force scale
@@ -41,6 +42,7 @@ _SHARED: "OrderedDict[str, object]" = OrderedDict()    # per worker process: sha
 _SHARED_MAX = 2
 #: what a network cell's cell.json keeps of its training (compare/methods/networks.py records them)
 TRAINING_RECORDS = ("epochs_trained", "best_epoch", "stopped_early", "pretrain_epochs_trained", "pretrain_best_epoch",
+                    "training_precision",
                     "training_epoch_seconds", "seconds_this_run", "reused_finished_checkpoint")
 
 

@@ -286,7 +286,7 @@ def _fit(model: ForceNet, store: FrameStore, val_store: FrameStore | None, cfg: 
             total = total.cpu()
         seconds = time.perf_counter() - t0
         record = {"epoch": epoch + 1, "lr": lr, "train_loss": float(total[0] / total[1]),
-                  "seconds": seconds}
+                  "seconds": seconds, "precision": precision}
         if val_store is not None:
             t1 = time.perf_counter()
             val = evaluate_store(model, val_store, ctx.device)

@@ -96,6 +96,8 @@ class NetworkMethod(Method):
             self.record("pretrain_epochs_trained", len(pwm))
             self.record("pretrain_best_epoch", learned.training.best_epoch(pwm))
         self.record("training_epoch_seconds", float(sum(h.get("seconds", 0.0) for h in history)))
+        if history:
+            self.record("training_precision", str(history[-1].get("precision", "fp32")))
         if history and "val_rmse" in history[-1]:
             self.record("final_val_rmse_N", history[-1]["val_rmse"])
 
