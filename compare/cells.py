@@ -33,8 +33,7 @@ from rigdata.json_values import json_values
 
 __all__ = ["CELL_VERSION", "cell_key", "cell_dir", "is_done", "compute_cell", "load_cell", "train_subset"]
 
-CELL_VERSION = 2          # bump when a change of the code changes what a cell computes (2: the small networks
-#                           train in bf16 where the CPU computes it natively, learned.NetConfig.precision "auto")
+CELL_VERSION = 1          # bump when a change of the code changes what a cell computes
 #: bump when a change of the physics pipeline (softforce: calibration, error model, estimates) changes what a
 #: method calibrated on it computes (PhysicsMethod, HybridMethod); part of the key of cells that run one
 PHYSICS_VERSION = 2       # 2: every covariance carries the rig's force scale

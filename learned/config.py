@@ -107,7 +107,7 @@ CONFIGS: dict[str, NetConfig] = {
     "small": NetConfig(name="small", image_size=96, width=0.25, stem_stride=4, pool_size=2,
                        feature_dim=256, dropout=0.1, head_hidden=128, attn_heads=4,
                        lstm_hidden=128, seq_len=8, batch_size=32, lr=1e-3, weight_decay=1e-4,
-                       epochs=30, pretrain_epochs=15, patience=0, precision="auto"),
+                       epochs=30, pretrain_epochs=15, patience=0),
 }
 
 

@@ -282,7 +282,8 @@ def test_bf16_training_steps_learn_and_keep_float32_weights(tmp_path):
     from learned.training import training_precision
     cpu = torch.device("cpu")
     from learned.training import bf16_native
-    # the small config trains in bf16 where the CPU computes it natively; the paper's config in float32
-    assert training_precision(learned.get_config("small"), cpu) == ("bf16" if bf16_native(cpu) else "fp32")
+    assert training_precision(learned.get_config("small", precision="auto"), cpu) == ("bf16" if bf16_native(cpu)
+                                                                                      else "fp32")
+    assert training_precision(learned.get_config("small"), cpu) == "fp32"          # both configs train in float32
     assert training_precision(learned.get_config("paper"), cpu) == "fp32"
     assert one["bf16"]["precision"] == "bf16" and one["fp32"]["precision"] == "fp32"   # what ran, per epoch
