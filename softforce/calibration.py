@@ -199,7 +199,7 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
     record.update(fit)
     if progress:
         print(f"rig model ({label}): Young's modulus {robot_c.youngs_modulus / 1e6:.4g} MPa (declared "
-              f"{robot.youngs_modulus / 1e6:.4g}, fit's std {100 * fitted_scale_std(record):.2g} %); "
+              f"{robot.youngs_modulus / 1e6:.4g}, fit's std {100 * fitted_scale_std(record)[0]:.2g} %); "
               f"{record.get('message', '')}", flush=True)
     fit_data["loads"] = [(np.asarray(s["force"], float), contact_of(s)) for s in train]
     prior, pc = priors_of(fit_data["loads"], rig.plate is not None, robot_c)
@@ -216,19 +216,21 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
     return SharedCalibration(rig, robot_c, tmap, prior, pc, groups, record, ids, seq_of, fit_data)
 
 
-def fitted_scale_std(record: dict) -> float:
-    """The standard deviation of log(modulus) that a rig calibration's ``record`` reports from its own fit (the
-    Gauss–Newton curvature under the measured noise), or the datasheet's MODULUS_TOLERANCE when no frame of known
-    load fixed the modulus. A fit that did not converge (the modulus at the edge of its search, the iteration
-    limit) says nothing of where its optimum lies: then at least the datasheet's tolerance and the distance the
-    fit moved the modulus from its declared value. Shapes fix only τ/E and F/E: this is the uncertainty of the
-    one scale that every force estimate on the rig shares (softforce.error_model adds it to the covariance)."""
+def fitted_scale_std(record: dict) -> tuple[float, str]:
+    """The standard deviation of log(modulus) that a rig calibration's ``record`` gives -> (std, where it comes
+    from): its own fit's (the Gauss–Newton curvature under the measured noise), or the datasheet's
+    MODULUS_TOLERANCE when no frame of known load fixed the modulus. A fit that did not converge (the modulus at
+    the edge of its search, the iteration limit) says nothing of where its optimum lies: then at least the
+    datasheet's tolerance and the distance the fit moved the modulus from its declared value. Shapes fix only
+    τ/E and F/E: this is the uncertainty of the one scale that every force estimate on the rig shares
+    (softforce.error_model adds it to the covariance)."""
     fitted = (record.get("parameters") or {}).get("log_modulus")
     if fitted is None or not np.isfinite(fitted[1]):
-        return MODULUS_TOLERANCE
+        return MODULUS_TOLERANCE, "the datasheet's tolerance (no frame of known load fixed the modulus)"
     if not rig_converged(record)[0]:
-        return max(float(fitted[1]), abs(float(fitted[0])), MODULUS_TOLERANCE)
-    return float(fitted[1])
+        return (max(float(fitted[1]), abs(float(fitted[0])), MODULUS_TOLERANCE),
+                "the rig fit did not converge: at least the datasheet's tolerance and the modulus's departure from it")
+    return float(fitted[1]), "the rig fit's"
 
 
 def priors_of(loads: list, plate: bool, robot: cosserat.TendonRobot) -> tuple[cosserat.ForcePrior, float]:

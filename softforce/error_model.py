@@ -81,15 +81,11 @@ def jackknife_std(values) -> float:
 
 def scale_uncertainty(rig_record: dict, refits: list) -> tuple[float, str]:
     """The std of the force scale (log E) -> (std, how it was measured): the rig fit's own, or the jackknife
-    over the check's per-fold rig refits (``refits``: their records, with "youngs_modulus_Pa") when larger."""
-    fitted = fitted_scale_std(rig_record)
-    if not (rig_record.get("parameters") or {}).get("log_modulus"):
-        how = "the datasheet's tolerance (no frame of known load fixed the modulus)"
-    elif not rig_converged(rig_record)[0]:
-        how = "the rig fit did not converge: at least the datasheet's tolerance and the modulus's departure from it"
-    else:
-        how = "the rig fit's"
-    logs = [np.log(r["youngs_modulus_Pa"]) for r in refits if r.get("youngs_modulus_Pa")]
+    over the check's per-fold rig refits (``refits``: their records, with "youngs_modulus_Pa") when larger. A
+    fold whose fit failed (it returns the declared robot) has no estimate and does not count."""
+    fitted, how = fitted_scale_std(rig_record)
+    logs = [np.log(r["youngs_modulus_Pa"]) for r in refits
+            if r.get("youngs_modulus_Pa") and not str(r.get("message", "")).startswith("calibration failed")]
     jack = jackknife_std(logs)
     if np.isfinite(jack) and jack > fitted:
         return jack, f"jackknife over {len(logs)} per-fold rig refits"

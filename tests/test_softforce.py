@@ -294,6 +294,9 @@ def test_the_force_scale_uncertainty_is_the_larger_of_the_rig_fit_and_the_fold_r
     logs = np.log([0.96e6, 0.93e6, 0.94e6, 0.95e6])
     jack = np.sqrt(3 / 4 * np.sum((logs - logs.mean()) ** 2))
     assert scale_uncertainty(fit, refits) == pytest.approx((jack, "jackknife over 4 per-fold rig refits"))
+    # a fold whose fit failed returned the declared robot: no estimate of its own, not counted
+    failed = {"youngs_modulus_Pa": 1.0e6, "message": "calibration failed, nominal model used: too few frames"}
+    assert scale_uncertainty(fit, refits + [failed]) == pytest.approx((jack, "jackknife over 4 per-fold rig refits"))
     close = [{"youngs_modulus_Pa": 0.95e6 * (1 + 1e-4 * k)} for k in range(4)]
     assert scale_uncertainty(fit, close) == (0.004, "the rig fit's")
     assert scale_uncertainty(fit, []) == (0.004, "the rig fit's")

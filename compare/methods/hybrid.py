@@ -109,7 +109,7 @@ class HybridMethod(NetworkMethod):
         its frozen encoder (learned.train_hybrid) with the physics inputs and loss weights -> checkpoint path."""
         base = learned.train_model(self.base_name, list(train), config="small", out_dir=out,
                                    seed=int(self.config.seed), device="cpu", progress=self.config.progress,
-                                   **self._epochs())
+                                   **self._training_overrides())
         physics = {n: physics_input(p) for n, p in self.estimates.items()} if self.design == "token" else None
         epochs = int(self.config.epochs) if self.config.epochs is not None else HEAD_EPOCHS[bool(self.config.quick)]
         self.record("base_checkpoint", str(base))

@@ -30,7 +30,7 @@ class NetworkMethod(Method):
     approach = "Learned (end-to-end)"
     model_name = ""
 
-    def _epochs(self) -> dict:
+    def _training_overrides(self) -> dict:
         """The training overrides of this run: epochs, PWM pre-training epochs, early-stopping patience, precision."""
         if self.config.epochs is not None:
             out = {"epochs": int(self.config.epochs), "pretrain_epochs": max(1, int(self.config.epochs) // 2)}
@@ -74,7 +74,7 @@ class NetworkMethod(Method):
                 path = self._train(train, out)
                 self.predictor = learned.load_predictor(path, device="cpu", expected_name=self.model_name)
             self.record("trained", {"config": "small", "patience": learned.get_config("small").patience,
-                                    **self._epochs(), "checkpoint": str(path),
+                                    **self._training_overrides(), "checkpoint": str(path),
                                     "seconds_this_run": time.perf_counter() - t0 + self.background_fit_s,
                                     "trained_in_background_process": background is not None,
                                     "reused_finished_checkpoint": reused})
@@ -116,7 +116,7 @@ class NetworkMethod(Method):
         """learned.train_model with the small config and the run's epochs into out -> checkpoint path."""
         return learned.train_model(self.model_name, list(train), config="small", out_dir=out,
                                    seed=int(self.config.seed), device="cpu", progress=self.config.progress,
-                                   **self._epochs())
+                                   **self._training_overrides())
 
     def predict(self, sequence) -> Prediction:
         """Forces (T, 3) N for the whole sequence in one batched pass (time per frame = wall time / T)."""
