@@ -121,11 +121,20 @@ class SharedCalibration:
     refits: dict = field(default_factory=dict)      # refit_rig's results, by the frames it kept
 
 
+FAILED = "calibration failed"   # how a rig fit's record message begins when the fit raised (nominal model used)
+
+
+def fit_failed(record: dict) -> bool:
+    """True when a rig calibration's record says its fit failed outright (the declared robot and the initial map
+    were returned: no estimate of its own), as opposed to stopping short of convergence."""
+    return str(record.get("message", "")).startswith(FAILED)
+
+
 def rig_converged(record: dict) -> tuple[bool, str]:
     """(False, why) when a rig calibration's record says its fit did not converge (the iteration limit, no descent
     step, a map the frames leave undetermined) or failed, else (True, "")."""
     message = str(record.get("message", ""))
-    if message.startswith("calibration failed") or not record.get("converged", True):
+    if fit_failed(record) or not record.get("converged", True):
         return False, message or "not converged"
     return True, ""
 
@@ -257,7 +266,7 @@ def _fit_rig(data: dict, frames: list, max_iterations: int, measure_noise: bool 
                             max_iterations=max_iterations, modulus_tolerance=MODULUS_TOLERANCE, **RIG_FIT)
     except ValueError as e:
         return data["robot"], data["initial"], {"converged": False,
-                                                "message": f"calibration failed, nominal model used: {e}"}
+                                                "message": f"{FAILED}, nominal model used: {e}"}
     record = cal.as_dict()
     record.pop("noise", None)              # each rod model measures its own (softforce.error_model)
     return cal.robot, cal.tension_map, record

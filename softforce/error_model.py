@@ -32,7 +32,8 @@ import numpy as np
 import cosserat
 from cosserat.calibration import contact_gap_std
 
-from .calibration import SharedCalibration, fitted_scale_std, frames_under, priors_of, refit_rig, rig_converged
+from .calibration import (SharedCalibration, fit_failed, fitted_scale_std, frames_under, priors_of, refit_rig,
+                          rig_converged)
 from .rig import resolution
 
 COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
@@ -85,7 +86,7 @@ def scale_uncertainty(rig_record: dict, refits: list) -> tuple[float, str]:
     fold whose fit failed (it returns the declared robot) has no estimate and does not count."""
     fitted, how = fitted_scale_std(rig_record)
     logs = [np.log(r["youngs_modulus_Pa"]) for r in refits
-            if r.get("youngs_modulus_Pa") and not str(r.get("message", "")).startswith("calibration failed")]
+            if r.get("youngs_modulus_Pa") and not fit_failed(r)]
     jack = jackknife_std(logs)
     if np.isfinite(jack) and jack > fitted:
         return jack, f"jackknife over {len(logs)} per-fold rig refits"
