@@ -21,6 +21,7 @@ calibrations are never shared.
 """
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import time
@@ -82,10 +83,17 @@ def is_done(root, key: str) -> bool:
 
 
 def load_cell(root, key: str) -> tuple:
-    """(Predictions, cell.json dict) of a finished cell."""
+    """(Predictions, cell.json dict) of a finished cell; the predictions carry each method's uncertainty note
+    (what its σ cannot promise) from the cell's metrics.csv."""
     from .metrics import Predictions
     d = cell_dir(root, key)
-    return Predictions.read_csv(d / "predictions.csv"), json.loads((d / "cell.json").read_text())
+    preds = Predictions.read_csv(d / "predictions.csv")
+    if (d / "metrics.csv").is_file():
+        with open(d / "metrics.csv", newline="") as f:
+            for row in csv.DictReader(f):
+                if (row.get("uncertainty_note") or "").strip():
+                    preds.notes[row["method"]] = row["uncertainty_note"].strip()
+    return preds, json.loads((d / "cell.json").read_text())
 
 
 # --- what one cell computes -------------------------------------------------------------------------------

@@ -31,7 +31,16 @@ DEFAULT_CALIBRATION = {False: "10,20,50,100", True: "16,48"}
 #: the same for its PWM pre-training (when it has one), and the seconds its epochs took
 TRAINING_COLUMNS = ("epochs_trained", "best_epoch", "stopped_early", "pretrain_epochs_trained", "pretrain_best_epoch",
                     "training_epoch_seconds")
-METRICS = ("mre_fx", "mre_fy", "mre_fz", "mre_fc", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "coverage_2sigma")
+METRICS = ("mre_fx", "mre_fy", "mre_fz", "mre_fc", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "coverage_2sigma",
+           "coverage_2sigma_contact", "coverage_2sigma_free")
+
+
+def _row_metrics(m: dict) -> dict:
+    """A cell's metrics row -> the study's numbers (METRICS, NaN where the cell has none) and its uncertainty note
+    ('' when none: what the method's σ cannot promise, compare.metrics)."""
+    note = m.get("uncertainty_note")
+    return {**{k: m.get(k, float("nan")) for k in METRICS},
+            "uncertainty_note": note.strip() if isinstance(note, str) else ""}
 
 
 def family_of(name: str) -> str:
@@ -156,7 +165,7 @@ def robustness_rows(specs: list, digest: str, root, n_boot: int = intervals.N_BO
             p = None if spec["perturbation"] == perturb.BASELINE else perturb.perturbation(spec["perturbation"])
             rows.append({"perturbation": spec["perturbation"], "magnitude": spec["magnitude"],
                          "unit": "" if p is None else p.unit, "method": name, "family": family_of(name),
-                         **{k: m.get(k, float("nan")) for k in METRICS}, "n_frames": m["n_frames"],
+                         **_row_metrics(m), "n_frames": m["n_frames"],
                          "n_test_frames": cell["n_test_frames"],
                          "calibrated_modulus_Pa": cal.get("youngs_modulus_Pa") if family_of(name) == "physics"
                          else None,
@@ -210,7 +219,7 @@ def seed_summary(specs: list, digest: str, root, n_boot: int = intervals.N_BOOT,
         fmax = f if fmax is None else fmax
         for name, m in _metrics_of(preds).items():
             trained = (cell.get("training") or {}).get(name, {})
-            per_seed.append({"method": name, "seed": spec["seed"], **{k: m.get(k, float("nan")) for k in METRICS},
+            per_seed.append({"method": name, "seed": spec["seed"], **_row_metrics(m),
                              "n_frames": m["n_frames"], **{k: trained.get(k) for k in TRAINING_COLUMNS}})
             seq, frame, t, p, sd = _frames(preds, name)
             order = np.lexsort((frame, seq.astype(str)))
@@ -236,6 +245,8 @@ def seed_summary(specs: list, digest: str, root, n_boot: int = intervals.N_BOOT,
                 row[f"{k}_lo"], row[f"{k}_hi"] = ci["lo"], ci["hi"]
             else:
                 row[f"{k}_lo"] = row[f"{k}_hi"] = float("nan")
+        row["uncertainty_note"] = "; ".join(f"seed {r['seed']}: {r['uncertainty_note']}" for r in vals
+                                            if r["uncertainty_note"])
         summary.append(row)
     order = sorted(mean_terms, key=lambda n: next(r["mre_fc_mean"] for r in summary if r["method"] == n))
     ranking = []
@@ -261,7 +272,7 @@ def data_size_rows(specs: list, digest: str, root) -> list[dict]:
             axis, n = "train_sequences", cell["n_train"]
         for name, m in _metrics_of(preds).items():
             rows.append({"axis": axis, "size": int(n), "method": name, "family": family_of(name),
-                         **{k: m.get(k, float("nan")) for k in METRICS}, "n_frames": m["n_frames"]})
+                         **_row_metrics(m), "n_frames": m["n_frames"]})
     return rows
 
 

@@ -25,8 +25,9 @@ from .run import _OutLock, add_training_and_view_options, open_dataset
 
 ROBUSTNESS_COLUMNS = ["perturbation", "magnitude", "unit", "method", "family", "mre_fc", "delta_mre_fc", "delta_lo",
                       "delta_hi", "delta_significant", "rmse_fc",
-                      "mre_fx", "mre_fy", "mre_fz", "rmse_fx", "rmse_fy", "rmse_fz", "coverage_2sigma", "n_frames",
-                      "n_test_frames", "calibrated_modulus_Pa", "calibrated_gain_mean"]
+                      "mre_fx", "mre_fy", "mre_fz", "rmse_fx", "rmse_fy", "rmse_fz", "coverage_2sigma",
+                      "coverage_2sigma_contact", "coverage_2sigma_free", "uncertainty_note", "n_frames", "n_test_frames",
+                      "calibrated_modulus_Pa", "calibrated_gain_mean"]
 
 
 def _parser() -> argparse.ArgumentParser:

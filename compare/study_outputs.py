@@ -71,6 +71,27 @@ def _mag(r) -> str:
     return f"{m:+g} {r['unit']}".strip() if isinstance(m, (int, float)) else str(m)
 
 
+def _coverages(r: dict, marks: dict, suffix: str = "") -> list[str]:
+    """A row's 2σ coverage on contact frames (with its uncertainty note's mark) and on free frames -> 2 cells."""
+    mark = marks.get(r.get("uncertainty_note") or "")
+    contact = _fmt(r.get(f"coverage_2sigma_contact{suffix}"))
+    return [contact + (f" ({mark})" if mark else ""), _fmt(r.get(f"coverage_2sigma_free{suffix}"))]
+
+
+def _note_marks(rows: list) -> dict:
+    """{uncertainty note: letter} for the distinct non-empty notes of a table's rows, in order (a, b, ...)."""
+    notes = [n for n in dict.fromkeys(r.get("uncertainty_note") or "" for r in rows) if n]
+    return {n: "abcdefghijklmnopqrstuvwxyz"[k % 26] for k, n in enumerate(notes)}
+
+
+def _coverage_note(marks: dict) -> str:
+    """The footnote of a table's coverage columns: what they count and each marked note."""
+    text = ("2σ cov.: the fraction of force components within two of the method's own standard deviations, on "
+            "contact frames and on free frames (about 0.95 when the uncertainty is honest; – where the method "
+            "reports none).")
+    return text + "".join(f" ({m}) The uncertainty cannot be promised: {n}." for n, m in marks.items())
+
+
 # --- robustness ------------------------------------------------------------------------------------------
 def robustness_table(rows: list, out, label: str) -> None:
     """table_robustness.md/.tex: one row per perturbation and magnitude, |Fc| MRE (change vs baseline) per method."""
@@ -113,7 +134,8 @@ def _styles(methods: list) -> tuple[dict, dict]:
 
 
 def robustness_figures(rows: list, out) -> list[Path]:
-    """fig_robustness.png/.pdf (|Fc| MRE) and fig_robustness_coverage.png/.pdf (2σ coverage): one panel per
+    """fig_robustness.png/.pdf (|Fc| MRE) and fig_robustness_coverage.png/.pdf (2σ coverage on contact frames,
+    where a free frame estimated free is covered trivially): one panel per
     perturbation, magnitude on x (0 = baseline), one line per method in its compare.style look."""
     from . import style
     from .figures import plt, save_figure      # matplotlib on the Agg backend, imported on first use
@@ -123,7 +145,7 @@ def robustness_figures(rows: list, out) -> list[Path]:
     infos, styles = _styles(methods)
     written = []
     for key, stem, ylabel in (("mre_fc", "fig_robustness", "|Fc| MRE (%)"),
-                              ("coverage_2sigma", "fig_robustness_coverage", "2σ coverage")):
+                              ("coverage_2sigma_contact", "fig_robustness_coverage", "2σ coverage, contact")):
         with plt.rc_context(style.RC):
             n = max(1, len(names))
             ncol = min(n, 3)
@@ -149,7 +171,7 @@ def robustness_figures(rows: list, out) -> list[Path]:
                     ax.plot(xs, ys, marker=st.marker, ms=3, label=infos[meth].legend, **st.line())
                     missing += [(x, st.color) for x, y in zip(xs, ys) if not np.isfinite(y)]
                 ax.ticklabel_format(axis="y", useOffset=False)
-                if key == "coverage_2sigma":
+                if key == "coverage_2sigma_contact":
                     ax.axhline(0.95, color="0.6", lw=0.8, ls=":")
                     ax.set_ylim(0, 1.05)
                 else:
@@ -180,21 +202,22 @@ def robustness_figures(rows: list, out) -> list[Path]:
 def seeds_table(summary: list, out, label: str, n_seeds: int, n_seq: int) -> None:
     """table_seeds.md/.tex: Table I with mean ± std over seeds and the 95 % bootstrap interval of |Fc| MRE."""
     body = []
+    marks = _note_marks(summary)
     for r in summary:
         row = [_label(r["method"])]
         for a in ("fx", "fy", "fz", "fc"):
             row.append(f"{_fmt(r[f'mre_{a}_mean'])} ± {_fmt(r[f'mre_{a}_std'])}")
         row.append(f"[{_fmt(r['mre_fc_lo'])}, {_fmt(r['mre_fc_hi'])}]")
         row.append(f"{_fmt(r['rmse_fc_mean'], 3)} ± {_fmt(r['rmse_fc_std'], 3)}")
-        row.append(_fmt(r["coverage_2sigma_mean"]))
+        row.extend(_coverages(r, marks, "_mean"))
         body.append(row)
     write_table(out, "table_seeds", ["method", "MRE Fx", "MRE Fy", "MRE Fz", "MRE |Fc|", "95 % CI |Fc|",
-                                     "RMSE |Fc| (N)", "2σ cov."], body,
+                                     "RMSE |Fc| (N)", "2σ cov. contact", "2σ cov. free"], body,
                 f"Table I over {n_seeds} seeds, measured on {label}: MRE (%) mean ± std over seeds; 95 % bootstrap "
                 f"interval of |Fc| MRE resampling the {n_seq} test sequences and the seeds.",
                 "Physics seeds change the calibration frames drawn; network seeds the training (initialisation, "
                 "dropout, batches; the validation split is the data's). No interval (–) from fewer than "
-                f"{MIN_SEQUENCES} test sequences.")
+                f"{MIN_SEQUENCES} test sequences. Coverage: the mean over seeds. " + _coverage_note(marks))
 
 
 def ranking_table(ranking: list, out) -> None:
@@ -240,17 +263,18 @@ def seeds_figure(summary: list, per_seed: list, out) -> list[Path]:
 def data_size_table(rows: list, out, label: str) -> None:
     """table_data_size.md/.tex: |Fc| MRE per method at each training-set size and calibration-frame count."""
     body = []
+    marks = _note_marks(rows)
     for axis, title in (("train_sequences", "training sequences"), ("calibration_frames", "calibration frames")):
         mine = [r for r in rows if r["axis"] == axis]
         for n in sorted({r["size"] for r in mine}):
             for r in [r for r in mine if r["size"] == n]:
                 body.append([title, str(n), _label(r["method"]), _fmt(r["mre_fc"]), _fmt(r["rmse_fc"], 3),
-                             _fmt(r.get("coverage_2sigma")), str(r["n_frames"])])
-    write_table(out, "table_data_size", ["axis", "size", "method", "MRE |Fc|", "RMSE |Fc| (N)", "2σ cov.",
-                                         "frames used"], body,
+                             *_coverages(r, marks), str(r["n_frames"])])
+    write_table(out, "table_data_size", ["axis", "size", "method", "MRE |Fc|", "RMSE |Fc| (N)", "2σ cov. contact",
+                                         "2σ cov. free", "frames used"], body,
                 f"|Fc| MRE (%) against the amount of training data, measured on {label}.",
                 "Training sequences: networks train on them, physics calibrates on them; calibration frames: "
-                "free + contact frames of the physics calibration (all training sequences).")
+                "free + contact frames of the physics calibration (all training sequences). " + _coverage_note(marks))
 
 
 def data_size_figure(rows: list, out, crossing: dict | None) -> list[Path]:

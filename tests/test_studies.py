@@ -274,6 +274,37 @@ def test_data_size_study(tiny, tmp_path):
         ("calibration_frames", "4", "cosserat")}
     man = json.loads((out / "manifest.json").read_text())
     assert man["command"].split()[1:3] == ["-m", "compare.study"] and "crossing" in man["records"]["results"]
+    phys = [r for r in rows if r["method"] == "cosserat"]      # coverage counted apart on contact and free frames
+    measured = [float(r["coverage_2sigma_contact"]) for r in phys if np.isfinite(float(r["mre_fc"]))]
+    assert measured and all(0 <= c <= 1 for c in measured)
+    assert all(np.isnan(float(r["coverage_2sigma_contact"])) for r in rows if r["method"] == "scalexnet")
+    # 4 calibration frames leave no check frames: the cell's note reaches the study's CSV and table
+    few = next(r for r in phys if r["axis"] == "calibration_frames")
+    assert "coverage check not run" in few["uncertainty_note"]
+    md = (out / "table_data_size.md").read_text()
+    assert "2σ cov. contact" in md and "(a) The uncertainty cannot be promised: " in md
+    assert f"The uncertainty cannot be promised: {few['uncertainty_note']}." in md
+
+
+def test_study_tables_show_contact_coverage_and_mark_what_it_cannot_promise(tmp_path):
+    from compare.study_outputs import data_size_table, seeds_table
+    row = {"axis": "train_sequences", "size": 4, "method": "cosserat", "mre_fc": 3.0, "rmse_fc": 0.1,
+           "coverage_2sigma": 0.97, "coverage_2sigma_contact": 0.71, "coverage_2sigma_free": 1.0, "n_frames": 40,
+           "uncertainty_note": "the coverage check had 0 check frames"}
+    rows = [row, dict(row, size=8, coverage_2sigma_contact=0.93, uncertainty_note=""),
+            dict(row, size=2, coverage_2sigma_contact=0.5)]
+    data_size_table(rows, tmp_path, "tiny")
+    md = (tmp_path / "table_data_size.md").read_text()
+    assert "| 0.71 (a) | 1.00 |" in md and "| 0.93 | 1.00 |" in md and "| 0.50 (a) |" in md and "(b)" not in md
+    assert "(a) The uncertainty cannot be promised: the coverage check had 0 check frames." in md
+    assert r"0.71 (a)" in (tmp_path / "table_data_size.tex").read_text()
+    summary = [{"method": "cosserat", **{f"mre_{a}_{s}": 1.0 for a in ("fx", "fy", "fz", "fc") for s in ("mean", "std")},
+                "mre_fc_lo": 0.5, "mre_fc_hi": 1.5, "rmse_fc_mean": 0.1, "rmse_fc_std": 0.01,
+                "coverage_2sigma_contact_mean": 0.88, "coverage_2sigma_free_mean": 1.0,
+                "uncertainty_note": "seed 1: the rig calibration did not converge"}]
+    seeds_table(summary, tmp_path, "tiny", 2, 5)
+    md = (tmp_path / "table_seeds.md").read_text()
+    assert "| 0.88 (a) | 1.00 |" in md and "(a) The uncertainty cannot be promised: seed 1: the rig" in md
 
 
 def test_crossing_point_is_interpolated():
