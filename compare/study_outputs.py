@@ -73,9 +73,14 @@ def _mag(r) -> str:
 
 def _coverages(r: dict, marks: dict, suffix: str = "") -> list[str]:
     """A row's 2σ coverage on contact frames (with its uncertainty note's mark) and on free frames -> 2 cells."""
-    mark = marks.get(r.get("uncertainty_note") or "")
-    contact = _fmt(r.get(f"coverage_2sigma_contact{suffix}"))
-    return [contact + (f" ({mark})" if mark else ""), _fmt(r.get(f"coverage_2sigma_free{suffix}"))]
+    return [_fmt(r.get(f"coverage_2sigma_contact{suffix}")) + _mark(r, marks),
+            _fmt(r.get(f"coverage_2sigma_free{suffix}"))]
+
+
+def _mark(r: dict, marks: dict) -> str:
+    """' (a)' when the row's uncertainty note has mark a in ``marks``, else ''."""
+    m = marks.get(r.get("uncertainty_note") or "")
+    return f" ({m})" if m else ""
 
 
 def _note_marks(rows: list) -> dict:
@@ -101,6 +106,7 @@ def robustness_table(rows: list, out, label: str) -> None:
         cells[(r["perturbation"], str(r["magnitude"]), r["method"])] = r
     keys = list(dict.fromkeys((r["perturbation"], str(r["magnitude"])) for r in rows))
     keys.sort(key=lambda k: (k[0] != perturb.BASELINE,))
+    marks = _note_marks(rows)
     body = []
     for p, m in keys:
         any_r = next(r for r in rows if r["perturbation"] == p and str(r["magnitude"]) == m)
@@ -113,17 +119,18 @@ def robustness_table(rows: list, out, label: str) -> None:
             elif not math.isfinite(r["mre_fc"]):
                 row.append(f"no estimate (0/{r['n_test_frames']})")
             elif p == perturb.BASELINE:
-                row.append(_fmt(r["mre_fc"]))
+                row.append(_fmt(r["mre_fc"]) + _mark(r, marks))
             else:
                 star = "*" if r.get("delta_significant") else ""
-                row.append(f"{_fmt(r['mre_fc'])} ({r['delta_mre_fc']:+.2f}{star})")
+                row.append(f"{_fmt(r['mre_fc'])} ({r['delta_mre_fc']:+.2f}{star}){_mark(r, marks)}")
         body.append(row)
     write_table(out, "table_robustness", ["perturbation", "magnitude"] + [_label(m) for m in methods], body,
                 f"|Fc| MRE (%) under perturbations of what the pipeline is told, measured on {label}; in brackets "
                 "the change against the baseline (*: significant, its paired-bootstrap 95 % interval over test "
                 "sequences excludes 0).",
                 "n/a: the perturbation does not reach the method's inputs (networks never read the declared rig). "
-                "No estimate: no test frame gave a converged (trusted) estimate.")
+                "No estimate: no test frame gave a converged (trusted) estimate."
+                + "".join(f" ({m}) The uncertainty cannot be promised: {n}." for n, m in marks.items()))
 
 
 def _styles(methods: list) -> tuple[dict, dict]:

@@ -305,6 +305,15 @@ def test_study_tables_show_contact_coverage_and_mark_what_it_cannot_promise(tmp_
     seeds_table(summary, tmp_path, "tiny", 2, 5)
     md = (tmp_path / "table_seeds.md").read_text()
     assert "| 0.88 (a) | 1.00 |" in md and "(a) The uncertainty cannot be promised: seed 1: the rig" in md
+    from compare.study_outputs import robustness_table
+    base = {"perturbation": "baseline", "magnitude": None, "unit": "", "method": "cosserat", "mre_fc": 2.0,
+            "delta_mre_fc": 0.0, "n_test_frames": 40, "uncertainty_note": ""}
+    bent = dict(base, perturbation="focal_length", magnitude=2.0, unit="%", mre_fc=2.5, delta_mre_fc=0.5,
+                delta_significant=True, uncertainty_note="rig calibration did not converge")
+    robustness_table([base, bent], tmp_path, "tiny")
+    md = (tmp_path / "table_robustness.md").read_text()
+    assert "| 2.00 |" in md and "| 2.50 (+0.50*) (a) |" in md
+    assert "(a) The uncertainty cannot be promised: rig calibration did not converge." in md
 
 
 def test_crossing_point_is_interpolated():
