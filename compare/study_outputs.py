@@ -94,7 +94,12 @@ def _coverage_note(marks: dict) -> str:
     text = ("2σ cov.: the fraction of force components within two of the method's own standard deviations, on "
             "contact frames and on free frames (about 0.95 when the uncertainty is honest; – where the method "
             "reports none).")
-    return text + "".join(f" ({m}) The uncertainty cannot be promised: {n}." for n, m in marks.items())
+    return text + _marked_notes(marks)
+
+
+def _marked_notes(marks: dict) -> str:
+    """' (a) The uncertainty cannot be promised: <note>.' for each marked note (the tables' footnote)."""
+    return "".join(f" ({m}) The uncertainty cannot be promised: {n}." for n, m in marks.items())
 
 
 # --- robustness ------------------------------------------------------------------------------------------
@@ -129,8 +134,7 @@ def robustness_table(rows: list, out, label: str) -> None:
                 "the change against the baseline (*: significant, its paired-bootstrap 95 % interval over test "
                 "sequences excludes 0).",
                 "n/a: the perturbation does not reach the method's inputs (networks never read the declared rig). "
-                "No estimate: no test frame gave a converged (trusted) estimate."
-                + "".join(f" ({m}) The uncertainty cannot be promised: {n}." for n, m in marks.items()))
+                "No estimate: no test frame gave a converged (trusted) estimate." + _marked_notes(marks))
 
 
 def _styles(methods: list) -> tuple[dict, dict]:
