@@ -6,7 +6,9 @@
   σ-reporting method's ±2σ band;
 - ``fig_overlay``: a test frame with the true, reconstructed and Cosserat-fitted centrelines, in the image and
   in a side view that shows the camera's depth axis;
-- ``fig_time_per_frame``: compute time per frame per method (mean and median).
+- ``fig_time_per_frame``: compute time per frame per method (mean and median);
+- ``fig_coverage``: each σ-reporting method's 2σ coverage on contact and on free frames, and what its
+  uncertainty note says it cannot promise.
 
 A run writes what the figures need beside its CSVs (``figure_data.npz``: the time series' sequence, the
 overlay's frame and centrelines, the camera and plate), so that ``python -m compare.figures RESULTS_DIR
@@ -358,6 +360,48 @@ def fig_time_per_frame(out, runtime: list[dict], chosen: list) -> list[Path]:
     return save_figure(fig, out, "fig_time_per_frame")
 
 
+@style.styled
+def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
+    """2σ coverage per σ-reporting method: contact frames (filled) and free frames (open), 0.95 dotted; a method
+    whose uncertainty note says its σ cannot be promised gets a letter, explained below the axis -> paths."""
+    rows = {m["method"]: m for m in metrics}
+    drawn = [i for i in chosen if i.name in rows and np.isfinite(_finite(rows[i.name].get("coverage_2sigma")))]
+    styles = style.styles_for(drawn)
+    notes = [n for n in dict.fromkeys(_text(rows[i.name].get("uncertainty_note")) for i in drawn) if n]
+    letter = {n: "abcdefghijklmnopqrstuvwxyz"[k % 26] for k, n in enumerate(notes)}
+    fig, ax = plt.subplots(figsize=(style.SINGLE_COLUMN_IN, 0.22 * max(len(drawn), 2) + 1.0 + 0.3 * len(notes)),
+                           layout="constrained")
+    labels = []
+    for y, inf in enumerate(drawn):
+        st, r = styles[inf.name], rows[inf.name]
+        contact, free = _finite(r.get("coverage_2sigma_contact")), _finite(r.get("coverage_2sigma_free"))
+        ax.plot([free], [y], marker=st.marker, mfc="white", mec=st.color, ls="none", ms=7.5, mew=0.9)
+        ax.plot([contact], [y], marker=st.marker, color=st.color, ls="none", ms=4.5)
+        note = _text(r.get("uncertainty_note"))
+        labels.append(inf.legend + (f" ({letter[note]})" if note else ""))
+    ax.axvline(0.95, color="0.5", lw=0.8, ls=":")
+    ax.set_yticks(np.arange(len(drawn)), labels)
+    for tick, inf in zip(ax.get_yticklabels(), drawn):
+        tick.set_color(styles[inf.name].color)
+    low = min([0.85] + [v for i in drawn for v in (_finite(rows[i.name].get("coverage_2sigma_contact")),
+                                                    _finite(rows[i.name].get("coverage_2sigma_free"))) if np.isfinite(v)])
+    ax.set_xlim(max(0.0, np.floor(20 * low) / 20 - 0.02), 1.01)
+    ax.set_ylim(-0.6, len(drawn) - 0.4)
+    ax.set_xlabel("2σ coverage (force components)")
+    ax.grid(True, axis="x")
+    handles = [plt.Line2D([], [], marker="o", color="0.3", ls="none", ms=4.5),
+               plt.Line2D([], [], marker="o", mfc="white", mec="0.3", ls="none", ms=7.5)]
+    style.legend_below(fig, handles, ["contact frames", "free frames"], ncol=2)
+    if notes:
+        fig.text(0.01, 0.0, "\n".join(f"({letter[n]}) {n}" for n in notes), fontsize=5.5, color="0.3",
+                 va="bottom", wrap=True)
+    return save_figure(fig, out, "fig_coverage")
+
+
+def _text(v) -> str:
+    return v.strip() if isinstance(v, str) else ""
+
+
 # --- whole folders -----------------------------------------------------------------------------------------
 def draw_run(folder, out=None, methods: list | None = None) -> list[Path]:
     """Every figure of a finished compare.run folder, from its CSVs and figure_data.npz, into ``out`` (default the
@@ -379,11 +423,12 @@ def draw_run(folder, out=None, methods: list | None = None) -> list[Path]:
                             style.select(infos, score, None, TIMESERIES_SERIES))
     paths += fig_overlay(out, data)
     paths += fig_time_per_frame(out, runtime, chosen)
+    paths += fig_coverage(out, metrics, chosen)
     return paths
 
 
 def write_figures(out, result, test: list, meta: dict, config, methods: list | None = None) -> list[Path]:
-    """A run's figure data (figure_data.npz) and then its four figures, drawn from the folder as
+    """A run's figure data (figure_data.npz) and then its figures, drawn from the folder as
     ``python -m compare.figures`` draws them -> written paths."""
     write_figure_data(out, test, meta, config.cache)
     if methods:                           # a named method that could not run is left out, not an error

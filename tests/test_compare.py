@@ -20,7 +20,7 @@ SLOW_FIXTURES = ("run", "flat_rig")   # end-to-end runs of the harness on genera
 METHODS = "cosserat,cosserat-oracle,pcc,tmcalexpwmnet"
 OUTPUTS = ["metrics.csv", "predictions.csv", "runtime.csv", "manifest.json", "figure_data.npz", "table_ablation.md",
            "table_ablation.tex", "table_related_work.md", "table_related_work.tex"] + [
-    f"{stem}.{ext}" for stem in ("fig_errors", "fig_timeseries", "fig_overlay", "fig_time_per_frame")
+    f"{stem}.{ext}" for stem in ("fig_errors", "fig_timeseries", "fig_overlay", "fig_time_per_frame", "fig_coverage")
     for ext in ("png", "pdf")]
 
 
@@ -49,7 +49,7 @@ def test_quick_run_writes_every_file(run):
 def test_compare_figures_redraws_the_runs_figures_from_its_folder(run, tmp_path):
     from compare import figures
     assert figures.main([str(run), "--out", str(tmp_path)]) == 0
-    for stem in ("fig_errors", "fig_timeseries", "fig_overlay", "fig_time_per_frame"):
+    for stem in ("fig_errors", "fig_timeseries", "fig_overlay", "fig_time_per_frame", "fig_coverage"):
         assert (tmp_path / f"{stem}.png").read_bytes() == (run / f"{stem}.png").read_bytes(), stem
 
 

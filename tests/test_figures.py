@@ -12,7 +12,7 @@ from compare.method import Reconstructed, RunCache
 from compare.metrics import Predictions, write_metrics_csv, write_rows
 
 ALL = registry.available_methods()
-STEMS = ("fig_errors", "fig_timeseries", "fig_overlay", "fig_time_per_frame")
+STEMS = ("fig_errors", "fig_timeseries", "fig_overlay", "fig_time_per_frame", "fig_coverage")
 
 
 @pytest.fixture
@@ -199,3 +199,20 @@ def test_run_refuses_figure_methods_it_does_not_run(tmp_path, capsys):
         main(["--methods", "cosserat", "--figure-methods", "pcc", "--out", str(tmp_path / "o")])
     assert "--figure-methods ['pcc'] not in --methods" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()                    # refused before anything was made
+
+
+def test_coverage_figure_shows_contact_and_free_frames_and_marks_what_cannot_be_promised(tmp_path, captured):
+    rows = [{"method": "cosserat", "coverage_2sigma": 0.97, "coverage_2sigma_contact": 0.94,
+             "coverage_2sigma_free": 1.0, "uncertainty_note": "rig calibration did not converge"},
+            {"method": "pcc", "coverage_2sigma": 0.99, "coverage_2sigma_contact": 0.98, "coverage_2sigma_free": 1.0,
+             "uncertainty_note": ""},
+            {"method": "scalexnet", "coverage_2sigma": float("nan")}]            # reports no σ: not drawn
+    figures.fig_coverage(tmp_path, rows, figures.infos_of(["cosserat", "pcc", "scalexnet"]))
+    fig = captured["fig_coverage"]
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_yticklabels()]
+    assert labels == [registry.method_class("cosserat").label + " (a)", registry.method_class("pcc").label]
+    points = {tuple(np.round(line.get_xydata()[0], 3)) for line in ax.lines if len(line.get_xydata()) == 1}
+    assert {(0.94, 0.0), (1.0, 0.0), (0.98, 1.0), (1.0, 1.0)} <= points
+    assert any("(a) rig calibration did not converge" in t.get_text() for t in fig.texts)
+    assert (tmp_path / "fig_coverage.png").is_file() and (tmp_path / "fig_coverage.pdf").is_file()
