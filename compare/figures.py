@@ -387,7 +387,7 @@ def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
                                                     _finite(rows[i.name].get("coverage_2sigma_free"))) if np.isfinite(v)])
     ax.set_xlim(max(0.0, np.floor(20 * low) / 20 - 0.02), 1.01)
     ax.set_ylim(-0.6, len(drawn) - 0.4)
-    ax.set_xlabel("2σ coverage (force components)")
+    ax.set_xlabel("2σ coverage")
     ax.grid(True, axis="x")
     handles = [plt.Line2D([], [], marker="o", color="0.3", ls="none", ms=4.5),
                plt.Line2D([], [], marker="o", mfc="white", mec="0.3", ls="none", ms=7.5)]
