@@ -363,13 +363,16 @@ def fig_time_per_frame(out, runtime: list[dict], chosen: list) -> list[Path]:
 @style.styled
 def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
     """2σ coverage per σ-reporting method: contact frames (filled) and free frames (open), 0.95 dotted; a method
-    whose uncertainty note says its σ cannot be promised gets a letter, explained below the axis -> paths."""
+    whose uncertainty note says its σ cannot be promised is starred, and its note printed below the axis -> paths."""
     rows = {m["method"]: m for m in metrics}
     drawn = [i for i in chosen if i.name in rows and np.isfinite(_finite(rows[i.name].get("coverage_2sigma")))]
     styles = style.styles_for(drawn)
-    notes = [n for n in dict.fromkeys(_text(rows[i.name].get("uncertainty_note")) for i in drawn) if n]
-    letter = {n: "abcdefghijklmnopqrstuvwxyz"[k % 26] for k, n in enumerate(notes)}
-    fig, ax = plt.subplots(figsize=(style.SINGLE_COLUMN_IN, 0.22 * max(len(drawn), 2) + 1.0 + 0.3 * len(notes)),
+    noted = {}                                 # note -> the methods that carry it
+    for inf in drawn:
+        note = _text(rows[inf.name].get("uncertainty_note"))
+        if note:
+            noted.setdefault(note, []).append(inf.legend)
+    fig, ax = plt.subplots(figsize=(style.SINGLE_COLUMN_IN, 0.22 * max(len(drawn), 2) + 1.0 + 0.3 * len(noted)),
                            layout="constrained")
     labels = []
     for y, inf in enumerate(drawn):
@@ -377,8 +380,7 @@ def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
         contact, free = _finite(r.get("coverage_2sigma_contact")), _finite(r.get("coverage_2sigma_free"))
         ax.plot([free], [y], marker=st.marker, mfc="white", mec=st.color, ls="none", ms=7.5, mew=0.9)
         ax.plot([contact], [y], marker=st.marker, color=st.color, ls="none", ms=4.5)
-        note = _text(r.get("uncertainty_note"))
-        labels.append(inf.legend + (f" ({letter[note]})" if note else ""))
+        labels.append(inf.legend + (" *" if _text(r.get("uncertainty_note")) else ""))
     ax.axvline(0.95, color="0.5", lw=0.8, ls=":")
     ax.set_yticks(np.arange(len(drawn)), labels)
     for tick, inf in zip(ax.get_yticklabels(), drawn):
@@ -392,9 +394,9 @@ def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
     handles = [plt.Line2D([], [], marker="o", color="0.3", ls="none", ms=4.5),
                plt.Line2D([], [], marker="o", mfc="white", mec="0.3", ls="none", ms=7.5)]
     style.legend_below(fig, handles, ["contact frames", "free frames"], ncol=2)
-    if notes:
-        fig.text(0.01, 0.0, "\n".join(f"({letter[n]}) {n}" for n in notes), fontsize=5.5, color="0.3",
-                 va="bottom", wrap=True)
+    if noted:
+        fig.text(0.01, 0.0, "\n".join(f"* {', '.join(who)}: {n}" for n, who in noted.items()), fontsize=5.5,
+                 color="0.3", va="bottom", wrap=True)
     return save_figure(fig, out, "fig_coverage")
 
 
