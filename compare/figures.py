@@ -21,6 +21,7 @@ import argparse
 import csv
 import json
 import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -363,7 +364,7 @@ def fig_time_per_frame(out, runtime: list[dict], chosen: list) -> list[Path]:
 @style.styled
 def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
     """2σ coverage per σ-reporting method: contact frames (filled) and free frames (open), 0.95 dotted; a method
-    whose uncertainty note says its σ cannot be promised is starred, and its note printed below the axis -> paths."""
+    whose uncertainty note says its σ cannot be promised is starred, and its note printed above the axis -> paths."""
     rows = {m["method"]: m for m in metrics}
     drawn = [i for i in chosen if i.name in rows and np.isfinite(_finite(rows[i.name].get("coverage_2sigma")))]
     styles = style.styles_for(drawn)
@@ -372,8 +373,11 @@ def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
         note = _text(rows[inf.name].get("uncertainty_note"))
         if note:
             noted.setdefault(note, []).append(inf.legend)
-    fig, ax = plt.subplots(figsize=(style.SINGLE_COLUMN_IN, 0.22 * max(len(drawn), 2) + 1.0 + 0.3 * len(noted)),
+    lines = [w for n, who in noted.items() for w in textwrap.wrap(f"* {', '.join(who)}: {n}", 85)]
+    fig, ax = plt.subplots(figsize=(style.SINGLE_COLUMN_IN, 0.22 * max(len(drawn), 2) + 1.0 + 0.1 * len(lines)),
                            layout="constrained")
+    if lines:                     # the notes above the axis, as the figure's title (the layout makes room for it)
+        fig.suptitle("\n".join(lines), x=0.01, ha="left", fontsize=5.5, color="0.3")
     labels = []
     for y, inf in enumerate(drawn):
         st, r = styles[inf.name], rows[inf.name]
@@ -394,9 +398,6 @@ def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
     handles = [plt.Line2D([], [], marker="o", color="0.3", ls="none", ms=4.5),
                plt.Line2D([], [], marker="o", mfc="white", mec="0.3", ls="none", ms=7.5)]
     style.legend_below(fig, handles, ["contact frames", "free frames"], ncol=2)
-    if noted:
-        fig.text(0.01, 0.0, "\n".join(f"* {', '.join(who)}: {n}" for n, who in noted.items()), fontsize=5.5,
-                 color="0.3", va="bottom", wrap=True)
     return save_figure(fig, out, "fig_coverage")
 
 

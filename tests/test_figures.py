@@ -214,5 +214,5 @@ def test_coverage_figure_shows_contact_and_free_frames_and_marks_what_cannot_be_
     assert labels == [registry.method_class("cosserat").label + " *", registry.method_class("pcc").label]
     points = {tuple(np.round(line.get_xydata()[0], 3)) for line in ax.lines if len(line.get_xydata()) == 1}
     assert {(0.94, 0.0), (1.0, 0.0), (0.98, 1.0), (1.0, 1.0)} <= points
-    assert any(f"* {labels[0][:-2]}: rig calibration did not converge" in t.get_text() for t in fig.texts)
+    assert any(f"* {labels[0][:-2]}: rig calibration did not converge" in t.get_text() for t in [fig._suptitle])
     assert (tmp_path / "fig_coverage.png").is_file() and (tmp_path / "fig_coverage.pdf").is_file()
