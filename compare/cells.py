@@ -21,7 +21,6 @@ calibrations are never shared.
 """
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 import time
@@ -85,14 +84,12 @@ def is_done(root, key: str) -> bool:
 def load_cell(root, key: str) -> tuple:
     """(Predictions, cell.json dict) of a finished cell; the predictions carry each method's uncertainty note
     (what its σ cannot promise) from the cell's metrics.csv."""
-    from .metrics import Predictions
+    from .metrics import Predictions, read_metrics_csv, uncertainty_note_of
     d = cell_dir(root, key)
     preds = Predictions.read_csv(d / "predictions.csv")
     if (d / "metrics.csv").is_file():
-        with open(d / "metrics.csv", newline="") as f:
-            for row in csv.DictReader(f):
-                if (row.get("uncertainty_note") or "").strip():
-                    preds.notes[row["method"]] = row["uncertainty_note"].strip()
+        preds.notes.update({m["method"]: uncertainty_note_of(m) for m in read_metrics_csv(d / "metrics.csv")
+                            if uncertainty_note_of(m)})
     return preds, json.loads((d / "cell.json").read_text())
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import style
+from .metrics import uncertainty_note_of
 from .style import plt
 
 AXES = ("fx", "fy", "fz", "fc")
@@ -370,7 +371,7 @@ def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
     styles = style.styles_for(drawn)
     noted = {}                                 # note -> the methods that carry it
     for inf in drawn:
-        note = _text(rows[inf.name].get("uncertainty_note"))
+        note = uncertainty_note_of(rows[inf.name])
         if note:
             noted.setdefault(note, []).append(inf.legend)
     lines = [w for n, who in noted.items() for w in textwrap.wrap(f"* {', '.join(who)}: {n}", 85)]
@@ -384,7 +385,7 @@ def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
         contact, free = _finite(r.get("coverage_2sigma_contact")), _finite(r.get("coverage_2sigma_free"))
         ax.plot([free], [y], marker=st.marker, mfc="white", mec=st.color, ls="none", ms=7.5, mew=0.9)
         ax.plot([contact], [y], marker=st.marker, color=st.color, ls="none", ms=4.5)
-        labels.append(inf.legend + (" *" if _text(r.get("uncertainty_note")) else ""))
+        labels.append(inf.legend + (" *" if uncertainty_note_of(r) else ""))
     ax.axvline(0.95, color="0.5", lw=0.8, ls=":")
     ax.set_yticks(np.arange(len(drawn)), labels)
     for tick, inf in zip(ax.get_yticklabels(), drawn):
@@ -399,10 +400,6 @@ def fig_coverage(out, metrics: list[dict], chosen: list) -> list[Path]:
                plt.Line2D([], [], marker="o", mfc="white", mec="0.3", ls="none", ms=7.5)]
     style.legend_below(fig, handles, ["contact frames", "free frames"], ncol=2)
     return save_figure(fig, out, "fig_coverage")
-
-
-def _text(v) -> str:
-    return v.strip() if isinstance(v, str) else ""
 
 
 # --- whole folders -----------------------------------------------------------------------------------------

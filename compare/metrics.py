@@ -16,9 +16,9 @@ import numpy as np
 from rigdata.metrics import force_metrics   # the one NaN-aware metric, shared with learned
 from softforce.error_model import coverage_2sigma as coverage_of_errors
 
-__all__ = ["force_metrics", "fmax_of", "coverage_2sigma", "contact_metrics", "Predictions", "write_metrics_csv", "read_metrics_csv",
-           "metrics_from_predictions", "METRIC_COLUMNS", "OPTIONAL_COLUMNS", "TEXT_COLUMNS", "PREDICTION_COLUMNS",
-           "STD_COLUMNS", "CONTACT_COLUMNS"]
+__all__ = ["force_metrics", "fmax_of", "coverage_2sigma", "contact_metrics", "Predictions", "write_metrics_csv",
+           "read_metrics_csv", "metrics_from_predictions", "uncertainty_note_of", "METRIC_COLUMNS", "OPTIONAL_COLUMNS",
+           "TEXT_COLUMNS", "PREDICTION_COLUMNS", "STD_COLUMNS", "CONTACT_COLUMNS"]
 
 METRIC_COLUMNS = ["method", "rmse_fx", "rmse_fy", "rmse_fz", "rmse_fc", "mre_fx", "mre_fy", "mre_fz", "mre_fc",
                   "fmax", "n_frames"]
@@ -202,6 +202,12 @@ def read_metrics_csv(path) -> list[dict]:
                   if r.get(c) not in (None, "")})
         out.append(m)
     return out
+
+
+def uncertainty_note_of(row: dict) -> str:
+    """A metrics row's uncertainty note, what the method's σ cannot promise ('' when absent, empty or not text)."""
+    v = row.get("uncertainty_note")
+    return v.strip() if isinstance(v, str) else ""
 
 
 def metrics_from_predictions(path) -> list[dict]:

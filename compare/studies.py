@@ -13,6 +13,7 @@ import numpy as np
 
 from . import intervals, perturb
 from .cells import cell_dir, cell_key, load_cell
+from .metrics import uncertainty_note_of
 from .registry import method_class
 
 __all__ = ["STUDIES", "base_spec", "plan_robustness", "plan_seeds", "plan_data_size", "robustness_rows",
@@ -38,9 +39,7 @@ METRICS = ("mre_fx", "mre_fy", "mre_fz", "mre_fc", "rmse_fx", "rmse_fy", "rmse_f
 def _row_metrics(m: dict) -> dict:
     """A cell's metrics row -> the study's numbers (METRICS, NaN where the cell has none) and its uncertainty note
     ('' when none: what the method's σ cannot promise, compare.metrics)."""
-    note = m.get("uncertainty_note")
-    return {**{k: m.get(k, float("nan")) for k in METRICS},
-            "uncertainty_note": note.strip() if isinstance(note, str) else ""}
+    return {**{k: m.get(k, float("nan")) for k in METRICS}, "uncertainty_note": uncertainty_note_of(m)}
 
 
 def family_of(name: str) -> str:

@@ -8,7 +8,7 @@ import numpy as np
 
 from . import perturb
 from .intervals import MIN_SEQUENCES
-from .metrics import write_rows
+from .metrics import uncertainty_note_of, write_rows
 from .registry import method_class
 from .tables import _tex
 
@@ -79,13 +79,13 @@ def _coverages(r: dict, marks: dict, suffix: str = "") -> list[str]:
 
 def _mark(r: dict, marks: dict) -> str:
     """' (a)' when the row's uncertainty note has mark a in ``marks``, else ''."""
-    m = marks.get(r.get("uncertainty_note") or "")
+    m = marks.get(uncertainty_note_of(r))
     return f" ({m})" if m else ""
 
 
 def _note_marks(rows: list) -> dict:
     """{uncertainty note: letter} for the distinct non-empty notes of a table's rows, in order (a, b, ...)."""
-    notes = [n for n in dict.fromkeys(r.get("uncertainty_note") or "" for r in rows) if n]
+    notes = [n for n in dict.fromkeys(uncertainty_note_of(r) for r in rows) if n]
     return {n: "abcdefghijklmnopqrstuvwxyz"[k % 26] for k, n in enumerate(notes)}
 
 

@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 from . import cited
+from .metrics import uncertainty_note_of
 from .style import without_aliases
 
 AXES = ("fx", "fy", "fz", "fc")
@@ -70,12 +71,6 @@ def _coverage_key(metrics: list[dict]) -> str:
     return COVERAGE_CONTACT if any(COVERAGE_CONTACT in m for m in metrics) else "coverage_2sigma"
 
 
-def _note(m: dict) -> str:
-    """A metrics row's uncertainty note ('' when absent, empty or not text)."""
-    v = m.get("uncertainty_note")
-    return v.strip() if isinstance(v, str) else ""
-
-
 def _note_marks(rows: list[dict]) -> dict:
     """{row label: letter} for the measured rows with a non-empty uncertainty note (a, b, ...)."""
     noted = [r for r in rows if r.get("note")]
@@ -95,7 +90,7 @@ def ablation_rows(metrics: list[dict], methods: dict, dataset_label: str) -> lis
                      (None, None, None),
                      "rmse": tuple(m[f"rmse_{a}"] for a in AXES), "mre": tuple(m[f"mre_{a}"] for a in AXES),
                      "source": f"measured on {dataset_label}{_own(meth)}", "n_frames": m["n_frames"], "measured": True,
-                     "coverage": m.get(cov), "note": _note(m)})
+                     "coverage": m.get(cov), "note": uncertainty_note_of(m)})
     for c in cited.TABLE_I:
         rows.append({"label": c["label"], "name": "", "gt": False, "inputs": c["inputs"], "rmse": c["rmse"], "mre": c["mre"],
                      "source": cited.TABLE_I_SOURCE, "n_frames": None, "measured": False, "coverage": None,
