@@ -88,8 +88,8 @@ def load_cell(root, key: str) -> tuple:
     d = cell_dir(root, key)
     preds = Predictions.read_csv(d / "predictions.csv")
     if (d / "metrics.csv").is_file():
-        preds.notes.update({m["method"]: uncertainty_note_of(m) for m in read_metrics_csv(d / "metrics.csv")
-                            if uncertainty_note_of(m)})
+        notes = {m["method"]: uncertainty_note_of(m) for m in read_metrics_csv(d / "metrics.csv")}
+        preds.notes.update({name: note for name, note in notes.items() if note})
     return preds, json.loads((d / "cell.json").read_text())
 
 

@@ -10,7 +10,7 @@ from . import perturb
 from .intervals import MIN_SEQUENCES
 from .metrics import uncertainty_note_of, write_rows
 from .registry import method_class
-from .tables import _tex
+from .tables import _tex, note_letters
 
 __all__ = ["write_rows", "robustness_table", "seeds_table", "ranking_table", "data_size_table",
            "robustness_figures", "seeds_figure", "data_size_figure", "write_table"]
@@ -86,7 +86,7 @@ def _mark(r: dict, marks: dict) -> str:
 def _note_marks(rows: list) -> dict:
     """{uncertainty note: letter} for the distinct non-empty notes of a table's rows, in order (a, b, ...)."""
     notes = [n for n in dict.fromkeys(uncertainty_note_of(r) for r in rows) if n]
-    return {n: "abcdefghijklmnopqrstuvwxyz"[k % 26] for k, n in enumerate(notes)}
+    return note_letters(notes)
 
 
 def _coverage_note(marks: dict) -> str:

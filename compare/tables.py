@@ -74,7 +74,12 @@ def _coverage_key(metrics: list[dict]) -> str:
 def _note_marks(rows: list[dict]) -> dict:
     """{row label: letter} for the measured rows with a non-empty uncertainty note (a, b, ...)."""
     noted = [r for r in rows if r.get("note")]
-    return {r["label"]: "abcdefghijklmnopqrstuvwxyz"[k % 26] for k, r in enumerate(noted)}
+    return note_letters(r["label"] for r in noted)
+
+
+def note_letters(keys) -> dict:
+    """{key: letter} for the keys in order (a, b, ...): the marks that tie a table's values to its footnotes."""
+    return {key: "abcdefghijklmnopqrstuvwxyz"[k % 26] for k, key in enumerate(keys)}
 
 
 def ablation_rows(metrics: list[dict], methods: dict, dataset_label: str) -> list[dict]:
