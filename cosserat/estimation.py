@@ -31,6 +31,7 @@ normalisers, the mixture); :mod:`cosserat.priors` holds the priors, :mod:`cosser
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from functools import lru_cache
 from typing import Protocol
 
@@ -39,7 +40,7 @@ from scipy.special import log_ndtr
 
 from .contact import Plate
 from .fit import (CONTACT, FORCE, FREE, FrameProblem, Hypothesis, HypothesisFit, Layout, fit_hypothesis,
-                  project_feasible, refinish)
+                  project_feasible, refinish, sliding_rows)
 from .fit import matched_residuals  # noqa: F401  (re-exported: the calibrations' residuals)
 from .matching import closest_points
 from .noise import MAX_POINTS, PointNoise, average_points
@@ -149,6 +150,43 @@ def _warm_fits(warm_start) -> dict:
     return {}
 
 
+def contact_anchor(previous, plate: Plate) -> tuple:
+    """(the previous frame's contact tip (3,) m, the std (m) of each in-plane component of the tip's
+    displacement since), or (None, 0.0) when that frame was not in contact (posterior probability <= 0.5) or
+    has no converged contact fit. The std is √2 times the previous tip's in-plane Laplace std (the current
+    tip is taken as well measured as the last)."""
+    fit = _warm_fits(previous).get(CONTACT.name)
+    if fit is None or fit.tip is None or fit.tip_grad is None or not \
+            getattr(previous, "contact_probability", float("nan")) > 0.5:
+        return None, 0.0
+    n = np.asarray(plate.normal)
+    G = (np.eye(3) - np.outer(n, n)) @ fit.tip_grad[:, :3]
+    var = float(np.trace(G @ np.asarray(fit.covariance, float) @ G.T)) / 2.0
+    if not np.isfinite(var) or var <= 0:
+        return None, 0.0
+    return np.asarray(fit.tip, float).copy(), math.sqrt(2.0 * var)
+
+
+def _sliding(frame: FrameProblem, fit: HypothesisFit, previous, max_iterations: int) -> HypothesisFit:
+    """The contact fit refitted with the sliding-friction rows when its tip slid on the plate since the
+    previous frame's contact (cosserat.fit.sliding_rows: the friction on the cone's edge, opposite the motion);
+    the fit itself otherwise, or when the refit does not converge. The rows inform the force and its
+    covariance, not the choice of hypothesis: the refit keeps the cone-only fit's evidence."""
+    anchor, sd = contact_anchor(previous, frame.plate)
+    scale = float(np.sqrt(np.trace(np.asarray(frame.prior.covariance)) / 3.0))
+    rows = sliding_rows(frame.plate, anchor, sd, fit.tip, fit.force, scale)
+    if not len(rows):
+        return fit
+    frame.slip = rows
+    try:
+        again = fit_hypothesis(frame, CONTACT, fit.theta, fit.x, max_iterations, False, fit.dc_dx)
+    finally:
+        frame.slip = None
+    if not again.converged:
+        return fit
+    return replace(again, log_evidence=fit.log_evidence, iterations=fit.iterations + again.iterations)
+
+
 def _start(frame: FrameProblem, hyp: Hypothesis, warm: HypothesisFit | None, warm_shape):
     """(θ0, x0, cold, dc/dx near x0 or None) for a hypothesis: the previous frame's solution of the same kind
     (x moved to first order by the change of the loads), else the rest state."""
@@ -238,6 +276,8 @@ def estimate(model: ModelSide, tensions, points, *, statistics: StatisticalModel
             again = fit_hypothesis(frame, hyp, theta0, x0, int(max_iterations), True)
             if again.converged and (not fit.converged or -again.log_evidence < -fit.log_evidence):
                 fit = again
+        if hyp is CONTACT and fit.converged:
+            fit = _sliding(frame, fit, warm_start, int(max_iterations))
         fits.append(fit)
     if frame.noise is None and len(fits) > 1:
         # one noise scale for all hypotheses (their evidences must describe the same data the same way)

@@ -19,12 +19,14 @@ from .contact import Plate
 from .solution import Shape
 
 __all__ = ["Hypothesis", "HypothesisFit", "FORCE", "CONTACT", "FREE", "FrameProblem", "Layout", "matched_residuals",
-           "fit_hypothesis", "project_feasible", "refinish"]
+           "fit_hypothesis", "project_feasible", "refinish", "sliding_rows"]
 
 STEP_SIGMA = 0.05              # converged: the undamped step from the iterate is below 5 % of every std,
 STALL_SIGMA = 0.2              # or below 20 % of it when the step just taken (damped) was below 5 %
 _IID_FLOOR = 1e-12             # m: floor of the residual-estimated iid noise scale
 FEASIBILITY_TOL = 1e-8         # relative: a constraint G δ <= h holds within FEASIBILITY_TOL (1 + |h|) (the QP's)
+SLIP_Z = 2.0                   # the tip moved on the plate by more than 2 std of the measured displacement: it slides
+FRICTION_REL_STD = 0.1         # relative std of the plate's Coulomb coefficient in the sliding rows
 
 
 # --- hypotheses --------------------------------------------------------------------------------------
@@ -93,6 +95,7 @@ class FrameProblem:
     tau_std: np.ndarray | None = None
     counts: np.ndarray | None = None      # (M,) observed points each fitted point averages (None: one each)
     observed: np.ndarray | None = None    # (M0, 3) the observed points before averaging
+    slip: np.ndarray | None = None        # (k, 3) sliding-friction rows R on F of the contact hypothesis (R F)
 
     def __post_init__(self):
         self.noise_given = self.noise is not None
@@ -202,6 +205,41 @@ def _plate_rows(frame: FrameProblem, hyp: Hypothesis, P, dP):
     return np.array([rho]), (drho * dz)[None, :]
 
 
+def sliding_rows(plate: Plate, anchor, displacement_std: float, tip, force, force_std: float) -> np.ndarray:
+    """Coulomb sliding as rows on the tip force: (plate, previous contact point (3,) m, std (m) of each in-plane
+    component of the tip's measured displacement, tip (3,) m, force (3,) N, a force scale (N)) -> (k, 3) R,
+    whose residual is R F (k = 2 when the tip slid, else 0).
+
+    A tip that has moved on the plate from ``anchor`` by d, |d| > SLIP_Z ``displacement_std``, slides, and
+    friction then sits on the cone's edge opposite the motion: F_t = −μ F_n ŝ, ŝ = d / |d| (maximum
+    dissipation). The rows are the two in-plane components of F_t + μ F_n ŝ over
+    σ = μ F_n √((σ_d / |d|)² + FRICTION_REL_STD²): the direction's error from the displacement's noise and
+    the declared coefficient's uncertainty, with F_n from ``force`` (at least a tenth of ``force_std``).
+    No rows without friction or without a motion above the noise.
+
+    Example
+    -------
+    >>> plate = Plate((0.02, 0.0, 0.14), (-1.0, 0.0, 0.0), friction=0.5)
+    >>> edge = 0.2 * (np.asarray(plate.normal) - 0.5 * np.array([0.0, 1.0, 0.0]))   # sliding along +y
+    >>> R = sliding_rows(plate, (0.02, 0.0, 0.14), 5e-4, (0.02, 5e-3, 0.14), edge, 0.1)
+    >>> R.shape, bool(np.allclose(R @ edge, 0.0))
+    ((2, 3), True)
+    """
+    mu = plate.friction
+    if anchor is None or mu <= 0 or not displacement_std > 0:
+        return np.zeros((0, 3))
+    n = np.asarray(plate.normal)
+    proj = np.eye(3) - np.outer(n, n)
+    d = proj @ (np.asarray(tip, float) - np.asarray(anchor, float))
+    dist = float(np.linalg.norm(d))
+    if dist <= SLIP_Z * displacement_std:
+        return np.zeros((0, 3))
+    fn = max(float(np.asarray(force, float) @ n), 0.1 * float(force_std))
+    sd = mu * fn * math.hypot(displacement_std / dist, FRICTION_REL_STD)
+    basis = np.linalg.svd(proj)[0][:, :2].T                  # (2, 3) an orthonormal basis of the plate
+    return basis @ (proj + mu * np.outer(d / dist, n)) / sd
+
+
 def _match_last_to_tip(match, s_nodes, P, T) -> None:
     """Match the last observed point to the model's tip node (point to point), in place."""
     match.s[-1] = s_nodes[-1]
@@ -214,7 +252,7 @@ def _match_last_to_tip(match, s_nodes, P, T) -> None:
 
 def _evaluate(frame: FrameProblem, hyp: Hypothesis, layout: Layout, theta, x, want_jac: bool, fixed_s=None,
               sigma_iid=None, W=None, match=None) -> _Eval:
-    """Stack the whitened data, prior and plate residuals at (θ, x) (x already an equilibrium).
+    """Stack the whitened data, prior, plate and sliding-friction residuals at (θ, x) (x already an equilibrium).
 
     ``W`` reuses a whitening (a trial step is judged with the whitening of the point it starts from);
     ``match`` the point matches of an evaluation at the same (θ, x).
@@ -274,6 +312,9 @@ def _evaluate(frame: FrameProblem, hyp: Hypothesis, layout: Layout, theta, x, wa
     rp, Ap = _plate_rows(frame, hyp, P, dP)
     rows.append(rp)
     jacs.append(Ap)
+    if hyp.plate == "contact" and layout.nf and frame.slip is not None:
+        rows.append(frame.slip @ F)
+        jacs.append(frame.slip @ layout.dF if want_jac else None)
     rho = np.concatenate(rows)
     A = np.vstack(jacs) if want_jac else None
     return _Eval(theta=np.array(theta, float), x=np.array(x, float), F=F, tau=tau, rho=rho, A=A,
