@@ -16,6 +16,9 @@ their derivatives, and a rest state to start from. Everything else is here, shar
   |F_t| <= μ F·n, inequality constraints of the step's QP) and *free* (F = 0 and the tip in front of the
   plate). Each is fitted; their Laplace evidences decide between them, and the estimate is the posterior
   mixture (mean and covariance), so an undecided frame reports a large covariance, not a confident guess.
+- **Sliding**: a contact tip that moved on the plate since the previous contact frame (the warm start) by more
+  than the measurement's noise slides; the contact fit is refitted with its friction on the cone's edge,
+  opposite the motion (:func:`cosserat.fit.sliding_rows`), keeping the cone-only fit's evidence.
 - **Solver**: reduced-space Gauss–Newton with Levenberg–Marquardt damping; every step a small QP (CasADi's
   ``conic`` with DAQP) when a constraint could be active; every iterate is an equilibrium of the model.
 - **Uncertainty**: the Laplace covariance (inverse Gauss–Newton Hessian of the negative log posterior) at
@@ -171,7 +174,8 @@ def _sliding(frame: FrameProblem, fit: HypothesisFit, previous, max_iterations: 
     """The contact fit refitted with the sliding-friction rows when its tip slid on the plate since the
     previous frame's contact (cosserat.fit.sliding_rows: the friction on the cone's edge, opposite the motion);
     the fit itself otherwise, or when the refit does not converge. The rows inform the force and its
-    covariance, not the choice of hypothesis: the refit keeps the cone-only fit's evidence."""
+    covariance, not the choice of hypothesis: the refit keeps the cone-only fit's evidence. (Without a noise
+    model the final refinish under the shared noise scale recomputes the covariance without the rows.)"""
     anchor, sd = contact_anchor(previous, frame.plate)
     scale = float(np.sqrt(np.trace(np.asarray(frame.prior.covariance)) / 3.0))
     rows = sliding_rows(frame.plate, anchor, sd, fit.tip, fit.force, scale)
