@@ -72,6 +72,8 @@ class HypothesisFit:
     tip_grad: np.ndarray | None = None   # (3, 3 + n) its derivative with respect to (F, τ)
     dc_dx: np.ndarray | None = None      # (ni, ni) equilibrium Jacobian at x (the next frame's chord steps)
     dx_dload: np.ndarray | None = None   # (ni, 3 + n) dx/d(F, τ) along the equilibrium (its predictor)
+    anchor: np.ndarray | None = None     # (3,) m contact: the stick point the next frame's slide is measured from
+    anchor_std: float = 0.0              # m, std of each in-plane component of that point
 
     @property
     def name(self) -> str:

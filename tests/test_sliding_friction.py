@@ -73,3 +73,23 @@ def test_a_sliding_tip_recovers_the_friction_the_shape_cannot_see(monkeypatch):
     assert np.max(sliding.std) < 0.5 * np.max(cone_only.std)             # the direction was information
     # the rows do not move the contact decision (the evidence is the cone-only one)
     assert sliding.contact_probability == pytest.approx(cone_only.contact_probability, abs=1e-3)
+
+
+def test_the_stick_point_is_carried_until_a_measured_slide_moves_it():
+    """The anchor is where the tip last settled: set at touchdown, kept through a frame without a measured
+    slide (so slow slides add up), moved to the slide's end after one."""
+    (t1, st1), (t2, st2) = slid_pair()
+    rng = np.random.default_rng(2)
+    kw = dict(noise=NOISE, plate=PLATE, prior=cosserat.ForcePrior.isotropic(0.5))
+    contact = lambda e: next(h for h in e.hypotheses if h.name == "contact")      # noqa: E731
+    e1 = estimate_tip_force(ROBOT, t1, observe(st1.shape, rng), **kw)
+    np.testing.assert_array_equal(contact(e1).anchor, contact(e1).tip)            # touchdown
+    e_still = estimate_tip_force(ROBOT, t1, observe(st1.shape, rng), warm_start=e1, **kw)   # the tip stays
+    np.testing.assert_array_equal(contact(e_still).anchor, contact(e1).anchor)
+    assert contact(e_still).anchor_std == pytest.approx(contact(e1).anchor_std)
+    anchor, sd = estimation.contact_anchor(e_still, PLATE)
+    np.testing.assert_array_equal(anchor, contact(e1).tip)
+    assert sd == pytest.approx(np.sqrt(2.0) * contact(e1).anchor_std)
+    e2 = estimate_tip_force(ROBOT, t2, observe(st2.shape, rng), warm_start=e_still, **kw)   # it slides 4.6 mm
+    np.testing.assert_array_equal(contact(e2).anchor, contact(e2).tip)
+    assert np.linalg.norm(contact(e2).anchor - contact(e1).anchor) > 3e-3
