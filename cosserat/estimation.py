@@ -16,8 +16,8 @@ their derivatives, and a rest state to start from. Everything else is here, shar
   |F_t| <= μ F·n, inequality constraints of the step's QP) and *free* (F = 0 and the tip in front of the
   plate). Each is fitted; their Laplace evidences decide between them, and the estimate is the posterior
   mixture (mean and covariance), so an undecided frame reports a large covariance, not a confident guess.
-- **Sliding**: a contact tip that moved on the plate since the previous contact frame (the warm start) by more
-  than the measurement's noise slides; the contact fit is refitted with its friction on the cone's edge,
+- **Sliding**: a contact tip that moved on the plate from its last stick point (carried by the warm start) by
+  more than the measurement's noise slides; the contact fit is refitted with its friction on the cone's edge,
   opposite the motion (:func:`cosserat.fit.sliding_rows`), keeping the cone-only fit's evidence.
 - **Solver**: reduced-space Gauss–Newton with Levenberg–Marquardt damping; every step a small QP (CasADi's
   ``conic`` with DAQP) when a constraint could be active; every iterate is an equilibrium of the model.

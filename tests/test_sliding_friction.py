@@ -1,6 +1,6 @@
-"""Coulomb sliding in the estimator: a tip that moved on the plate since the last contact frame slides, so its
+"""Coulomb sliding in the estimator: a tip that moved on the plate from its last stick point slides, so its
 friction sits on the cone's edge, opposite the motion (maximum dissipation). The sliding rows carry that into
-the fit; they inform the force, not the contact decision."""
+the fit; they inform the force, not the contact decision; the stick point is carried along the sequence."""
 import numpy as np
 import pytest
 
