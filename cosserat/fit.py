@@ -15,7 +15,7 @@ from scipy.special import log_ndtr
 from .matching import chord_arclength, closest_points, matched_jacobian, points_at
 from .noise import PointNoise, whitening
 from .priors import ForcePrior, TensionPrior
-from .contact import Plate
+from .contact import Plate, _plane_basis
 from .solution import Shape
 
 __all__ = ["Hypothesis", "HypothesisFit", "FORCE", "CONTACT", "FREE", "FrameProblem", "Layout", "matched_residuals",
@@ -238,8 +238,7 @@ def sliding_rows(plate: Plate, anchor, displacement_std: float, tip, force, forc
         return np.zeros((0, 3))
     fn = max(float(np.asarray(force, float) @ n), 0.1 * float(force_std))
     sd = mu * fn * math.hypot(displacement_std / dist, FRICTION_REL_STD)
-    basis = np.linalg.svd(proj)[0][:, :2].T                  # (2, 3) an orthonormal basis of the plate
-    return basis @ (proj + mu * np.outer(d / dist, n)) / sd
+    return np.vstack(_plane_basis(n)) @ (proj + mu * np.outer(d / dist, n)) / sd
 
 
 def _match_last_to_tip(match, s_nodes, P, T) -> None:
