@@ -153,20 +153,17 @@ def _warm_fits(warm_start) -> dict:
     return {}
 
 
-def contact_anchor(previous, plate: Plate) -> tuple:
+def contact_anchor(previous) -> tuple:
     """(the stick point (3,) m the previous frame's contact left, the std (m) of each in-plane component of the
     tip's displacement from it), or (None, 0.0) when that frame was not in contact (posterior probability
-    <= 0.5) or has no converged contact fit. The stick point is where the tip last settled: the end of the
-    last measured slide, or the touchdown; a frame without a measured slide leaves it where it was, so slow
+    <= 0.5) or has no converged contact fit with one. The stick point is where the tip last settled: the end of
+    the last measured slide, or the touchdown; a frame without a measured slide leaves it where it was, so slow
     slides add up over frames. The std is √2 times the point's in-plane Laplace std (the current tip is taken
     as well measured)."""
     fit = _warm_fits(previous).get(CONTACT.name)
-    if fit is None or not getattr(previous, "contact_probability", float("nan")) > 0.5:
+    if fit is None or fit.anchor is None or not getattr(previous, "contact_probability", float("nan")) > 0.5:
         return None, 0.0
-    if fit.anchor is not None:
-        return np.asarray(fit.anchor, float).copy(), math.sqrt(2.0) * fit.anchor_std
-    sd = _tip_std(fit, plate)
-    return (None, 0.0) if sd is None else (np.asarray(fit.tip, float).copy(), math.sqrt(2.0) * sd)
+    return np.asarray(fit.anchor, float).copy(), math.sqrt(2.0) * fit.anchor_std
 
 
 def _tip_std(fit: HypothesisFit, plate: Plate) -> float | None:
@@ -186,24 +183,25 @@ def _sliding(frame: FrameProblem, fit: HypothesisFit, previous, max_iterations: 
     point. The fit itself when the refit does not converge. The rows inform the force and its covariance,
     not the choice of hypothesis: the refit keeps the cone-only fit's evidence. (Without a noise model the
     final refinish under the shared noise scale recomputes the covariance without the rows.)"""
-    anchor, sd = contact_anchor(previous, frame.plate)
+    anchor, sd = contact_anchor(previous)
     here = _tip_std(fit, frame.plate)
     if anchor is None:
         return fit if here is None else replace(fit, anchor=fit.tip.copy(), anchor_std=here)
+    kept = sd / math.sqrt(2.0)                     # the stick point's own std
     scale = float(np.sqrt(np.trace(np.asarray(frame.prior.covariance)) / 3.0))
     rows = sliding_rows(frame.plate, anchor, sd, fit.tip, fit.force, scale)
     if not len(rows):
-        return replace(fit, anchor=anchor, anchor_std=sd / math.sqrt(2.0))
+        return replace(fit, anchor=anchor, anchor_std=kept)
     frame.slip = rows
     try:
         again = fit_hypothesis(frame, CONTACT, fit.theta, fit.x, max_iterations, False, fit.dc_dx)
     finally:
         frame.slip = None
-    if not again.converged:
-        return replace(fit, anchor=fit.tip.copy(), anchor_std=sd / math.sqrt(2.0) if here is None else here)
+    if not again.converged:                        # it slid: the stick point moves to the cone-only fit's tip
+        return replace(fit, anchor=fit.tip.copy(), anchor_std=kept if here is None else here)
     here = _tip_std(again, frame.plate)
     return replace(again, log_evidence=fit.log_evidence, iterations=fit.iterations + again.iterations,
-                   anchor=again.tip.copy(), anchor_std=sd / math.sqrt(2.0) if here is None else here)
+                   anchor=again.tip.copy(), anchor_std=kept if here is None else here)
 
 
 def _start(frame: FrameProblem, hyp: Hypothesis, warm: HypothesisFit | None, warm_shape):

@@ -568,12 +568,14 @@ def _finish(frame, hyp, layout, ev: _Eval, converged, message, iterations) -> Hy
 
 
 def refinish(frame: FrameProblem, fit: HypothesisFit) -> HypothesisFit:
-    """Recompute a fit's covariance and evidence under frame.noise (same θ, x)."""
+    """Recompute a fit's covariance and evidence under frame.noise (same θ, x; the stick point kept)."""
     if not np.isfinite(fit.log_evidence):
         return fit
     layout = Layout(frame, fit.hypothesis)
     ev = _evaluate(frame, fit.hypothesis, layout, fit.theta, fit.x, True)
-    return _finish(frame, fit.hypothesis, layout, ev, fit.converged, fit.message, fit.iterations)
+    out = _finish(frame, fit.hypothesis, layout, ev, fit.converged, fit.message, fit.iterations)
+    out.anchor, out.anchor_std = fit.anchor, fit.anchor_std
+    return out
 
 
 

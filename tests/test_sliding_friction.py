@@ -64,7 +64,7 @@ def test_a_sliding_tip_recovers_the_friction_the_shape_cannot_see(monkeypatch):
     e1 = estimate_tip_force(ROBOT, t1, observe(st1.shape, rng), **kw)
     pts = observe(st2.shape, rng)
     sliding = estimate_tip_force(ROBOT, t2, pts, warm_start=e1, **kw)
-    monkeypatch.setattr(estimation, "contact_anchor", lambda previous, plate: (None, 0.0))
+    monkeypatch.setattr(estimation, "contact_anchor", lambda previous: (None, 0.0))
     cone_only = estimate_tip_force(ROBOT, t2, pts, warm_start=e1, **kw)
     assert sliding.converged and cone_only.converged
     err_s, err_c = (np.linalg.norm(e.force - st2.force) for e in (sliding, cone_only))
@@ -87,7 +87,7 @@ def test_the_stick_point_is_carried_until_a_measured_slide_moves_it():
     e_still = estimate_tip_force(ROBOT, t1, observe(st1.shape, rng), warm_start=e1, **kw)   # the tip stays
     np.testing.assert_array_equal(contact(e_still).anchor, contact(e1).anchor)
     assert contact(e_still).anchor_std == pytest.approx(contact(e1).anchor_std)
-    anchor, sd = estimation.contact_anchor(e_still, PLATE)
+    anchor, sd = estimation.contact_anchor(e_still)
     np.testing.assert_array_equal(anchor, contact(e1).tip)
     assert sd == pytest.approx(np.sqrt(2.0) * contact(e1).anchor_std)
     e2 = estimate_tip_force(ROBOT, t2, observe(st2.shape, rng), warm_start=e_still, **kw)   # it slides 4.6 mm
