@@ -30,7 +30,8 @@ from .noise import PointNoise, fit_point_noise
 from .robot import TendonRobot
 from .validation import as_count, as_points, as_tolerance
 
-__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "measure_noise", "contact_gap_std",
+__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "measure_noise", "residual_samples",
+           "contact_gap_std",
            "undetermined_motors"]
 
 MIN_FREE_FRAMES = 20   # contact-free frames enough to calibrate the map on them alone
@@ -174,44 +175,60 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
 
 
 def _noise_at(robot, m, pwm, frames, time, runs, camera):
-    """The PointNoise of frames (known forces) at a calibrated robot and map (see measure_errors)."""
+    """The PointNoise of frames (known forces) at a calibrated robot and map (see measure_errors), a constant
+    std along the rod: the weights of the rig fit."""
     idx = np.array([int(f.index) for f in frames])
     tau = map_tensions(m, pwm, idx, time, runs)
     return measure_errors(build_model("cosserat", robot), tau, np.array([np.asarray(f.force, float) for f in frames]),
-                          [np.asarray(f.points, float) for f in frames], camera)
+                          [np.asarray(f.points, float) for f in frames], camera, profile=False)
 
 
-def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list, camera_B=None,
-                   min_std: float = 2e-5):
-    """PointNoise of a model side on frames with known forces and mapped tensions, or None with < 4 frames.
+def residual_samples(side, tensions: np.ndarray, forces: np.ndarray, points: list, camera_B=None
+                     ) -> tuple[list, list]:
+    """(The ResidualSamples (list), the indices of their frames) of a model side's equilibria under known forces
+    (F, 3) N and mapped tensions (F, n) N against the observed points (list of (M, 3) m in B), outlier frames
+    left out; what :func:`measure_errors` fits a PointNoise to.
 
-    Takes the side (any rod model), the tensions the calibrated map gives (F, n) N, the known forces (F, 3) N
-    and the observed points (list of (M, 3) m in B). Each frame's equilibrium under those loads is matched to
-    its points and nothing is fitted per frame, so the residuals hold every error the estimator will face —
-    reconstruction, the map's tension error and the model's own — and their depth, lateral and along-rod
-    components (view from ``camera_B``) give the PointNoise by maximum likelihood, each std at least
-    ``min_std`` (m; e.g. the reconstruction's resolution).
+    Each frame's equilibrium under those loads is matched to its points and nothing is fitted per frame, so
+    the residuals hold every error the estimator will face: reconstruction, the map's tension error and the
+    model's own. A Gaussian model describes the inliers: failed reconstructions (beyond OUTLIER_FACTOR times
+    the median RMS) are left out, to the estimator's misfit test ("points the model cannot explain").
     """
-    samples, rms = [], []
-    for tau, F, pts in zip(np.asarray(tensions, float), np.asarray(forces, float), points):
+    samples, rms, index = [], [], []
+    for i, (tau, F, pts) in enumerate(zip(np.asarray(tensions, float), np.asarray(forces, float), points)):
         x, ok = side.equilibrium(side.rest(F, tau), F, tau)
         if not ok:
             continue
         e, _, match = matched_residuals(side, x, F, tau, pts)
         samples.append(residual_sample(e, match, camera_B))
         rms.append(float(np.sqrt(np.mean(np.sum(e**2, axis=1)))))
-    if len(samples) < 4:
-        return None
-    # a Gaussian model describes the inliers; failed reconstructions (far beyond the rest) are left out and
-    # left to the estimator's misfit test ("points the model cannot explain")
+        index.append(i)
+    if not samples:
+        return [], []
     limit = OUTLIER_FACTOR * float(np.median(rms))
-    kept = [smp for smp, v in zip(samples, rms) if v <= limit]
+    kept = [j for j, v in enumerate(rms) if v <= limit]
+    return [samples[j] for j in kept], [index[j] for j in kept]
+
+
+def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list, camera_B=None,
+                   min_std: float = 2e-5, profile: bool = True):
+    """PointNoise of a model side on frames with known forces and mapped tensions, or None with < 4 frames.
+
+    Takes the side (any rod model), the tensions the calibrated map gives (F, n) N, the known forces (F, 3) N
+    and the observed points (list of (M, 3) m in B); the residuals (:func:`residual_samples`) give the
+    PointNoise by maximum likelihood (``cosserat.fit_point_noise``: depth, lateral and along-rod components seen
+    from ``camera_B``; with ``profile`` each correlated std may vary along the rod), each std at least
+    ``min_std`` (m; e.g. the reconstruction's resolution).
+    """
+    kept, _ = residual_samples(side, tensions, forces, points, camera_B)
+    if len(kept) < 4:
+        return None
     return fit_point_noise(kept, camera_B=None if camera_B is None else tuple(np.asarray(camera_B, float)),
-                           min_std=min_std)
+                           min_std=min_std, length=side.robot.length, profile=profile)
 
 
 def measure_noise(model, tensions, forces, points: list, camera_B=None, *, robot: TendonRobot | None = None,
-                  min_std: float = 2e-5):
+                  min_std: float = 2e-5, profile: bool = True):
     """PointNoise measured on frames of known load for any rod model, or None with fewer than 4 usable frames.
 
     ``model`` is a name ("cosserat" | "pcc" | "prbm", then ``robot`` is the calibrated TendonRobot) or an
@@ -224,7 +241,8 @@ def measure_noise(model, tensions, forces, points: list, camera_B=None, *, robot
     if forces.shape[1:] != (3,) or len(forces) != len(tensions) or len(points) != len(forces):
         raise ValueError(f"tensions ({tensions.shape}), forces ({forces.shape}, must be (F, 3)) and points "
                          f"({len(points)} frames) must describe the same frames")
-    return measure_errors(model_side(model, robot), tensions, forces, list(points), camera_B, min_std=min_std)
+    return measure_errors(model_side(model, robot), tensions, forces, list(points), camera_B, min_std=min_std,
+                          profile=profile)
 
 
 def contact_gap_std(side, tensions: np.ndarray, forces: np.ndarray, plate) -> float:

@@ -13,7 +13,12 @@ covariance plus white noise,
 
     k(s, s') = std² exp(−|s − s'| / corr) + white² δ(s, s'),
 
-the two independent of each other. Where the visible rod ends (points matched to an end of the model curve)
+the two independent of each other. The errors need not be as large everywhere along the rod: an error of the
+tensions or of the model grows from the clamped base to the tip, and the silhouette's ends (the clamp, the tip
+cap) are located worse than its middle. So each component's correlated std may follow a measured *profile*
+along the rod, ``std · m(s / length)`` with m piecewise linear in log at the fractions PROFILE_KNOTS of the rod's
+length (the covariance is then ``m_i m_j std² exp(−|s_i − s_j| / corr) + white² δ_ij``, still a valid one);
+a constant profile is the stationary model above. Where the visible rod ends (points matched to an end of the model curve)
 the error along t counts as well, with its own ``end_std``: it carries the uncertainty of where the silhouette
 ends, which is what makes the axial force barely observable.
 
@@ -28,7 +33,8 @@ part). The estimator's cost then stays bounded (linear in the point count for th
 more than ``MAX_POINTS`` points are refused.
 
 :func:`fit_point_noise` measures these parameters (maximum likelihood) from the residuals of frames whose
-loads are known (contact-free frames, F = 0), so that the scale of the noise is measured, never assumed.
+loads are known, so that the scale of the noise is measured, never assumed; the profile is kept only where it
+explains those residuals better than a constant std by more than its extra parameters can (BIC).
 """
 from __future__ import annotations
 
@@ -45,6 +51,8 @@ _WHITE_FLOOR = 0.02  # white std at least this fraction of the correlated std (c
 MIN_END_SAMPLES = 3  # observed end residuals needed to measure end_std (else the point error stands in)
 MAX_FIT_POINTS = 200      # more observed points than this are averaged in stretches (average_points)
 MAX_POINTS = 100_000      # more than this are refused (no reconstruction of one rod holds as many)
+#: fractions of the rod's length at which a std profile is given (its log is linear in between)
+PROFILE_KNOTS = (0.0, 0.1, 0.25, 0.5, 0.75, 1.0)
 
 
 def _nonneg(name: str, v) -> float:
@@ -61,7 +69,8 @@ class PointNoise:
     ``lateral_*`` and ``depth_*`` are (correlated std (m), correlation length (m), white std (m)) of the error
     components across and along the line of sight; ``end_std`` (m) the error along the rod of the two end
     points; ``camera_B`` (3,) the camera centre in the base frame (None: no preferred direction, both normal
-    components take the lateral parameters).
+    components take the lateral parameters). ``lateral_profile`` / ``depth_profile`` (len(PROFILE_KNOTS),) are
+    the correlated std's multipliers at those fractions of ``length`` (m) along the rod (None: constant).
 
     Example
     -------
@@ -78,6 +87,9 @@ class PointNoise:
     depth_white: float = 1e-3
     end_std: float = 1e-3
     camera_B: tuple | None = None
+    lateral_profile: tuple | None = None
+    depth_profile: tuple | None = None
+    length: float | None = None
 
     def __post_init__(self):
         for name in ("lateral_std", "lateral_corr", "lateral_white", "depth_std", "depth_corr", "depth_white",
@@ -93,6 +105,20 @@ class PointNoise:
             if c.shape != (3,) or not np.all(np.isfinite(c)):
                 raise ValueError(f"camera_B must be 3 finite numbers (m, base frame), got {self.camera_B!r}")
             object.__setattr__(self, "camera_B", tuple(float(v) for v in c))
+        for name in ("lateral_profile", "depth_profile"):
+            prof = getattr(self, name)
+            if prof is None:
+                continue
+            m = np.asarray(prof, dtype=float)
+            if m.shape != (len(PROFILE_KNOTS),) or not np.all(np.isfinite(m)) or np.any(m <= 0):
+                raise ValueError(f"{name} must be {len(PROFILE_KNOTS)} positive numbers (std multipliers at "
+                                 f"{PROFILE_KNOTS} of the length), got {prof!r}")
+            object.__setattr__(self, name, tuple(float(v) for v in m))
+        if self.profiled and not (self.length is not None and np.isfinite(self.length) and self.length > 0):
+            raise ValueError(f"a std profile needs length > 0 (m: the rod length its fractions refer to), "
+                             f"got {self.length!r}")
+        if self.length is not None:
+            object.__setattr__(self, "length", float(self.length))
 
     @classmethod
     def isotropic(cls, std: float) -> "PointNoise":
@@ -111,29 +137,47 @@ class PointNoise:
     def as_dict(self) -> dict:
         """JSON-friendly parameters (m)."""
         out = {k: getattr(self, k) for k in ("lateral_std", "lateral_corr", "lateral_white", "depth_std",
-                                            "depth_corr", "depth_white", "end_std")}
+                                            "depth_corr", "depth_white", "end_std", "length")}
         out["camera_B"] = None if self.camera_B is None else list(self.camera_B)
+        for k in ("lateral_profile", "depth_profile"):
+            out[k] = None if getattr(self, k) is None else list(getattr(self, k))
         return out
+
+    @property
+    def profiled(self) -> bool:
+        """True when either component's std follows a profile along the rod."""
+        return self.lateral_profile is not None or self.depth_profile is not None
+
+    def point_std(self, which: str, s) -> np.ndarray:
+        """The correlated std (M,) m of the ``which`` component at arc lengths s (M,) m (its profile applied)."""
+        s = np.asarray(s, float)
+        return getattr(self, which + "_std") * _profile_at(getattr(self, which + "_profile"), s, self.length)
 
     def covariance(self, which: str, s: np.ndarray, counts: np.ndarray | None = None) -> np.ndarray:
         """Covariance (M, M) m² of the ``which`` ("lateral" or "depth") error component at arc lengths s (M,);
         ``counts`` (M,) the number of points each one averages (None: single points)."""
+        s = np.asarray(s, float)
         std, corr, white = (getattr(self, f"{which}_{k}") for k in ("std", "corr", "white"))
-        return _kernel(np.asarray(s, float), std, corr, white, counts)
+        return _kernel_at(np.abs(s[:, None] - s[None, :]), std, corr, white, counts, self.point_std(which, s))
 
 
-def _kernel(s, std, corr, white, counts=None):
-    return _kernel_at(np.abs(s[:, None] - s[None, :]), std, corr, white, counts)
+def _profile_at(profile, s: np.ndarray, length) -> np.ndarray:
+    """Std multipliers (...,) of a profile (or ones) at arc lengths s (...,) m of a rod of ``length`` m."""
+    if profile is None:
+        return np.ones(np.shape(s))
+    u = np.clip(np.asarray(s, float) / length, 0.0, 1.0)
+    return np.exp(np.interp(u, PROFILE_KNOTS, np.log(profile)))
 
 
-def _kernel_at(ds, std, corr, white, counts=None):
+def _kernel_at(ds, std, corr, white, counts=None, g=None):
     """The covariance (..., M, M) of point errors at arc-length distances ds (..., M, M) (a batch of frames
-    with the same point count, or one)."""
+    with the same point count, or one); ``g`` (..., M) the correlated std at each point (None: ``std``)."""
     white = max(white, _WHITE_FLOOR * std, _MIN_STD)
     M = ds.shape[-1]
     K = np.eye(M) * white**2 if counts is None else np.diag(white**2 / np.asarray(counts, float))
     if std > 0:
-        K = K + std**2 * (np.exp(-ds / corr) if corr > 0 else np.eye(M))
+        shape = np.exp(-ds / corr) if corr > 0 else np.eye(M)
+        K = K + (std**2 * shape if g is None else g[..., :, None] * g[..., None, :] * shape)
     return K
 
 
@@ -266,25 +310,35 @@ class ResidualSample:
 
 
 class _Likelihood:
-    """The negative log-likelihood of one direction's residuals of many frames under (std, corr, white), the
-    frames batched by their point count (their distance matrices computed once)."""
+    """The negative log-likelihood of one direction's residuals of many frames, the frames batched by their point
+    count (their distance matrices computed once). Called with log (std, corr, white), the stationary model; or
+    with log (m_1 … m_K, corr, white), the correlated std m_k at the PROFILE_KNOTS fractions of ``length``."""
 
-    def __init__(self, samples: list, which: str):
+    def __init__(self, samples: list, which: str, length: float | None = None):
         groups = {}
         for smp in samples:
             groups.setdefault(len(smp.s), []).append(smp)
+        self.length = length
         self.groups = []
         for smps in groups.values():
             S = np.stack([np.asarray(x.s, float) for x in smps])
             R = np.stack([np.asarray(getattr(x, which), float) for x in smps])
-            self.groups.append((np.abs(S[:, :, None] - S[:, None, :]), R[:, :, None]))
+            self.groups.append((np.abs(S[:, :, None] - S[:, None, :]), R[:, :, None], S))
 
     def __call__(self, params) -> float:
-        std, corr, white = np.exp(params)
+        params = np.asarray(params, float)
+        corr, white = np.exp(params[-2:])
+        if len(params) == 3:
+            std, profile = float(np.exp(params[0])), None
+        else:
+            m = np.exp(params[:-2])
+            std = float(np.exp(np.mean(params[:-2])))      # the geometric mean: the profile's typical std
+            profile = m / std
         total = 0.0
-        for ds, R in self.groups:
+        for ds, R, S in self.groups:
+            g = None if profile is None else std * _profile_at(profile, S, self.length)
             try:
-                C = np.linalg.cholesky(_kernel_at(ds, std, corr, white))
+                C = np.linalg.cholesky(_kernel_at(ds, std, corr, white, g=g))
             except np.linalg.LinAlgError:
                 return np.inf
             z = np.linalg.solve(C, R)
@@ -292,13 +346,21 @@ class _Likelihood:
         return total
 
 
-def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5) -> PointNoise:
+#: frames of known load needed before a std profile along the rod is fitted at all
+MIN_PROFILE_SAMPLES = 8
+
+
+def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5, length: float | None = None,
+                    profile: bool = True) -> PointNoise:
     """Maximum-likelihood PointNoise from residual samples of frames with known loads (list of ResidualSample).
 
     Each direction's (std, corr, white) maximises the Gaussian-process likelihood of all frames together;
     ``end_std`` is the RMS of the end points' along-rod residuals (with fewer than MIN_END_SAMPLES of them, at
-    least the larger direction's total point std). Standard deviations are floored at
-    ``min_std`` (m). Raises ValueError with fewer than 2 samples.
+    least the larger direction's total point std). Standard deviations are floored at ``min_std`` (m). With
+    ``profile`` and at least MIN_PROFILE_SAMPLES frames, each direction's correlated std may also vary along
+    the rod (``length`` m, the rod's length the profile's fractions refer to; None: the longest arc length
+    among the samples): the profile is kept where it lowers the negative log-likelihood by more than BIC's
+    price of its extra parameters. Raises ValueError with fewer than 2 samples.
 
     Example
     -------
@@ -307,20 +369,25 @@ def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5) -> Poin
     >>> smp = [ResidualSample(s, rng.normal(0, 2e-3, 30), rng.normal(0, 3e-4, 30), rng.normal(0, 1e-3, 2))
     ...        for _ in range(40)]
     >>> noise = fit_point_noise(smp)
-    >>> bool(1.5e-3 < np.hypot(noise.depth_std, noise.depth_white) < 2.5e-3)
-    True
+    >>> bool(1.5e-3 < np.hypot(noise.depth_std, noise.depth_white) < 2.5e-3), noise.depth_profile
+    (True, None)
     """
     from scipy.optimize import minimize
 
     samples = [smp for smp in samples if len(smp.s) >= 2]
     if len(samples) < 2:
         raise ValueError("fit_point_noise needs residuals of at least 2 frames")
-    out = {}
+    if length is None:
+        length = max(float(np.max(smp.s)) for smp in samples)
+    length = float(length)
+    if not (np.isfinite(length) and length > 0):
+        raise ValueError(f"length must be a positive number of metres, got {length!r}")
+    out, profiles = {}, {}
     span = max(float(np.median([np.ptp(smp.s) for smp in samples])), 1e-3)
     for which in ("depth", "lateral"):
         r = np.concatenate([getattr(smp, which) for smp in samples])
         rms = max(float(np.sqrt(np.mean(r**2))), min_std)
-        best, likelihood = None, _Likelihood(samples, which)
+        best, likelihood = None, _Likelihood(samples, which, length)
         for c0 in (0.05, 0.3, 1.0):            # several correlation lengths (fractions of the visible span)
             x0 = np.log([0.9 * rms, c0 * span, 0.3 * rms])
             res = minimize(likelihood, x0, method="Nelder-Mead",
@@ -328,6 +395,10 @@ def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5) -> Poin
             if best is None or res.fun < best.fun:
                 best = res
         std, corr, white = np.exp(best.x)
+        profiles[which] = None
+        shaped = _fit_profile(likelihood, best, len(samples), r.size) if profile and std > min_std else None
+        if shaped is not None:
+            std, corr, white, profiles[which] = shaped
         corr = float(np.clip(corr, 1e-4, 10 * span))
         out[which] = (max(std, min_std), corr, max(white, min_std))
     (ls, lc, lw), (ds, dc, dw) = out["lateral"], out["depth"]
@@ -337,5 +408,26 @@ def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5) -> Poin
     stand_in = max(float(np.hypot(ls, lw)), float(np.hypot(ds, dw)))
     rms = float(np.sqrt(np.mean(along**2))) if along.size else 0.0
     end_std = max(rms if along.size >= MIN_END_SAMPLES else max(rms, stand_in), min_std)
+    profiled = any(v is not None for v in profiles.values())
     return PointNoise(lateral_std=ls, lateral_corr=lc, lateral_white=lw, depth_std=ds, depth_corr=dc,
-                      depth_white=dw, end_std=end_std, camera_B=camera_B)
+                      depth_white=dw, end_std=end_std, camera_B=camera_B, lateral_profile=profiles["lateral"],
+                      depth_profile=profiles["depth"], length=length if profiled else None)
+
+
+def _fit_profile(likelihood: _Likelihood, flat, n_frames: int, n_values: int):
+    """(std, corr, white, profile) maximising ``likelihood`` with the correlated std free at each of
+    PROFILE_KNOTS, or None: fewer than MIN_PROFILE_SAMPLES frames, or a profile that does not lower the negative
+    log-likelihood below the constant std's (``flat``, its scipy result) by BIC's price of its k − 1 extra
+    parameters over ``n_values`` residuals."""
+    from scipy.optimize import minimize
+
+    if n_frames < MIN_PROFILE_SAMPLES:
+        return None
+    k = len(PROFILE_KNOTS)
+    x0 = np.concatenate([np.full(k, flat.x[0]), flat.x[1:]])
+    res = minimize(likelihood, x0, method="L-BFGS-B", bounds=[(flat.x[0] - 5.0, flat.x[0] + 5.0)] * k + [(None, None)] * 2)
+    if not (np.isfinite(res.fun) and res.fun < flat.fun - 0.5 * (k - 1) * np.log(n_values)):
+        return None
+    std = float(np.exp(np.mean(res.x[:k])))
+    corr, white = np.exp(res.x[k:])
+    return std, float(corr), float(white), tuple(np.exp(res.x[:k]) / std)

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 import cosserat
-from cosserat.calibration import contact_gap_std
+from cosserat.calibration import contact_gap_std, residual_samples
 
 from .calibration import (SharedCalibration, fit_failed, fitted_scale_std, frames_under, priors_of, refit_rig,
                           rig_converged)
@@ -93,6 +93,16 @@ def scale_uncertainty(rig_record: dict, refits: list) -> tuple[float, str]:
     return fitted, how
 
 
+def paired_gain(base: dict, other: dict) -> tuple[float, float]:
+    """{frame: error norm N} of two error models on the same frames -> (mean of base − other over the frames
+    both estimated, N; its standard error, N; inf with fewer than two such frames)."""
+    common = sorted(set(base) & set(other))
+    d = np.array([base[k] - other[k] for k in common])
+    if len(d) < 2:
+        return float("nan"), float("inf")
+    return float(np.mean(d)), float(np.std(d, ddof=1) / np.sqrt(len(d)))
+
+
 def better_noise_scale(norms: dict) -> tuple[float, list]:
     """{noise factor: {frame: error norm N}} -> (the factor to use, [[factor, mean norm, paired gain's standard
     error]]): the one with the smallest mean error, if its gain over the measured noise (factor 1) exceeds
@@ -100,12 +110,10 @@ def better_noise_scale(norms: dict) -> tuple[float, list]:
     base = norms[1.0]
     table, best, best_mean = [], 1.0, float(np.mean(list(base.values()))) if base else np.inf
     for f, n in norms.items():
-        common = sorted(set(base) & set(n))
-        d = np.array([base[k] - n[k] for k in common])
+        gain, se = paired_gain(base, n)
         mean = float(np.mean(list(n.values()))) if n else np.inf
-        se = float(np.std(d, ddof=1) / np.sqrt(len(d))) if len(d) > 1 else np.inf
         table.append([f, mean, se])
-        if f != 1.0 and len(d) > 1 and np.mean(d) > 2 * se and mean < best_mean:
+        if f != 1.0 and gain > 2 * se and mean < best_mean:
             best, best_mean = f, mean
     return best, table
 
@@ -158,11 +166,23 @@ class ModelCalibration:
     force_scale_std: float = 0.0
 
 
-def _measure(side, frames: list, rig) -> cosserat.PointNoise | None:
+def _measure(side, frames: list, rig) -> dict | None:
+    """The noise measured on frames of known load {form: PointNoise}, or None with too few frames: "constant"
+    (maximum likelihood, a constant std along the rod) and, where the residuals support one, "profile" (the
+    std following a profile along the rod), for the check to choose between."""
     if len(frames) < MIN_NOISE_FRAMES:
         return None
-    return cosserat.measure_noise(side, np.array([c[0] for c in frames]), np.array([c[1] for c in frames]),
-                                  [c[2] for c in frames], rig.camera_B, min_std=resolution(rig))
+    samples, _ = residual_samples(side, np.array([c[0] for c in frames]), np.array([c[1] for c in frames]),
+                                  [c[2] for c in frames], rig.camera_B)
+    if len(samples) < MIN_NOISE_FRAMES:
+        return None
+    kw = {"camera_B": None if rig.camera_B is None else tuple(np.asarray(rig.camera_B, float)),
+          "min_std": resolution(rig), "length": side.robot.length}
+    forms = {"constant": cosserat.fit_point_noise(samples, profile=False, **kw)}
+    profiled = cosserat.fit_point_noise(samples, **kw)
+    if profiled.profiled:
+        forms["profile"] = profiled
+    return forms
 
 
 def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:
@@ -193,7 +213,8 @@ def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:
 
 def _cv_folds(shared: SharedCalibration, name: str, side, frames: dict, groups: dict, robot,
               refit: bool) -> tuple[list, str, list]:
-    """Cross-validation folds [(noise, the fold's held-out frames, robot, force prior, contact probability)], how
+    """Cross-validation folds [({form: noise} (see _measure), the fold's held-out frames, robot, force prior,
+    contact probability)], how
     they were made, and each fold's rig refit record. With ``refit`` the rig model (map, modulus) is refitted
     on the other folds' calibration frames only (softforce.calibration.refit_rig), the held-out frames'
     tensions are those of that fold's map, the noise is measured at that fold's model and (folds by sequence)
@@ -213,10 +234,10 @@ def _cv_folds(shared: SharedCalibration, name: str, side, frames: dict, groups: 
                                       shared.rig.plate is not None, fold_robot)
             refits.append({k: rec.get(k) for k in ("converged", "message", "frames_used")} |
                           {"youngs_modulus_Pa": fold_robot.youngs_modulus})
-        noise = _measure(fold_side, [cal[j] for j in train_j], shared.rig)
+        forms = _measure(fold_side, [cal[j] for j in train_j], shared.rig)
         held = [cal[j] for j in held_j] + [check[j] for j in check_j]
-        if noise is not None and held:
-            folds.append((noise, held, fold_robot, prior, pc))
+        if forms is not None and held:
+            folds.append((forms, held, fold_robot, prior, pc))
     if refit:
         stopped = sum(not r.get("converged") for r in refits)
         how += (f", rig model refitted per fold (at most {shared.fit_data['max_iterations']} iterations"
@@ -246,7 +267,8 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     rig = shared.rig
     record = {}
     tprior = None                        # the map's tension error is part of the measured point noise
-    noise = _measure(side, cal, rig)
+    forms = _measure(side, cal, rig)
+    noise = None if forms is None else forms["constant"]
     plate = rig.plate
     gap = float("nan")
     if plate is not None and len(cal) >= MIN_NOISE_FRAMES:
@@ -254,21 +276,23 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         # contact term by it was measured to lose more (the lateral force the plate pins) than it gains;
         # the coverage check below decides
         gap = contact_gap_std(side, np.array([c[0] for c in cal]), np.array([c[1] for c in cal]), plate)
-    record["measured"] = {"noise": None if noise is None else noise.as_dict(), "contact_gap_rms_m": gap,
+    record["measured"] = {"noise": None if noise is None else noise.as_dict(),
+                          "noise_profile": forms["profile"].as_dict() if forms and "profile" in forms else None,
+                          "contact_gap_rms_m": gap,
                           "plate_position_std_m": None if plate is None else plate.position_std}
     if noise is None:
         folds, how = [], "not run: fewer than 4 calibration frames"
     elif len(check) >= MIN_CHECK_FRAMES:
-        folds = [(noise, check, robot, shared.prior, shared.contact_probability)]
+        folds = [(forms, check, robot, shared.prior, shared.contact_probability)]
         how = f"held out: {len(check)} check frames"
     else:
         refit = own and robot is shared.robot and bool(shared.fit_data) and name in cosserat.MODEL_NAMES
         folds, how, record["fold_refits"] = _cv_folds(shared, name, side, frames, groups, robot, refit)
     force_scale_std, scale_how = scale_uncertainty(shared.record, record.get("fold_refits") or [])
     scale, inflation, prior_inflation, coverage = 1.0, 1.0, 1.0, float("nan")
-    tried, accuracy = [], []
+    tried, accuracy, form = [], [], "constant"
 
-    def check_estimates(factor, pfactor):
+    def check_estimates(factor, pfactor, form="constant"):
         """Errors (N, 3) N and stds (N, 3) N of the checked frames, how many were left out, and {frame: error
         norm (N)} of every check frame (a frame without a trusted estimate counts the prior mean's error).
         With a plate the checked frames are the contact frames (a contact frame read as free counts, as a miss):
@@ -276,8 +300,9 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         dilute it. Without one, every frame but those trivially covered (F = 0 read as F = 0 with σ ≈ 0)."""
         pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
         err, std, trivial, norms = [], [], 0, {}
-        for i, (fold_noise, held, fold_robot, fold_prior, pc) in enumerate(folds):
-            nz, pr = fold_noise.scaled(factor), scaled_prior(fold_prior, pfactor)
+        for i, (fold_forms, held, fold_robot, fold_prior, pc) in enumerate(folds):
+            nz = fold_forms.get(form, fold_forms["constant"]).scaled(factor)
+            pr = scaled_prior(fold_prior, pfactor)
             for j, (tau, F, pts, tip_obs, contact) in enumerate(held):
                 # a frame without a trusted estimate costs what the prior mean would miss by
                 norms[(i, j)] = float(np.linalg.norm(np.asarray(fold_prior.mean) - F))
@@ -303,14 +328,23 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         return bool(np.isfinite(cov) and n and cov >= COVERAGE_TARGET - coverage_tolerance(n))
 
     if folds:
+        # 0. the noise whose std follows a profile along the rod, where it estimates the checked frames' known
+        #    forces better than the constant std by twice the paired standard error (else the constant one);
         # 1. the noise scale that estimates the checked frames' known forces best (the measured one, or wider
         #    where the model's own error is not the Gaussian it is measured as);
         # 2. the reported covariance scaled until the checked errors are covered; if even 8x does not cover
         #    them, what the data cannot see is mis-stated too: the force prior is tempered as well
-        runs = {f: check_estimates(f, 1.0) for f in NOISE_STEPS}
-        inflation, accuracy = better_noise_scale({f: r[3] for f, r in runs.items()})
+        runs = {1.0: check_estimates(1.0, 1.0)}
+        if "profile" in forms:
+            profiled = check_estimates(1.0, 1.0, "profile")
+            gain, se = paired_gain(runs[1.0][3], profiled[3])
+            record["noise_profile_check"] = {"gain_N": gain, "standard_error_N": se}
+            if gain > 2 * se:
+                form, runs = "profile", {1.0: profiled}
+        runs.update({f: check_estimates(f, 1.0, form) for f in NOISE_STEPS if f != 1.0})
+        inflation, accuracy = better_noise_scale({f: runs[f][3] for f in NOISE_STEPS})
         for pfactor in (1.0,) + PRIOR_INFLATION_STEPS:
-            err, std, trivial, _ = runs[inflation] if pfactor == 1.0 else check_estimates(inflation, pfactor)
+            err, std, trivial, _ = runs[inflation] if pfactor == 1.0 else check_estimates(inflation, pfactor, form)
             for c in STD_SCALE_STEPS:
                 coverage = coverage_2sigma(err, c * std)
                 tried.append([c, pfactor, coverage, len(err), trivial])
@@ -319,12 +353,13 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                     break
             if reached(coverage, 3 * len(err)) or not len(err):
                 break
-        noise = noise.scaled(inflation)
+        noise = forms[form].scaled(inflation)
         if plate is not None:
             plate = replace(plate, position_std=plate.position_std * inflation)
     prior = scaled_prior(shared.prior, prior_inflation)
     n_checked = tried[-1][3] if tried else 0
-    record.update(force_scale_std=force_scale_std, force_scale_std_from=scale_how,
+    record.update(noise_form="none" if noise is None else "profile" if noise.profiled else "constant",
+                  force_scale_std=force_scale_std, force_scale_std_from=scale_how,
                   inflation=inflation, noise_scale_mean_error_N=accuracy, std_scale=scale,
                   prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
                   check_frames=len(check), check=how, checked_frames=n_checked,
