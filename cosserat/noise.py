@@ -18,9 +18,11 @@ tensions or of the model grows from the clamped base to the tip, and the silhoue
 cap) are located worse than its middle. So each component's correlated std may follow a measured *profile*
 along the rod, ``std · m(s / length)`` with m piecewise linear in log at the fractions PROFILE_KNOTS of the rod's
 length (the covariance is then ``m_i m_j std² exp(−|s_i − s_j| / corr) + white² δ_ij``, still a valid one);
-a constant profile is the stationary model above. Where the visible rod ends (points matched to an end of the model curve)
-the error along t counts as well, with its own ``end_std``: it carries the uncertainty of where the silhouette
-ends, which is what makes the axial force barely observable.
+a constant profile is the stationary model above.
+
+Where the visible rod ends (points matched to an end of the model curve) the error along t counts as well,
+with its own ``end_std``: it carries the uncertainty of where the silhouette ends, which is what makes the
+axial force barely observable.
 
 **Many points.** Under this model more points along the rod stop adding information once they are closer
 together than the noise resolves: within a stretch much shorter than the correlation length the correlated
@@ -43,8 +45,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import lapack
 
-__all__ = ["PointNoise", "ResidualSample", "fit_point_noise", "whitening", "directions", "average_points",
-           "MAX_FIT_POINTS", "MAX_POINTS"]
+__all__ = ["PointNoise", "ResidualSample", "fit_point_noise", "fit_point_noise_forms", "whitening", "directions",
+           "average_points", "MAX_FIT_POINTS", "MAX_POINTS", "PROFILE_KNOTS"]
 
 _MIN_STD = 1e-6      # m: floor of every standard deviation (keeps the covariances invertible)
 _WHITE_FLOOR = 0.02  # white std at least this fraction of the correlated std (conditioning)
@@ -372,6 +374,14 @@ def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5, length:
     >>> bool(1.5e-3 < np.hypot(noise.depth_std, noise.depth_white) < 2.5e-3), noise.depth_profile
     (True, None)
     """
+    constant, profiled = fit_point_noise_forms(samples, camera_B, min_std, length, profile)
+    return constant if profiled is None else profiled
+
+
+def fit_point_noise_forms(samples: list, camera_B=None, min_std: float = 2e-5, length: float | None = None,
+                          profile: bool = True) -> tuple[PointNoise, PointNoise | None]:
+    """(The maximum-likelihood PointNoise with a constant std along the rod, the one with a std profile or None
+    where BIC keeps none) from residual samples of frames with known loads; see :func:`fit_point_noise`."""
     from scipy.optimize import minimize
 
     samples = [smp for smp in samples if len(smp.s) >= 2]
@@ -382,7 +392,7 @@ def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5, length:
     length = float(length)
     if not (np.isfinite(length) and length > 0):
         raise ValueError(f"length must be a positive number of metres, got {length!r}")
-    out, profiles = {}, {}
+    flat, shaped = {}, {}
     span = max(float(np.median([np.ptp(smp.s) for smp in samples])), 1e-3)
     for which in ("depth", "lateral"):
         r = np.concatenate([getattr(smp, which) for smp in samples])
@@ -395,23 +405,26 @@ def fit_point_noise(samples: list, camera_B=None, min_std: float = 2e-5, length:
             if best is None or res.fun < best.fun:
                 best = res
         std, corr, white = np.exp(best.x)
-        profiles[which] = None
-        shaped = _fit_profile(likelihood, best, len(samples), r.size) if profile and std > min_std else None
-        if shaped is not None:
-            std, corr, white, profiles[which] = shaped
-        corr = float(np.clip(corr, 1e-4, 10 * span))
-        out[which] = (max(std, min_std), corr, max(white, min_std))
-    (ls, lc, lw), (ds, dc, dw) = out["lateral"], out["depth"]
+        flat[which] = (std, corr, white, None)
+        fit = _fit_profile(likelihood, best, len(samples), r.size) if profile and std > min_std else None
+        shaped[which] = flat[which] if fit is None else fit
     along = np.concatenate([smp.along_end for smp in samples])
-    # too few observed ends to measure their error: the larger point error stands in (never a white-noise
-    # floor, which would pin a later frame's observed tip to microns)
-    stand_in = max(float(np.hypot(ls, lw)), float(np.hypot(ds, dw)))
-    rms = float(np.sqrt(np.mean(along**2))) if along.size else 0.0
-    end_std = max(rms if along.size >= MIN_END_SAMPLES else max(rms, stand_in), min_std)
-    profiled = any(v is not None for v in profiles.values())
-    return PointNoise(lateral_std=ls, lateral_corr=lc, lateral_white=lw, depth_std=ds, depth_corr=dc,
-                      depth_white=dw, end_std=end_std, camera_B=camera_B, lateral_profile=profiles["lateral"],
-                      depth_profile=profiles["depth"], length=length if profiled else None)
+
+    def noise_of(parts: dict) -> PointNoise:
+        (ls, lc, lw, lp), (ds, dc, dw, dp) = (
+            (max(std, min_std), float(np.clip(corr, 1e-4, 10 * span)), max(white, min_std), prof)
+            for std, corr, white, prof in (parts["lateral"], parts["depth"]))
+        # too few observed ends to measure their error: the larger point error stands in (never a white-noise
+        # floor, which would pin a later frame's observed tip to microns)
+        stand_in = max(float(np.hypot(ls, lw)), float(np.hypot(ds, dw)))
+        rms = float(np.sqrt(np.mean(along**2))) if along.size else 0.0
+        end_std = max(rms if along.size >= MIN_END_SAMPLES else max(rms, stand_in), min_std)
+        return PointNoise(lateral_std=ls, lateral_corr=lc, lateral_white=lw, depth_std=ds, depth_corr=dc,
+                          depth_white=dw, end_std=end_std, camera_B=camera_B, lateral_profile=lp,
+                          depth_profile=dp, length=length if lp is not None or dp is not None else None)
+
+    constant = noise_of(flat)
+    return constant, (noise_of(shaped) if any(v[3] is not None for v in shaped.values()) else None)
 
 
 def _fit_profile(likelihood: _Likelihood, flat, n_frames: int, n_values: int):
@@ -425,7 +438,8 @@ def _fit_profile(likelihood: _Likelihood, flat, n_frames: int, n_values: int):
         return None
     k = len(PROFILE_KNOTS)
     x0 = np.concatenate([np.full(k, flat.x[0]), flat.x[1:]])
-    res = minimize(likelihood, x0, method="L-BFGS-B", bounds=[(flat.x[0] - 5.0, flat.x[0] + 5.0)] * k + [(None, None)] * 2)
+    bounds = [(flat.x[0] - 5.0, flat.x[0] + 5.0)] * k + [(None, None)] * 2     # multipliers within e^±5 of the std
+    res = minimize(likelihood, x0, method="L-BFGS-B", bounds=bounds)
     if not (np.isfinite(res.fun) and res.fun < flat.fun - 0.5 * (k - 1) * np.log(n_values)):
         return None
     std = float(np.exp(np.mean(res.x[:k])))

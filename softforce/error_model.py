@@ -31,6 +31,7 @@ import numpy as np
 
 import cosserat
 from cosserat.calibration import contact_gap_std, residual_samples
+from cosserat.noise import fit_point_noise_forms
 
 from .calibration import (SharedCalibration, fit_failed, fitted_scale_std, frames_under, priors_of, refit_rig,
                           rig_converged)
@@ -178,11 +179,8 @@ def _measure(side, frames: list, rig) -> dict | None:
         return None
     kw = {"camera_B": None if rig.camera_B is None else tuple(np.asarray(rig.camera_B, float)),
           "min_std": resolution(rig), "length": side.robot.length}
-    forms = {"constant": cosserat.fit_point_noise(samples, profile=False, **kw)}
-    profiled = cosserat.fit_point_noise(samples, **kw)
-    if profiled.profiled:
-        forms["profile"] = profiled
-    return forms
+    constant, profiled = fit_point_noise_forms(samples, **kw)
+    return {"constant": constant} if profiled is None else {"constant": constant, "profile": profiled}
 
 
 def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:

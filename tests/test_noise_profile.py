@@ -32,7 +32,8 @@ def test_profiled_covariance_is_the_stationary_one_scaled_point_by_point():
         0.02 * flat.depth_std, 1e-6) ** 2) + np.eye(len(S)) * white**2
     assert np.allclose(prof.covariance("depth", S), expected, rtol=1e-12, atol=0.0)
     # the profile's values at its knots, linear in log between them
-    assert np.allclose(prof.point_std("lateral", np.array(PROFILE_KNOTS) * LENGTH), prof.lateral_std * np.array(PROFILE))
+    knots = np.array(PROFILE_KNOTS) * LENGTH
+    assert np.allclose(prof.point_std("lateral", knots), prof.lateral_std * np.array(PROFILE))
     mid = 0.5 * (PROFILE_KNOTS[0] + PROFILE_KNOTS[1]) * LENGTH
     assert prof.point_std("lateral", [mid])[0] == pytest.approx(prof.lateral_std * np.sqrt(PROFILE[0] * PROFILE[1]))
 
