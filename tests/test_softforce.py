@@ -340,3 +340,50 @@ def test_a_version_1_sensor_file_loads_without_the_force_scale_term(sensor, tmp_
         sensor_io.VERSION = written
     again = softforce.load(old)
     assert again.stats.force_scale_std == 0.0 and again.stats.std_scale == sensor.stats.std_scale
+
+
+def _profiled(noise: cosserat.PointNoise, multipliers) -> cosserat.PointNoise:
+    return replace(noise, lateral_profile=tuple(multipliers), depth_profile=tuple(multipliers), length=0.15)
+
+
+def test_the_check_takes_the_std_profile_only_for_a_significant_gain(few_check, monkeypatch):
+    from softforce import error_model
+    shared, _ = few_check
+    measured = error_model.fit_point_noise_forms
+
+    def with_profile(multipliers):
+        def forms(samples, **kw):
+            constant, _ = measured(samples, **kw)
+            return constant, _profiled(constant, multipliers)
+        return forms
+
+    # a profile of ones is the constant covariance: no gain, so the constant noise stays
+    monkeypatch.setattr(error_model, "fit_point_noise_forms", with_profile([1.0] * 6))
+    rec = _pcc_check(shared)
+    assert rec["noise_profile_check"]["gain_N"] == 0.0 and rec["noise_form"] == "constant"
+    # whatever the profile, the record's choice is the rule's: the profile where its gain exceeds 2 SE
+    monkeypatch.setattr(error_model, "fit_point_noise_forms", with_profile([4.0, 1.0, 0.3, 0.3, 1.0, 4.0]))
+    cal = error_model.calibrate_error_model(shared, "pcc", cosserat.build_model("pcc", shared.robot),
+                                            cosserat.estimator_of("pcc"))
+    chk = cal.record["noise_profile_check"]
+    taken = chk["gain_N"] > 2 * chk["standard_error_N"]
+    assert cal.record["noise_form"] == ("profile" if taken else "constant")
+    assert cal.noise.profiled == taken
+    assert cal.record["measured"]["noise_profile"]["lateral_profile"] == [4.0, 1.0, 0.3, 0.3, 1.0, 4.0]
+
+
+def test_a_sensor_with_a_std_profile_saves_and_loads_it(sensor, tiny, tmp_path):
+    noise = _profiled(sensor.stats.noise, [2.0, 1.0, 0.5, 0.5, 1.0, 3.0])
+    profiled = softforce.Sensor(sensor.model, sensor.meta, sensor.robot, sensor.tension_map,
+                                replace(sensor.stats, noise=noise), sensor.depth_kind, sensor.seed, sensor.record)
+    path = tmp_path / "profiled.sensor"
+    profiled.save(path)
+    again = softforce.load(path)
+    assert again.stats.noise == noise and again.stats.noise.profiled
+    seq = softforce.load_dataset(tiny).split("test")[0]
+    a, b, flat = _estimates(profiled, seq), _estimates(again, seq), _estimates(sensor, seq)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.force, y.force)
+        np.testing.assert_array_equal(x.covariance, y.covariance)
+    # the profile is used: the estimates are not the constant-noise sensor's
+    assert any(not np.allclose(x.covariance, z.covariance) for x, z in zip(a, flat) if x.converged and z.converged)
