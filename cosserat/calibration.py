@@ -31,8 +31,7 @@ from .robot import TendonRobot
 from .validation import as_count, as_points, as_tolerance
 
 __all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "measure_noise", "residual_samples",
-           "contact_gap_std",
-           "undetermined_motors"]
+           "contact_gap_std", "undetermined_motors"]
 
 MIN_FREE_FRAMES = 20   # contact-free frames enough to calibrate the map on them alone
 OUTLIER_FACTOR = 4.0   # noise measurement: frames beyond 4x the median RMS misfit are outliers, not noise

@@ -387,11 +387,10 @@ def fit_point_noise_forms(samples: list, camera_B=None, min_std: float = 2e-5, l
     samples = [smp for smp in samples if len(smp.s) >= 2]
     if len(samples) < 2:
         raise ValueError("fit_point_noise needs residuals of at least 2 frames")
-    if length is None:
-        length = max(float(np.max(smp.s)) for smp in samples)
-    length = float(length)
-    if not (np.isfinite(length) and length > 0):
-        raise ValueError(f"length must be a positive number of metres, got {length!r}")
+    if profile:
+        length = float(max(float(np.max(smp.s)) for smp in samples) if length is None else length)
+        if not (np.isfinite(length) and length > 0):
+            raise ValueError(f"length must be a positive number of metres, got {length!r}")
     flat, shaped = {}, {}
     span = max(float(np.median([np.ptp(smp.s) for smp in samples])), 1e-3)
     for which in ("depth", "lateral"):

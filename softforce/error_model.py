@@ -1,12 +1,15 @@
 """A rod model's error model on a rig, and the check that keeps its covariance a promise.
 
-- **noise** — ``cosserat.measure_noise`` on the calibration frames: the point noise (depth/lateral,
-  correlated along the rod, end errors) at the calibrated model under the known loads, which holds the
-  reconstruction's errors, the map's tension error and the model's own (a model that cannot represent the
-  rig shows a larger noise);
-- **check** — the full estimator on frames of known load that the noise was not measured on. First the
-  noise scale (×1 … ×4 of the measured noise) whose estimates of those frames' known forces are best, where
-  its gain over the measured noise exceeds twice its standard error (else the measured noise); then,
+- **noise** — measured by maximum likelihood on the calibration frames (``cosserat.fit_point_noise_forms``):
+  the point noise (depth/lateral, correlated along the rod, end errors) at the calibrated model under the
+  known loads, which holds the reconstruction's errors, the map's tension error and the model's own (a model
+  that cannot represent the rig shows a larger noise); once with a constant std along the rod, and once with a
+  std profile along it where BIC keeps one;
+- **check** — the full estimator on frames of known load that the noise was not measured on. First which of
+  the two: the profile where its estimates of those frames' known forces beat the constant std's by twice the
+  paired standard error, else the constant std. Then the noise scale (×1 … ×4 of the measured noise) whose
+  estimates of those frames' known forces are best, where its gain over the measured noise exceeds twice its
+  standard error (else the measured noise); then,
   if fewer than 95 % of their force components lie within 2σ, the reported standard deviations are scaled
   up (then the force prior tempered) until they do. Both factors are reported. (Widening σ by inflating
   the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated free (F = 0 with σ ≈ 0,
@@ -212,8 +215,7 @@ def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:
 def _cv_folds(shared: SharedCalibration, name: str, side, frames: dict, groups: dict, robot,
               refit: bool) -> tuple[list, str, list]:
     """Cross-validation folds [({form: noise} (see _measure), the fold's held-out frames, robot, force prior,
-    contact probability)], how
-    they were made, and each fold's rig refit record. With ``refit`` the rig model (map, modulus) is refitted
+    contact probability)], how they were made, and each fold's rig refit record. With ``refit`` the rig model (map, modulus) is refitted
     on the other folds' calibration frames only (softforce.calibration.refit_rig), the held-out frames'
     tensions are those of that fold's map, the noise is measured at that fold's model and (folds by sequence)
     the priors are the other sequences': nothing a held-out frame's estimate uses has seen it. Without
