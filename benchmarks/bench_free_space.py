@@ -7,7 +7,8 @@ frames, seed 3, about a minute) unless ``--data`` names one, calibrates the rig 
 measurement, the coverage check cross-validated over the training sequences), estimates every test frame
 warm-started along its sequence (``softforce.Sensor``), and prints the force error split at the true tip
 tangent (the perpendicular part as % of Fmax), how often the tangential part and each force component lie
-within the reported 2σ, and the reconstruction's time per frame (the end-face fit included).
+within the reported 2σ (and how many lie beyond 3σ), and the reconstruction's time per frame (the end-face fit
+included).
 ``--true-tensions`` feeds the recorded tensions instead of the calibrated PWM map.
 """
 from __future__ import annotations
@@ -57,7 +58,7 @@ def main(argv=None) -> int:
               f"{sensor.robot.youngs_modulus / 1e6:.3f} MPa ± {100 * rec['force_scale_std']:.2g} % ({rec['force_scale_std_from']}; "
               f"declared {ds.meta['robot']['youngs_modulus'] / 1e6:.3f}), "
               f"sigma x{rec['std_scale']:g} ({rec['check']}){'; ' + sensor.uncertainty_note if sensor.uncertainty_note else ''}")
-        perp, tang, ok, loads, rec_s, within = [], [], [], [], [], []
+        perp, tang, ok, loads, rec_s, within, beyond3 = [], [], [], [], [], [], []
         for seq in ds.split("test"):
             sensor.reset()
             tau_true = np.asarray(seq["tension"], float)
@@ -73,6 +74,7 @@ def main(argv=None) -> int:
                 tang.append(abs(et))
                 ok.append(abs(et) <= 2.0 * st)
                 within.extend(np.abs(est.force - seq["force"][k]) <= 2.0 * est.std)
+                beyond3.extend(np.abs(est.force - seq["force"][k]) > 3.0 * est.std)
                 loads.append(float(np.linalg.norm(seq["force"][k])))
     fmax = max(loads)
     print(f"{'true tensions' if a.true_tensions else 'calibrated PWM map'}: {len(perp)} test frames, "
@@ -81,7 +83,8 @@ def main(argv=None) -> int:
           f"(p90 {100 * np.percentile(perp, 90) / fmax:.1f} %)")
     print(f"  along it: |error| {100 * np.mean(tang) / fmax:.1f} % of Fmax, within the reported 2 sigma "
           f"{np.mean(ok):.2f}")
-    print(f"  force components within the reported 2 sigma: {np.mean(within):.2f}")
+    print(f"  force components within the reported 2 sigma: {np.mean(within):.2f} (beyond 3 sigma: "
+          f"{int(np.sum(beyond3))} of {len(beyond3)}; a Gaussian puts 0.3 % there)")
     print(f"  reconstruction (end-face fit included): {1e3 * np.median(rec_s):.1f} ms per frame median, "
           f"{1e3 * np.mean(rec_s):.1f} mean")
     return 0
