@@ -160,7 +160,8 @@ class PointNoise:
         ``counts`` (M,) the number of points each one averages (None: single points)."""
         s = np.asarray(s, float)
         std, corr, white = (getattr(self, f"{which}_{k}") for k in ("std", "corr", "white"))
-        return _kernel_at(np.abs(s[:, None] - s[None, :]), std, corr, white, counts, self.point_std(which, s))
+        g = None if getattr(self, which + "_profile") is None else self.point_std(which, s)   # constant: std itself
+        return _kernel_at(np.abs(s[:, None] - s[None, :]), std, corr, white, counts, g)
 
 
 def _profile_at(profile, s: np.ndarray, length) -> np.ndarray:
