@@ -13,10 +13,13 @@
   if fewer than 95 % of their force components lie within 2σ, the reported standard deviations are scaled
   up (then the force prior tempered) until they do. Both factors are reported. (Widening σ by inflating
   the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated free (F = 0 with σ ≈ 0,
-  covered by construction) do not count; a contact frame read as free counts as missed. With at least
-  ``MIN_CHECK_FRAMES`` held-out check frames those are used; with fewer, the check is cross-validated over
-  the training sequences, each fold calibrated without its frames (rig model, noise, priors: see
-  :func:`_cv_folds`). A check on too few force components to resolve its target never counts as reached.
+  covered by construction) do not count; a contact frame read as free counts as missed. Where the frames
+  carry their training sequences (:func:`by_sequences`: a calibration's own frames always do) the check is
+  cross-validated over whole sequences, each fold calibrated without its sequences' frames (rig model,
+  noise, priors: see :func:`_cv_folds`) and checked on all of them, calibration and check frames alike: other
+  frames of a sequence the calibration has seen share its loads and depth alignment, and a check on them
+  was measured to promise more than held on new sequences. Frames without sequence labels are checked on
+  their ``MIN_CHECK_FRAMES`` or more held-out check frames, else cross-validated over blocks of frames. A check on too few force components to resolve its target never counts as reached.
   When the target cannot be reached, resolved or checked, :func:`uncertainty_note` says so, and so does
   every table and console that shows it.
 - **force scale** — shapes fix only τ/E and F/E, so the modulus (with the map's gains, fitted with it) is one
@@ -44,7 +47,7 @@ COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is sca
 NOISE_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0)   # of the measured noise, chosen by the check's accuracy
 STD_SCALE_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)   # of the reported standard deviations
 PRIOR_INFLATION_STEPS = (1.5, 2.0, 3.0)   # then the force prior's std too
-MIN_CHECK_FRAMES = 10             # held-out check frames below which the check is cross-validated
+MIN_CHECK_FRAMES = 10             # check frames without sequence labels below which the check is cross-validated
 CV_FOLDS = 5                      # folds of the cross-validated check (over training sequences)
 MIN_NOISE_FRAMES = 4              # frames a noise measurement needs
 MAX_CHECK_TOLERANCE = 0.05        # a check whose binomial tolerance exceeds this cannot resolve its target
@@ -186,6 +189,15 @@ def _measure(side, frames: list, rig) -> dict | None:
     return {"constant": constant} if profiled is None else {"constant": constant, "profile": profiled}
 
 
+def by_sequences(frames: dict, groups: dict) -> bool:
+    """True when ``groups`` labels every calibration and check frame with its training sequence and they span at
+    least two sequences: the check can then hold out whole sequences."""
+    labels_cal = list(groups.get("calibration") or [])
+    labels_chk = list(groups.get("check") or [])
+    return (len(labels_cal) == len(frames["calibration"]) and len(labels_chk) == len(frames["check"])
+            and len(set(labels_cal + labels_chk)) >= 2)
+
+
 def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:
     """Cross-validation folds [(positions of the calibration frames to fit on, positions of the held-out
     calibration frames, positions of the held-out check frames, the held-out training sequences or None)] over
@@ -194,7 +206,7 @@ def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:
     cal, check = frames["calibration"], frames["check"]
     labels_cal = list(groups.get("calibration") or [])
     labels_chk = list(groups.get("check") or [])
-    if len(labels_cal) != len(cal) or len(labels_chk) != len(check) or len(set(labels_cal + labels_chk)) < 2:
+    if not by_sequences(frames, groups):
         blocks = min(CV_FOLDS, max(2, len(cal) // MIN_NOISE_FRAMES))
         labels_cal = [int(j * blocks // max(len(cal), 1)) for j in range(len(cal))]
         labels_chk = [j % blocks for j in range(len(check))]
@@ -282,7 +294,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                           "plate_position_std_m": None if plate is None else plate.position_std}
     if noise is None:
         folds, how = [], "not run: fewer than 4 calibration frames"
-    elif len(check) >= MIN_CHECK_FRAMES:
+    elif len(check) >= MIN_CHECK_FRAMES and not by_sequences(frames, groups):
         folds = [(forms, check, robot, shared.prior, shared.contact_probability)]
         how = f"held out: {len(check)} check frames"
     else:

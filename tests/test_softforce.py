@@ -387,3 +387,43 @@ def test_a_sensor_with_a_std_profile_saves_and_loads_it(sensor, tiny, tmp_path):
         np.testing.assert_array_equal(x.covariance, y.covariance)
     # the profile is used: the estimates are not the constant-noise sensor's
     assert any(not np.allclose(x.covariance, z.covariance) for x, z in zip(a, flat) if x.converged and z.converged)
+
+
+def test_check_frames_are_checked_with_their_whole_sequence_held_out(few_check, monkeypatch):
+    # held-out frames of the calibration's own sequences share what a sequence shares (its loads, its depth
+    # alignment): with sequence labels the check holds whole sequences out, however many check frames there are;
+    # every checked frame is estimated under a noise measured on other sequences' frames only
+    from dataclasses import replace as dc_replace
+    from softforce import error_model
+    from softforce.error_model import MIN_CHECK_FRAMES, calibrate_error_model
+    shared, _ = few_check
+    cal, chk = shared.frames["calibration"], shared.frames["check"]
+    frames = {"calibration": cal[:8], "check": cal[8:] + chk}
+    groups = {"calibration": shared.groups["calibration"][:8],
+              "check": shared.groups["calibration"][8:] + shared.groups["check"]}
+    assert len(frames["check"]) >= MIN_CHECK_FRAMES and len(set(groups["calibration"])) >= 2
+    seq_of = {id(c[2]): s for kind in frames for c, s in zip(frames[kind], groups[kind])}
+    measured_on, checked = [], []
+    real = error_model._measure
+
+    def tagged(side, fs, rig):          # each measurement marked by its correlation length (which no scaling moves)
+        forms = real(side, fs, rig)
+        measured_on.append({seq_of[id(c[2])] for c in fs})
+        return None if forms is None else {"constant": dc_replace(forms["constant"], lateral_corr=1e-3 * len(measured_on))}
+
+    def stand_in(robot, tau, points, noise=None, **kw):
+        checked.append((seq_of[id(points)], round(noise.lateral_corr / 1e-3) - 1))
+        return cosserat.ForceEstimate(np.zeros(3), True, 0.0, None, 0.01 * np.eye(3))
+
+    monkeypatch.setattr(error_model, "_measure", tagged)
+    rec = calibrate_error_model(shared, "stand-in", cosserat.build_model("pcc", shared.robot), stand_in,
+                                frames=frames, groups=groups).record
+    assert rec["check"].startswith("cross-validated over 3 training sequences")
+    assert len({s for s, _ in checked}) >= 2          # (a fold whose other frames are too few to measure is not)
+    assert all(m > 0 and s not in measured_on[m] for s, m in checked)   # never the whole calibration's noise
+    # without sequence labels the check frames are simply held out
+    checked.clear()
+    rec = calibrate_error_model(shared, "stand-in", cosserat.build_model("pcc", shared.robot), stand_in,
+                                frames=frames, groups={}).record
+    assert rec["check"] == f"held out: {len(frames['check'])} check frames"
+    assert {m for _, m in checked} == {len(measured_on) - 1}
