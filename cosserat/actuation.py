@@ -129,13 +129,28 @@ class PWMTensionMap:
     def tensions(self, pwm, time=None) -> np.ndarray:
         """Body tensions (T, n) N of one PWM sequence (T, n) sampled at ``time`` (T,) s (needed for the lag)."""
         pwm = np.atleast_2d(np.asarray(pwm, dtype=float))
-        if pwm.shape[1] != len(self.gain):
-            raise ValueError(f"pwm must have {len(self.gain)} columns (one per motor), got shape {pwm.shape}")
-        if len(pwm) == 0:
+        return self.tensions_batch(pwm[None], None if time is None else np.asarray(time)[None])[0]
+
+    def tensions_batch(self, pwm, time=None) -> np.ndarray:
+        """Body tensions (R, T, n) N of R PWM sequences of one length (R, T, n) sampled at ``time`` (R, T) s:
+        :meth:`tensions` of each, to the last bit, in one pass over T (a calibration maps many histories).
+
+        Example
+        -------
+        >>> m = PWMTensionMap.linear(1, gain=0.05, deadband=10.0)
+        >>> m.tensions_batch([[[10.0], [50.0]], [[30.0], [20.0]]])[:, :, 0].tolist()
+        [[0.0, 2.0], [1.0, 0.5]]
+        """
+        pwm = np.asarray(pwm, dtype=float)
+        if pwm.ndim != 3 or pwm.shape[2] != len(self.gain):
+            raise ValueError(f"pwm must have {len(self.gain)} columns (one per motor), got shape "
+                             f"{pwm.shape[1:] if pwm.ndim == 3 else pwm.shape}")
+        if pwm.shape[1] == 0:
             raise ValueError("pwm is empty: a PWM sequence needs at least one frame, shape (T >= 1, n)")
         if not np.all(np.isfinite(pwm)):
             raise ValueError("pwm must be finite")
-        tau = self.static(pwm)
+        R, T, n = pwm.shape
+        tau = self.static(pwm.reshape(R * T, n)).reshape(R, T, n).transpose(1, 0, 2)   # (T, R, n)
         if self.time_constant > 0:
             if time is None:
                 raise ValueError("time (s) is required when the map has a lag time constant")
@@ -143,16 +158,18 @@ class PWMTensionMap:
                 t = np.asarray(time, dtype=float)
             except (TypeError, ValueError):
                 raise ValueError(f"time must be numbers (s), got {time!r}") from None
-            if t.shape != (len(pwm),) or not np.all(np.isfinite(t)):
-                raise ValueError(f"time must be finite seconds of shape ({len(pwm)},), got shape {t.shape}"
-                                 + ("" if t.shape != (len(pwm),) else " with non-finite values"))
-            if np.any(np.diff(t) < 0):
-                k = int(np.flatnonzero(np.diff(t) < 0)[0]) + 1
-                raise ValueError(f"time must not decrease: frame {k} at {t[k]} s comes after {t[k - 1]} s")
-            tau = first_order_lag(tau, t, self.time_constant, self.hold)
+            if t.shape != (R, T) or not np.all(np.isfinite(t)):
+                raise ValueError(f"time must be finite seconds of shape ({T},), got shape {t.shape[1:]}"
+                                 + ("" if t.shape != (R, T) else " with non-finite values"))
+            back = np.diff(t, axis=1) < 0
+            if np.any(back):
+                r, k = (int(v[0]) for v in np.nonzero(back))
+                raise ValueError(f"time must not decrease: frame {k + 1} at {t[r, k + 1]} s comes after "
+                                 f"{t[r, k]} s")
+            tau = first_order_lag(tau, t.T, self.time_constant, self.hold)
         if self.hysteresis > 0:
             tau = capstan_play(tau, self.hysteresis)
-        return tau
+        return np.ascontiguousarray(tau.transpose(1, 0, 2))
 
     def step(self, state: "MapState | None", pwm, time=None) -> tuple[np.ndarray, "MapState"]:
         """One sample of a live PWM stream: (state or None at a sequence's start, pwm (n,), time s) ->
@@ -196,7 +213,8 @@ class PWMTensionMap:
 
 
 def capstan_play(motor: np.ndarray, h: float) -> np.ndarray:
-    """Body tensions (T, n) N behind a sheath with capstan friction exp(h) from motor tensions (T, n) N.
+    """Body tensions (T, ...) N behind a sheath with capstan friction exp(h) from motor tensions (T, ...) N
+    (the first axis is time; e.g. (T, n), or (T, R, n) for R sequences).
 
     Play operator: τ_k = clip(τ_k−1, m_k e^(−h), m_k e^(h)), starting at m_0 e^(−h) (reached by winding in).
     """
@@ -211,7 +229,7 @@ def capstan_play(motor: np.ndarray, h: float) -> np.ndarray:
 def first_order_lag(x: np.ndarray, time: np.ndarray, tc: float, hold: str = "linear") -> np.ndarray:
     """First-order lag (T, n) of samples x (T, n) at times (T,) s with time constant tc (s), exact for an input
     that between samples follows ``hold`` (see PWMTensionMap): "linear" interpolation, "previous" or "current"
-    sample held.
+    sample held. R sequences at once: x (T, R, n) and times (T, R).
 
     For a ramp from x_{k-1} to x_k over Δt the exact response adds (a − (tc/Δt)(1 − a)) (x_k − x_{k-1}) to
     the held-input update y_k = a y_{k-1} + (1 − a) x_k, with a = exp(−Δt/tc).
@@ -224,15 +242,21 @@ def first_order_lag(x: np.ndarray, time: np.ndarray, tc: float, hold: str = "lin
     """
     if hold not in HOLDS:
         raise ValueError(f"hold must be one of {HOLDS}, got {hold!r}")
+    time = np.asarray(time, dtype=float)
+    dts = np.maximum(np.diff(time, axis=0), 0.0)
+    dts = dts.reshape(dts.shape + (1,) * (x.ndim - time.ndim))        # broadcast over the motors
+    a_all = np.exp(-dts / tc)
     y = np.empty_like(x)
     y[0] = x[0]
     for k in range(1, len(x)):
-        dt = max(time[k] - time[k - 1], 0.0)
-        a = np.exp(-dt / tc)
+        dt, a = dts[k - 1], a_all[k - 1]
         if hold == "previous":
             y[k] = a * y[k - 1] + (1 - a) * x[k - 1]
-        elif hold == "linear" and dt > 0:
-            y[k] = a * y[k - 1] + (1 - a) * x[k] + (a - (tc / dt) * (1 - a)) * (x[k] - x[k - 1])
+        elif hold == "linear":
+            held = a * y[k - 1] + (1 - a) * x[k]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ramp = held + (a - (tc / dt) * (1 - a)) * (x[k] - x[k - 1])
+            y[k] = np.where(dt > 0, ramp, held)
         else:
             y[k] = a * y[k - 1] + (1 - a) * x[k]
     return y

@@ -192,8 +192,12 @@ def residual_sample(e, match, camera_B) -> ResidualSample:
 def map_tensions(m: PWMTensionMap, pwm, idx, time, runs) -> np.ndarray:
     """Tensions (F, n) N of the PWM history rows idx under map m (each sequence run through the map)."""
     tau = np.empty_like(pwm)
+    by_length: dict = {}
     for r in runs:
-        tau[r] = m.tensions(pwm[r], None if time is None else time[r])
+        by_length.setdefault(len(r), []).append(r)
+    for group in by_length.values():          # the sequences of one length through the map at once
+        rows = np.stack(group)
+        tau[rows] = m.tensions_batch(pwm[rows], None if time is None else time[rows])
     return tau[idx]
 
 

@@ -1,4 +1,5 @@
 """PWM -> tension map and its calibration from contact-free frames."""
+import math
 import numpy as np
 import pytest
 
@@ -112,3 +113,44 @@ def test_calibration_input_checks():
                       PWMTensionMap.linear(4, 0.1))
     with pytest.raises(ValueError, match="gain"):
         PWMTensionMap(np.zeros(2), np.array([-1.0, 1.0]), np.ones(2))
+
+
+def _reference_map(m: PWMTensionMap, pwm, time):
+    """The map's three stages written out element by element in plain Python (the module docstring's formulas)."""
+    T, n = pwm.shape
+    out = np.empty((T, n))
+    for i in range(n):
+        static = [min(m.pretension + m.gain[i] * m.pwm_scale * (max(p - m.deadband[i], 0.0) / m.pwm_scale) ** m.exponent,
+                      m.saturation[i]) for p in pwm[:, i]]
+        lag = [static[0]]
+        for k in range(1, T):
+            dt = max(time[k] - time[k - 1], 0.0)
+            a = math.exp(-dt / m.time_constant)
+            if m.hold == "previous":
+                lag.append(a * lag[-1] + (1 - a) * static[k - 1])
+            elif m.hold == "linear" and dt > 0:
+                lag.append(a * lag[-1] + (1 - a) * static[k] + (a - m.time_constant / dt * (1 - a)) * (static[k] - static[k - 1]))
+            else:
+                lag.append(a * lag[-1] + (1 - a) * static[k])
+        body = [lag[0] * math.exp(-m.hysteresis)]
+        for k in range(1, T):
+            body.append(min(max(body[-1], lag[k] * math.exp(-m.hysteresis)), lag[k] * math.exp(m.hysteresis)))
+        out[:, i] = body
+    return out
+
+
+@pytest.mark.parametrize("hold", ["linear", "previous", "current"])
+def test_many_sequences_through_the_map_at_once_are_each_sequence_through_it(hold):
+    rng = np.random.default_rng(3)
+    m = PWMTensionMap(rng.uniform(0, 20, 3), rng.uniform(0.005, 0.03, 3), np.array([np.inf, 2.0, np.inf]),
+                      hysteresis=0.2, time_constant=0.15, exponent=1.2, pwm_scale=100.0, hold=hold)
+    pwm = rng.uniform(0, 120, (5, 9, 3))
+    time = np.cumsum(rng.choice([0.0, 0.1, 0.2, 0.35], (5, 9)), axis=1)     # uneven steps, repeated stamps
+    batch = m.tensions_batch(pwm, time)
+    for r in range(5):
+        np.testing.assert_allclose(batch[r], _reference_map(m, pwm[r], time[r]), rtol=1e-12, atol=1e-15)
+        assert np.array_equal(batch[r], m.tensions(pwm[r], time[r]))      # the rows do not change each other's rounding
+    with pytest.raises(ValueError, match="must not decrease"):
+        m.tensions_batch(pwm, time[:, ::-1])
+    with pytest.raises(ValueError, match="time"):
+        m.tensions_batch(pwm, time[:, :-1])
