@@ -12,14 +12,15 @@
   standard error (else the measured noise); then,
   if fewer than 95 % of their force components lie within 2σ, the reported standard deviations are scaled
   up (then the force prior tempered) until they do. Both factors are reported. (Widening σ by inflating
-  the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated free (F = 0 with σ ≈ 0,
-  covered by construction) do not count; a contact frame read as free counts as missed. Where the frames
+  the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated
+  free (F = 0 with σ ≈ 0, covered by construction) do not count; a contact frame read as free counts as missed. Where the frames
   carry their training sequences (:func:`by_sequences`: a calibration's own frames always do) the check is
   cross-validated over whole sequences, each fold calibrated without its sequences' frames (rig model,
   noise, priors: see :func:`_cv_folds`) and checked on all of them, calibration and check frames alike: other
   frames of a sequence the calibration has seen share its loads and depth alignment, and a check on them
   was measured to promise more than held on new sequences. Frames without sequence labels are checked on
-  their ``MIN_CHECK_FRAMES`` or more held-out check frames, else cross-validated over blocks of frames. A check on too few force components to resolve its target never counts as reached.
+  their ``MIN_CHECK_FRAMES`` or more held-out check frames, else cross-validated over blocks of frames. A
+  check on too few force components to resolve its target never counts as reached.
   When the target cannot be reached, resolved or checked, :func:`uncertainty_note` says so, and so does
   every table and console that shows it.
 - **force scale** — shapes fix only τ/E and F/E, so the modulus (with the map's gains, fitted with it) is one
