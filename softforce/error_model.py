@@ -13,8 +13,8 @@
   if fewer than 95 % of their force components lie within 2σ, the reported standard deviations are scaled
   up (then the force prior tempered) until they do. Both factors are reported. (Widening σ by inflating
   the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated
-  free (F = 0 with σ ≈ 0, covered by construction) do not count; a contact frame read as free counts as missed. Where the frames
-  carry their training sequences (:func:`by_sequences`: a calibration's own frames always do) the check is
+  free (F = 0 with σ ≈ 0, covered by construction) do not count; a contact frame read as free counts as
+  missed. Where the frames carry their training sequences (:func:`by_sequences`: a calibration's own frames always do) the check is
   cross-validated over whole sequences, each fold calibrated without its sequences' frames (rig model,
   noise, priors: see :func:`_cv_folds`) and checked on all of them, calibration and check frames alike: other
   frames of a sequence the calibration has seen share its loads and depth alignment, and a check on them
