@@ -26,12 +26,12 @@ from .actuation import PWMTensionMap
 from .fit import matched_residuals
 from .models import build_model
 from .map_fit import fit_force_scale, fit_map, map_tensions, residual_sample, sequence_runs
-from .noise import PointNoise, fit_point_noise
+from .noise import PointNoise, fit_point_noise_forms
 from .robot import TendonRobot
 from .validation import as_count, as_points, as_tolerance
 
-__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "measure_noise", "residual_samples",
-           "contact_gap_std", "undetermined_motors"]
+__all__ = ["CalibrationFrame", "RigCalibration", "calibrate_rig", "measure_errors", "measure_error_forms",
+           "measure_noise", "residual_samples", "contact_gap_std", "undetermined_motors"]
 
 MIN_FREE_FRAMES = 20   # contact-free frames enough to calibrate the map on them alone
 OUTLIER_FACTOR = 4.0   # noise measurement: frames beyond 4x the median RMS misfit are outliers, not noise
@@ -219,11 +219,20 @@ def measure_errors(side, tensions: np.ndarray, forces: np.ndarray, points: list,
     from ``camera_B``; with ``profile`` each correlated std may vary along the rod), each std at least
     ``min_std`` (m; e.g. the reconstruction's resolution).
     """
+    forms = measure_error_forms(side, tensions, forces, points, camera_B, min_std, profile)
+    return None if forms is None else forms[0] if forms[1] is None else forms[1]
+
+
+def measure_error_forms(side, tensions: np.ndarray, forces: np.ndarray, points: list, camera_B=None,
+                        min_std: float = 2e-5, profile: bool = True):
+    """(The PointNoise with a constant std along the rod, the one with a std profile or None where BIC keeps
+    none) of a model side on frames with known forces, as :func:`measure_errors` measures them, or None with
+    fewer than 4 frames (``cosserat.fit_point_noise_forms``)."""
     kept, _ = residual_samples(side, tensions, forces, points, camera_B)
     if len(kept) < 4:
         return None
-    return fit_point_noise(kept, camera_B=None if camera_B is None else tuple(np.asarray(camera_B, float)),
-                           min_std=min_std, length=side.robot.length, profile=profile)
+    return fit_point_noise_forms(kept, camera_B=None if camera_B is None else tuple(np.asarray(camera_B, float)),
+                                 min_std=min_std, length=side.robot.length, profile=profile)
 
 
 def measure_noise(model, tensions, forces, points: list, camera_B=None, *, robot: TendonRobot | None = None,

@@ -1,6 +1,7 @@
 """A rod model's error model on a rig, and the check that keeps its covariance a promise.
 
-- **noise** — measured by maximum likelihood on the calibration frames (``cosserat.fit_point_noise_forms``):
+- **noise** — measured by maximum likelihood on the calibration frames
+  (``cosserat.calibration.measure_error_forms``):
   the point noise (depth/lateral, correlated along the rod, end errors) at the calibrated model under the
   known loads, which holds the reconstruction's errors, the map's tension error and the model's own (a model
   that cannot represent the rig shows a larger noise); once with a constant std along the rod, and once with a
@@ -12,15 +13,15 @@
   standard error (else the measured noise); then,
   if fewer than 95 % of their force components lie within 2σ, the reported standard deviations are scaled
   up (then the force prior tempered) until they do. Both factors are reported. (Widening σ by inflating
-  the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated
-  free (F = 0 with σ ≈ 0, covered by construction) do not count; a contact frame read as free counts as
-  missed. Where the frames carry their training sequences (:func:`by_sequences`: a calibration's own frames always do) the check is
-  cross-validated over whole sequences, each fold calibrated without its sequences' frames (rig model,
-  noise, priors: see :func:`_cv_folds`) and checked on all of them, calibration and check frames alike: other
-  frames of a sequence the calibration has seen share its loads and depth alignment, and a check on them
-  was measured to promise more than held on new sequences. Frames without sequence labels are checked on
-  their ``MIN_CHECK_FRAMES`` or more held-out check frames, else cross-validated over blocks of frames. A
-  check on too few force components to resolve its target never counts as reached.
+  the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated free (F =
+  0 with σ ≈ 0, covered by construction) do not count; a contact frame read as free counts as missed. Where the
+  frames carry their training sequences (:func:`by_sequences`: a calibration's own frames always do) the check is
+  cross-validated over whole sequences, each fold calibrated without its sequences' frames (rig model, noise,
+  priors: see :func:`_cv_folds`) and checked on all of them, calibration and check frames alike: other frames of a
+  sequence the calibration has seen share its loads and depth alignment, and a check on them was measured to promise
+  more than held on new sequences. Frames without sequence labels are checked on their ``MIN_CHECK_FRAMES`` or more
+  held-out check frames, else cross-validated over blocks of frames. A check on too few force components to resolve
+  its target never counts as reached.
   When the target cannot be reached, resolved or checked, :func:`uncertainty_note` says so, and so does
   every table and console that shows it.
 - **force scale** — shapes fix only τ/E and F/E, so the modulus (with the map's gains, fitted with it) is one
@@ -37,8 +38,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 import cosserat
-from cosserat.calibration import contact_gap_std, residual_samples
-from cosserat.noise import fit_point_noise_forms
+from cosserat.calibration import contact_gap_std, measure_error_forms
 
 from .calibration import (SharedCalibration, fit_failed, fitted_scale_std, frames_under, priors_of, refit_rig,
                           rig_converged)
@@ -180,13 +180,11 @@ def _measure(side, frames: list, rig) -> dict | None:
     std following a profile along the rod), for the check to choose between."""
     if len(frames) < MIN_NOISE_FRAMES:
         return None
-    samples, _ = residual_samples(side, np.array([c[0] for c in frames]), np.array([c[1] for c in frames]),
-                                  [c[2] for c in frames], rig.camera_B)
-    if len(samples) < MIN_NOISE_FRAMES:
+    forms = measure_error_forms(side, np.array([c[0] for c in frames]), np.array([c[1] for c in frames]),
+                                [c[2] for c in frames], rig.camera_B, min_std=resolution(rig))
+    if forms is None:
         return None
-    kw = {"camera_B": None if rig.camera_B is None else tuple(np.asarray(rig.camera_B, float)),
-          "min_std": resolution(rig), "length": side.robot.length}
-    constant, profiled = fit_point_noise_forms(samples, **kw)
+    constant, profiled = forms
     return {"constant": constant} if profiled is None else {"constant": constant, "profile": profiled}
 
 
@@ -228,10 +226,10 @@ def _cv_partition(frames: dict, groups: dict) -> tuple[list, str]:
 def _cv_folds(shared: SharedCalibration, name: str, side, frames: dict, groups: dict, robot,
               refit: bool) -> tuple[list, str, list]:
     """Cross-validation folds [({form: noise} (see _measure), the fold's held-out frames, robot, force prior,
-    contact probability)], how they were made, and each fold's rig refit record. With ``refit`` the rig model (map, modulus) is refitted
-    on the other folds' calibration frames only (softforce.calibration.refit_rig), the held-out frames'
-    tensions are those of that fold's map, the noise is measured at that fold's model and (folds by sequence)
-    the priors are the other sequences': nothing a held-out frame's estimate uses has seen it. Without
+    contact probability)], how they were made, and each fold's rig refit record. With ``refit`` the rig model (map,
+    modulus) is refitted on the other folds' calibration frames only (softforce.calibration.refit_rig), the held-out
+    frames' tensions are those of that fold's map, the noise is measured at that fold's model and (folds by
+    sequence) the priors are the other sequences': nothing a held-out frame's estimate uses has seen it. Without
     (frames that are not the rig calibration's, or a rod model not given by name) only the noise is."""
     parts, how = _cv_partition(frames, groups)
     folds, refits = [], []

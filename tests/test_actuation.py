@@ -120,8 +120,8 @@ def _reference_map(m: PWMTensionMap, pwm, time):
     T, n = pwm.shape
     out = np.empty((T, n))
     for i in range(n):
-        static = [min(m.pretension + m.gain[i] * m.pwm_scale * (max(p - m.deadband[i], 0.0) / m.pwm_scale) ** m.exponent,
-                      m.saturation[i]) for p in pwm[:, i]]
+        static = [min(m.pretension + m.gain[i] * m.pwm_scale * (max(p - m.deadband[i], 0.0) / m.pwm_scale)
+                      ** m.exponent, m.saturation[i]) for p in pwm[:, i]]
         lag = [static[0]]
         for k in range(1, T):
             dt = max(time[k] - time[k - 1], 0.0)
@@ -129,7 +129,8 @@ def _reference_map(m: PWMTensionMap, pwm, time):
             if m.hold == "previous":
                 lag.append(a * lag[-1] + (1 - a) * static[k - 1])
             elif m.hold == "linear" and dt > 0:
-                lag.append(a * lag[-1] + (1 - a) * static[k] + (a - m.time_constant / dt * (1 - a)) * (static[k] - static[k - 1]))
+                ramp = (a - m.time_constant / dt * (1 - a)) * (static[k] - static[k - 1])
+                lag.append(a * lag[-1] + (1 - a) * static[k] + ramp)
             else:
                 lag.append(a * lag[-1] + (1 - a) * static[k])
         body = [lag[0] * math.exp(-m.hysteresis)]

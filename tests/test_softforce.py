@@ -349,7 +349,7 @@ def _profiled(noise: cosserat.PointNoise, multipliers) -> cosserat.PointNoise:
 def test_the_check_takes_the_std_profile_only_for_a_significant_gain(few_check, monkeypatch):
     from softforce import error_model
     shared, _ = few_check
-    measured = error_model.fit_point_noise_forms
+    measured = cosserat.calibration.fit_point_noise_forms
 
     def with_profile(multipliers):
         def forms(samples, **kw):
@@ -358,11 +358,11 @@ def test_the_check_takes_the_std_profile_only_for_a_significant_gain(few_check, 
         return forms
 
     # a profile of ones is the constant covariance: no gain, so the constant noise stays
-    monkeypatch.setattr(error_model, "fit_point_noise_forms", with_profile([1.0] * 6))
+    monkeypatch.setattr(cosserat.calibration, "fit_point_noise_forms", with_profile([1.0] * 6))
     rec = _pcc_check(shared)
     assert rec["noise_profile_check"]["gain_N"] == 0.0 and rec["noise_form"] == "constant"
     # whatever the profile, the record's choice is the rule's: the profile where its gain exceeds 2 SE
-    monkeypatch.setattr(error_model, "fit_point_noise_forms", with_profile([4.0, 1.0, 0.3, 0.3, 1.0, 4.0]))
+    monkeypatch.setattr(cosserat.calibration, "fit_point_noise_forms", with_profile([4.0, 1.0, 0.3, 0.3, 1.0, 4.0]))
     cal = error_model.calibrate_error_model(shared, "pcc", cosserat.build_model("pcc", shared.robot),
                                             cosserat.estimator_of("pcc"))
     chk = cal.record["noise_profile_check"]
@@ -409,7 +409,9 @@ def test_check_frames_are_checked_with_their_whole_sequence_held_out(few_check, 
     def tagged(side, fs, rig):          # each measurement marked by its correlation length (which no scaling moves)
         forms = real(side, fs, rig)
         measured_on.append({seq_of[id(c[2])] for c in fs})
-        return None if forms is None else {"constant": dc_replace(forms["constant"], lateral_corr=1e-3 * len(measured_on))}
+        if forms is None:
+            return None
+        return {"constant": dc_replace(forms["constant"], lateral_corr=1e-3 * len(measured_on))}
 
     def stand_in(robot, tau, points, noise=None, **kw):
         checked.append((seq_of[id(points)], round(noise.lateral_corr / 1e-3) - 1))
