@@ -255,12 +255,12 @@ def priors_of(loads: list, plate: bool, robot: cosserat.TendonRobot) -> tuple[co
     return prior, pc
 
 
-def _fit_rig(data: dict, frames: list, max_iterations: int, measure_noise: bool = False, start=None):
-    """``cosserat.calibrate_rig`` on ``frames`` (CalibrationFrame) with a calibration's inputs ``data``, from the
-    map ``start`` (default the initial one) -> (robot, tension map, record); a failed fit gives the declared
-    robot and the initial map (never ``start``, which may have seen other frames), and says so."""
+def _fit_rig(data: dict, frames: list, max_iterations: int, measure_noise: bool = False):
+    """``cosserat.calibrate_rig`` on ``frames`` (CalibrationFrame) with a calibration's inputs ``data``, from its
+    initial map -> (robot, tension map, record); a failed fit gives the declared robot and the initial map, and
+    says so."""
     try:
-        cal = calibrate_rig(data["robot"], data["pwm"], frames, data["initial"] if start is None else start,
+        cal = calibrate_rig(data["robot"], data["pwm"], frames, data["initial"],
                             time=data["time"], sequence=data["sequence"], camera_B=data["camera_B"],
                             fit_modulus=any(np.any(f.force) for f in frames), measure_noise=measure_noise,
                             max_iterations=max_iterations, modulus_tolerance=MODULUS_TOLERANCE, **RIG_FIT)
@@ -284,9 +284,11 @@ def frames_under(tmap: cosserat.PWMTensionMap, data: dict, kind: str, observed: 
 
 def refit_rig(shared: SharedCalibration, keep, max_iterations: int | None = None):
     """The rig fit repeated on the calibration frames at positions ``keep`` (of shared.frames["calibration"])
-    only, started from the whole calibration's map (a start: the fit converges to these frames' own optimum,
-    or its record says it did not), with the rig fit's iteration limit unless ``max_iterations`` -> (robot,
-    tension map, record with "frames_used": the kept frames' (sequence index, frame)); cached on ``shared``.
+    only, by the whole calibration's own procedure (its initial map, its whitened second stage, its iteration
+    limit unless ``max_iterations``) -> (robot, tension map, record with "frames_used": the kept frames'
+    (sequence index, frame)); cached on ``shared``. The cross-validated check's folds and the force scale's
+    jackknife are then replicates of the fit they check (where the frames determine the map weakly, a fit by
+    another procedure lands elsewhere, and the check would vouch for another model than the one it checks).
     Raises ValueError when the calibration holds no fit inputs (a loaded or hand-made one)."""
     data = shared.fit_data
     if not data:
@@ -296,7 +298,7 @@ def refit_rig(shared: SharedCalibration, keep, max_iterations: int | None = None
     key = (keep, int(max_iterations))
     if key not in shared.refits:
         robot, tmap, record = _fit_rig(data, [data["frames"][j] for j in keep], max_iterations,
-                                       start=shared.tension_map)
+                                       measure_noise=True)
         record["frames_used"] = [tuple(map(int, data["pairs"]["calibration"][j])) for j in keep]
         shared.refits[key] = (robot, tmap, record)
     return shared.refits[key]

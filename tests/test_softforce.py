@@ -189,6 +189,18 @@ def test_few_check_frames_are_cross_validated_with_the_rig_refitted_without_each
     assert len({f["youngs_modulus_Pa"] for f in rec["fold_refits"]}) == 3   # each fold's own fit
 
 
+def test_a_fold_refit_on_every_calibration_frame_is_the_whole_calibration(few_check):
+    # the folds must replicate the procedure whose model they check (same start, same whitened stage, same
+    # limit): refitted on all of its frames, the rig fit gives back the calibration's own modulus and map
+    from softforce.calibration import refit_rig
+    shared, _ = few_check
+    robot, tmap, _ = refit_rig(shared, range(len(shared.fit_data["frames"])))
+    assert robot.youngs_modulus == pytest.approx(shared.robot.youngs_modulus, rel=1e-9)
+    for k in ("gain", "deadband"):
+        np.testing.assert_allclose(getattr(tmap, k), getattr(shared.tension_map, k), rtol=1e-9)
+    assert tmap.exponent == pytest.approx(shared.tension_map.exponent, rel=1e-9)
+
+
 def test_a_failed_fold_refit_falls_back_to_the_initial_map_not_the_whole_calibration(few_check):
     # a fold fit starts from the whole calibration's map, but one that fails (here: a single frame) must not
     # return that map, which has seen the fold's held-out frames
