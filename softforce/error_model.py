@@ -12,7 +12,8 @@
   estimates of those frames' known forces are best, where its gain over the measured noise exceeds twice its
   standard error (else the measured noise); then,
   if fewer than 95 % of their force components lie within 2σ, the reported standard deviations are scaled
-  up (then the force prior tempered) until they do. Both factors are reported. (Widening σ by inflating
+  up by the smallest factor that puts 95 % of them within 2σ (:func:`covering_scale`; up to ×8, beyond which
+  the force prior is tempered too). Both factors are reported. (Widening σ by inflating
   the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated free (F =
   0 with σ ≈ 0, covered by construction) do not count; a contact frame read as free counts as missed. Where the
   frames carry their training sequences (:func:`by_sequences`: a calibration's own frames always do) the check is
@@ -46,7 +47,7 @@ from .rig import resolution
 
 COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is scaled to reach
 NOISE_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0)   # of the measured noise, chosen by the check's accuracy
-STD_SCALE_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0, 5.0, 6.5, 8.0)   # of the reported standard deviations
+MAX_STD_SCALE = 8.0               # the widest factor on the reported standard deviations before the prior is tempered
 PRIOR_INFLATION_STEPS = (1.5, 2.0, 3.0)   # then the force prior's std too
 MIN_CHECK_FRAMES = 10             # check frames without sequence labels below which the check is cross-validated
 CV_FOLDS = 5                      # folds of the cross-validated check (over training sequences)
@@ -139,6 +140,32 @@ def coverage_2sigma(errors, std) -> float:
         raise ValueError(f"errors ({np.shape(errors)}) and std ({np.shape(std)}) must have the same shape")
     ok = np.isfinite(e) & np.isfinite(s)
     return float(np.mean(np.abs(e[ok]) <= 2.0 * s[ok])) if ok.any() else float("nan")
+
+
+def covering_scale(errors, std, target: float = COVERAGE_TARGET) -> float:
+    """Errors (N, 3) N and standard deviations (N, 3) N -> the smallest factor c >= 1 on the standard deviations
+    for which a fraction ``target`` of the components (where both are finite) lie within 2cσ; inf where that
+    would take a component with σ = 0 and a non-zero error; 1 when no component is finite.
+
+    >>> covering_scale([[0.1, 0.0, 0.3]], [[0.1, 0.1, 0.1]], target=2 / 3)
+    1.0
+    >>> round(covering_scale([[0.1, 0.0, 0.3]], [[0.1, 0.1, 0.1]]), 6)
+    1.5
+    """
+    e, s = np.abs(np.asarray(errors, float)).ravel(), np.asarray(std, float).ravel()
+    if e.shape != s.shape:
+        raise ValueError(f"errors ({np.shape(errors)}) and std ({np.shape(std)}) must have the same shape")
+    ok = np.isfinite(e) & np.isfinite(s)
+    if not ok.any():
+        return 1.0
+    e, s = e[ok], s[ok]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(e == 0.0, 0.0, e / (2.0 * s))
+    k = min(max(int(np.ceil(target * len(r) - 1e-9)), 1), len(r)) - 1
+    c = max(1.0, float(np.partition(r, k)[k]))
+    while np.isfinite(c) and np.mean(e <= 2.0 * c * s) < target:     # rounding of the division: the next float up
+        c = float(np.nextafter(c, np.inf))
+    return c
 
 
 def coverage_tolerance(n: int) -> float:
@@ -334,17 +361,16 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         return np.reshape(err, (-1, 3)), np.reshape(std, (-1, 3)), trivial, norms
 
     def reached(cov, n) -> bool:
-        """The checked coverage is not below the target by more than its sampling error (one binomial
-        standard error over the n checked force components)."""
-        return bool(np.isfinite(cov) and n and cov >= COVERAGE_TARGET - coverage_tolerance(n))
+        """The checked coverage (over n force components) reaches the target."""
+        return bool(np.isfinite(cov) and n and cov >= COVERAGE_TARGET)
 
     if folds:
         # 0. the noise whose std follows a profile along the rod, where it estimates the checked frames' known
         #    forces better than the constant std by twice the paired standard error (else the constant one);
         # 1. the noise scale that estimates the checked frames' known forces best (the measured one, or wider
         #    where the model's own error is not the Gaussian it is measured as);
-        # 2. the reported covariance scaled until the checked errors are covered; if even 8x does not cover
-        #    them, what the data cannot see is mis-stated too: the force prior is tempered as well
+        # 2. the reported covariance scaled by the smallest factor that covers the checked errors; if even 8x does
+        #    not cover them, what the data cannot see is mis-stated too: the force prior is tempered as well
         runs = {1.0: check_estimates(1.0, 1.0)}
         if "profile" in forms:
             profiled = check_estimates(1.0, 1.0, "profile")
@@ -356,13 +382,11 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         inflation, accuracy = better_noise_scale({f: runs[f][3] for f in NOISE_STEPS})
         for pfactor in (1.0,) + PRIOR_INFLATION_STEPS:
             err, std, trivial, _ = runs[inflation] if pfactor == 1.0 else check_estimates(inflation, pfactor, form)
-            for c in STD_SCALE_STEPS:
-                coverage = coverage_2sigma(err, c * std)
-                tried.append([c, pfactor, coverage, len(err), trivial])
-                scale, prior_inflation = c, pfactor
-                if reached(coverage, 3 * len(err)) or not len(err):
-                    break
-            if reached(coverage, 3 * len(err)) or not len(err):
+            need = covering_scale(err, std)
+            scale, prior_inflation = min(need, MAX_STD_SCALE), pfactor
+            coverage = coverage_2sigma(err, scale * std)
+            tried.append([scale, pfactor, coverage, len(err), trivial])
+            if need <= MAX_STD_SCALE or not len(err):
                 break
         noise = forms[form].scaled(inflation)
         if plate is not None:
@@ -389,7 +413,7 @@ def error_model_summary(record: dict) -> str:
     checked = (f"coverage {cov:.2f} on {record.get('checked_frames', 0)} frames" if np.isfinite(cov)
                else "no coverage measured")
     return (f"force scale (modulus) ±{100 * record.get('force_scale_std', 0.0):.2g} % ({record.get('force_scale_std_from', '')}); "
-            f"check {record.get('check', '')}: {checked}, σ ×{record.get('std_scale', 1.0):g}, noise "
+            f"check {record.get('check', '')}: {checked}, σ ×{record.get('std_scale', 1.0):.3g}, noise "
             f"×{record.get('inflation', 1.0):g}, prior ×{record.get('prior_inflation', 1.0):g}")
 
 

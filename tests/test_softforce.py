@@ -284,7 +284,24 @@ def test_with_a_plate_the_check_counts_the_contact_frames_only(few_check):
 
     rec = calibrate_error_model(shared, "stand-in", cosserat.build_model("pcc", shared.robot), stand_in).record
     assert rec["checked_frames"] == n_contact and rec["frames_left_out"] == len(held) - n_contact
-    assert rec["std_scale"] == 1.25 and rec["check_coverage_2sigma"] == 1.0      # 2.2 sigma within 2 x 1.25
+    # 2.2 sigma = 2 x 1.1 sigma covers every contact component; the smallest factor that covers 95 % of them is
+    # a little less (each covariance also carries the force scale's σ² F Fᵀ, which differs by component)
+    assert 1.05 < rec["std_scale"] <= 1.1 + 1e-12 and rec["check_coverage_2sigma"] >= 0.95
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_covering_scale_is_the_smallest_factor_that_reaches_the_target(seed):
+    from softforce.error_model import COVERAGE_TARGET, coverage_2sigma, covering_scale
+    rng = np.random.default_rng(seed)
+    std = rng.uniform(0.01, 0.1, (40, 3))
+    err = std * rng.standard_t(3, (40, 3)) * 1.5              # heavier tails than the stated σ
+    c = covering_scale(err, std)
+    assert c >= 1.0 and coverage_2sigma(err, c * std) >= COVERAGE_TARGET
+    if c > 1.0:                                                  # any smaller factor falls short
+        assert coverage_2sigma(err, c * (1 - 1e-9) * std) < COVERAGE_TARGET
+    assert covering_scale(0.1 * err, std) == 1.0                 # already covered: no widening
+    err[0, 0], std[0, 0] = 0.2, 0.0                              # a certain component that misses ...
+    assert covering_scale(err[:1], std[:1]) == np.inf            # ... cannot be covered by any factor
 
 
 def test_a_rig_fit_that_did_not_converge_is_said_whatever_stopped_it():
