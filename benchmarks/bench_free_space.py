@@ -57,7 +57,8 @@ def main(argv=None) -> int:
         print(f"calibration {time.perf_counter() - t0:.0f} s on {a.frames} known-load frames: modulus "
               f"{sensor.robot.youngs_modulus / 1e6:.3f} MPa ± {100 * rec['force_scale_std']:.2g} % ({rec['force_scale_std_from']}; "
               f"declared {ds.meta['robot']['youngs_modulus'] / 1e6:.3f}), "
-              f"sigma x{rec['std_scale']:.3g} ({rec['check']}){'; ' + sensor.uncertainty_note if sensor.uncertainty_note else ''}")
+              f"sigma x{rec['std_scale']:.3g} ({rec['check']}), {rec['noise_form']} noise std along the rod"
+              f"{'; ' + sensor.uncertainty_note if sensor.uncertainty_note else ''}")
         perp, tang, ok, loads, rec_s, within, beyond3 = [], [], [], [], [], [], []
         for seq in ds.split("test"):
             sensor.reset()
