@@ -81,16 +81,19 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
                   camera_B=None, fit_hysteresis: bool = False, fit_time_constant: bool = False,
                   fit_modulus: bool = False, fit_tendon_offset: bool = False, modulus_tolerance: float = 0.06,
                   offset_tolerance: float = 3e-4, measure_noise: bool = True, max_iterations: int = 15,
-                  tol: float = 1e-6, fit_pretension: bool = False, fit_exponent: bool = False) -> RigCalibration:
+                  tol: float = 1e-6, fit_pretension: bool = False, fit_exponent: bool = False,
+                  whiten: bool | None = None) -> RigCalibration:
     """Fit the PWM → tension map (and optionally E and d) to frames with known tip forces; measure the noise.
 
     Takes the declared robot, PWM (T, n) of one or more whole sequences in time order (``time`` (T,) s and
     ``sequence`` (T,) labels as for the map's lag and friction), ``frames`` a list of CalibrationFrame
     (rows of that history with observed points and known forces), the starting map, the camera centre
     ``camera_B`` (3,) m in B (anisotropic weights and noise directions; None: isotropic), the parameters to fit,
-    the priors' standard deviations (relative for the modulus, metres for the offset), and whether to measure
-    the point noise (needs at least 4 frames). Returns a RigCalibration; it is not converged, and says why,
-    when a motor's gain and deadband are not determined by the frames (:func:`undetermined_motors`).
+    the priors' standard deviations (relative for the modulus, metres for the offset), whether to measure
+    the point noise at the calibrated model (needs at least 4 frames) and whether to refit the map whitened by
+    the noise its first fit leaves (``whiten``, needs at least 4 frames; default: as ``measure_noise``). Returns
+    a RigCalibration; it is not converged, and says why, when a motor's gain and deadband are not determined by
+    the frames (:func:`undetermined_motors`).
 
     Example
     -------
@@ -138,15 +141,15 @@ def calibrate_rig(robot: TendonRobot, pwm, frames: list, initial: PWMTensionMap,
                   modulus_tolerance=modulus_tolerance, **shape_kw)
     stage1_weights = st["weights"]
     noise = None
-    if measure_noise and len(frames) >= 4:
+    if (measure_noise if whiten is None else whiten) and len(frames) >= 4:
         # stage 2: again, whitened by the noise those residuals show (errors correlated along the rod then
         # count once, so the priors keep what the data cannot tell apart)
-        noise = _noise_at(st["robot"], st["map"], pwm, base, time, runs, camera)
-        if noise is not None:
+        stage1_noise = _noise_at(st["robot"], st["map"], pwm, base, time, runs, camera)
+        if stage1_noise is not None:
             st = fit_map(robot, pwm, base, st["map"], time, sequence, camera_B, fit_hysteresis,
                           fit_time_constant, fit_tendon_offset, offset_tolerance, max_iterations, tol,
-                          start=st["robot"], noise=noise, fit_modulus=joint, modulus_tolerance=modulus_tolerance,
-                          **shape_kw)
+                          start=st["robot"], noise=stage1_noise, fit_modulus=joint,
+                          modulus_tolerance=modulus_tolerance, **shape_kw)
     m, rb = st["map"], st["robot"]
     params = dict(st["params"])
     # stage 3: the common scale of modulus and tensions, which shapes alone cannot see (they depend on τ/E),

@@ -204,7 +204,7 @@ def calibrate_shared(train: list, meta: dict, *, counts: dict, seed: int = 0, ma
                 "initial": initial, "camera_B": rig.camera_B, "max_iterations": int(max_iterations),
                 "history": {i: (np.asarray(train[i]["pwm"], float), np.asarray(train[i]["time"], float))
                             for i in used}}
-    robot_c, tmap, fit = _fit_rig(fit_data, frames, max_iterations, measure_noise=True)
+    robot_c, tmap, fit = _fit_rig(fit_data, frames, max_iterations)
     record.update(fit)
     if progress:
         print(f"rig model ({label}): Young's modulus {robot_c.youngs_modulus / 1e6:.4g} MPa (declared "
@@ -255,20 +255,21 @@ def priors_of(loads: list, plate: bool, robot: cosserat.TendonRobot) -> tuple[co
     return prior, pc
 
 
-def _fit_rig(data: dict, frames: list, max_iterations: int, measure_noise: bool = False):
+def _fit_rig(data: dict, frames: list, max_iterations: int):
     """``cosserat.calibrate_rig`` on ``frames`` (CalibrationFrame) with a calibration's inputs ``data``, from its
-    initial map -> (robot, tension map, record); a failed fit gives the declared robot and the initial map, and
-    says so."""
+    initial map and with its whitened second stage -> (robot, tension map, record); a failed fit gives the
+    declared robot and the initial map, and says so. No noise is measured at the result: each rod model
+    measures its own (softforce.error_model)."""
     try:
         cal = calibrate_rig(data["robot"], data["pwm"], frames, data["initial"],
                             time=data["time"], sequence=data["sequence"], camera_B=data["camera_B"],
-                            fit_modulus=any(np.any(f.force) for f in frames), measure_noise=measure_noise,
+                            fit_modulus=any(np.any(f.force) for f in frames), measure_noise=False, whiten=True,
                             max_iterations=max_iterations, modulus_tolerance=MODULUS_TOLERANCE, **RIG_FIT)
     except ValueError as e:
         return data["robot"], data["initial"], {"converged": False,
                                                 "message": f"{FAILED}, nominal model used: {e}"}
     record = cal.as_dict()
-    record.pop("noise", None)              # each rod model measures its own (softforce.error_model)
+    record.pop("noise", None)              # None: not measured here
     return cal.robot, cal.tension_map, record
 
 
@@ -297,8 +298,7 @@ def refit_rig(shared: SharedCalibration, keep, max_iterations: int | None = None
     keep = tuple(sorted(int(j) for j in keep))
     key = (keep, int(max_iterations))
     if key not in shared.refits:
-        robot, tmap, record = _fit_rig(data, [data["frames"][j] for j in keep], max_iterations,
-                                       measure_noise=True)
+        robot, tmap, record = _fit_rig(data, [data["frames"][j] for j in keep], max_iterations)
         record["frames_used"] = [tuple(map(int, data["pairs"]["calibration"][j])) for j in keep]
         shared.refits[key] = (robot, tmap, record)
     return shared.refits[key]

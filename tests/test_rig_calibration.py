@@ -101,3 +101,20 @@ def test_the_predicted_decrease_is_scale_free():
     held = np.array([True, True, True, False])            # the last parameter held at its bound
     Qh, _ = np.linalg.qr(J[:, held])
     assert predicted_decrease(H, g, np.diag(H).copy(), held) == pytest.approx(float(np.sum((Qh.T @ r) ** 2)), rel=1e-8)
+
+
+def test_the_whitened_stage_does_not_need_the_final_noise_measurement():
+    # whiten=True runs the second, whitened fit without measuring the noise at the result: the same robot and
+    # map as a calibration that also measures it, and no noise reported
+    declared, _, pwm, frames = _loaded_rig(2, 10)
+    rng = np.random.default_rng(1)
+    frames = [replace(f, points=f.points + rng.normal(0, 5e-4, f.points.shape)) for f in frames]
+    kw = {"fit_modulus": True, "max_iterations": 8, "camera_B": CAMERA}
+    full = calibrate_rig(declared, pwm, frames, PWMTensionMap.linear(4, 0.02), measure_noise=True, **kw)
+    lean = calibrate_rig(declared, pwm, frames, PWMTensionMap.linear(4, 0.02), measure_noise=False, whiten=True,
+                         **kw)
+    plain = calibrate_rig(declared, pwm, frames, PWMTensionMap.linear(4, 0.02), measure_noise=False, **kw)
+    assert full.noise is not None and lean.noise is None
+    assert lean.robot.youngs_modulus == full.robot.youngs_modulus
+    np.testing.assert_array_equal(lean.tension_map.gain, full.tension_map.gain)
+    assert plain.robot.youngs_modulus != full.robot.youngs_modulus     # the whitened stage moved the fit
