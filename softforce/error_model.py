@@ -135,11 +135,17 @@ def coverage_2sigma(errors, std) -> float:
     >>> coverage_2sigma([[0.1, 0.0, 0.5]], [[0.1, 0.1, 0.1]])
     0.6666666666666666
     """
+    e, s = _finite_components(errors, std)
+    return float(np.mean(e <= 2.0 * s)) if e.size else float("nan")
+
+
+def _finite_components(errors, std) -> tuple[np.ndarray, np.ndarray]:
+    """(|error|, std) flattened, over the components where both are finite; ValueError on unequal shapes."""
     e, s = np.asarray(errors, float).ravel(), np.asarray(std, float).ravel()
     if e.shape != s.shape:
         raise ValueError(f"errors ({np.shape(errors)}) and std ({np.shape(std)}) must have the same shape")
     ok = np.isfinite(e) & np.isfinite(s)
-    return float(np.mean(np.abs(e[ok]) <= 2.0 * s[ok])) if ok.any() else float("nan")
+    return np.abs(e[ok]), s[ok]
 
 
 def covering_scale(errors, std, target: float = COVERAGE_TARGET) -> float:
@@ -152,13 +158,9 @@ def covering_scale(errors, std, target: float = COVERAGE_TARGET) -> float:
     >>> round(covering_scale([[0.1, 0.0, 0.3]], [[0.1, 0.1, 0.1]]), 6)
     1.5
     """
-    e, s = np.abs(np.asarray(errors, float)).ravel(), np.asarray(std, float).ravel()
-    if e.shape != s.shape:
-        raise ValueError(f"errors ({np.shape(errors)}) and std ({np.shape(std)}) must have the same shape")
-    ok = np.isfinite(e) & np.isfinite(s)
-    if not ok.any():
+    e, s = _finite_components(errors, std)
+    if not e.size:
         return 1.0
-    e, s = e[ok], s[ok]
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(e == 0.0, 0.0, e / (2.0 * s))
     k = min(max(int(np.ceil(target * len(r) - 1e-9)), 1), len(r)) - 1

@@ -202,8 +202,8 @@ def test_a_fold_refit_on_every_calibration_frame_is_the_whole_calibration(few_ch
 
 
 def test_a_failed_fold_refit_falls_back_to_the_initial_map_not_the_whole_calibration(few_check):
-    # a fold fit starts from the whole calibration's map, but one that fails (here: a single frame) must not
-    # return that map, which has seen the fold's held-out frames
+    # a fold fit that fails (here: a single frame) gives the declared robot and the initial map, never the whole
+    # calibration's map, which has seen the fold's held-out frames
     from softforce.calibration import refit_rig
     shared, _ = few_check
     robot, tmap, rec = refit_rig(shared, [0])
