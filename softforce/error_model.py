@@ -12,8 +12,9 @@
   estimates of those frames' known forces are best, where its gain over the measured noise exceeds twice its
   standard error (else the measured noise); then,
   if fewer than 95 % of their force components lie within 2σ, the reported standard deviations are scaled
-  up by the smallest factor that puts 95 % of them within 2σ (:func:`covering_scale`; up to ×8, beyond which
-  the force prior is tempered too). Both factors are reported. (Widening σ by inflating
+  up by the smallest factor that covers a new component within 2σ 95 % of the time (:func:`covering_scale`: the
+  split-conformal rank of the checked components, which keeps that promise where they are few; up to ×8,
+  beyond which the force prior is tempered too). Both factors are reported. (Widening σ by inflating
   the noise alone was measured to cost accuracy and contact decisions.) Frames that are free and estimated free (F =
   0 with σ ≈ 0, covered by construction) do not count; a contact frame read as free counts as missed. Where the
   frames carry their training sequences (:func:`by_sequences`: a calibration's own frames always do) the check is
@@ -150,10 +151,13 @@ def _finite_components(errors, std) -> tuple[np.ndarray, np.ndarray]:
 
 def covering_scale(errors, std, target: float = COVERAGE_TARGET) -> float:
     """Errors (N, 3) N and standard deviations (N, 3) N -> the smallest factor c >= 1 on the standard deviations
-    for which a fraction ``target`` of the components (where both are finite) lie within 2cσ; inf where that
-    would take a component with σ = 0 and a non-zero error; 1 when no component is finite.
+    that covers a new component within 2cσ with probability ``target``: the ⌈(n + 1) target⌉-th smallest of the
+    n checked ratios |e| / 2σ (where both are finite; the split-conformal rank, which keeps that promise on a
+    few checked components, where the ⌈n target⌉-th, the checked components' own coverage, falls short by about
+    1 / n); the largest when n is too small for that rank; inf where a component with σ = 0 has a non-zero
+    error; 1 when no component is finite.
 
-    >>> covering_scale([[0.1, 0.0, 0.3]], [[0.1, 0.1, 0.1]], target=2 / 3)
+    >>> covering_scale([[0.1, 0.0, 0.3]], [[0.1, 0.1, 0.1]], target=1 / 2)
     1.0
     >>> round(covering_scale([[0.1, 0.0, 0.3]], [[0.1, 0.1, 0.1]]), 6)
     1.5
@@ -163,9 +167,10 @@ def covering_scale(errors, std, target: float = COVERAGE_TARGET) -> float:
         return 1.0
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(e == 0.0, 0.0, e / (2.0 * s))
-    k = min(max(int(np.ceil(target * len(r) - 1e-9)), 1), len(r)) - 1
+    m = min(max(int(np.ceil(target * (len(r) + 1) - 1e-9)), 1), len(r))     # the conformal rank, at most n
+    k = m - 1
     c = max(1.0, float(np.partition(r, k)[k]))
-    while np.isfinite(c) and np.mean(e <= 2.0 * c * s) < target:     # rounding of the division: the next float up
+    while np.isfinite(c) and np.sum(e <= 2.0 * c * s) < m:     # rounding of the division: the next float up
         c = float(np.nextafter(c, np.inf))
     return c
 
@@ -371,7 +376,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         #    forces better than the constant std by twice the paired standard error (else the constant one);
         # 1. the noise scale that estimates the checked frames' known forces best (the measured one, or wider
         #    where the model's own error is not the Gaussian it is measured as);
-        # 2. the reported covariance scaled by the smallest factor that covers the checked errors; if even 8x does
+        # 2. the reported covariance scaled by the smallest factor that covers new errors like the checked ones; if 8x does
         #    not cover them, what the data cannot see is mis-stated too: the force prior is tempered as well
         runs = {1.0: check_estimates(1.0, 1.0)}
         if "profile" in forms:

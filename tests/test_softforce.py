@@ -296,12 +296,28 @@ def test_the_covering_scale_is_the_smallest_factor_that_reaches_the_target(seed)
     std = rng.uniform(0.01, 0.1, (40, 3))
     err = std * rng.standard_t(3, (40, 3)) * 1.5              # heavier tails than the stated σ
     c = covering_scale(err, std)
-    assert c >= 1.0 and coverage_2sigma(err, c * std) >= COVERAGE_TARGET
-    if c > 1.0:                                                  # any smaller factor falls short
-        assert coverage_2sigma(err, c * (1 - 1e-9) * std) < COVERAGE_TARGET
+    rank = int(np.ceil(COVERAGE_TARGET * (err.size + 1)))       # the split-conformal rank: 115 of 120
+    assert c >= 1.0 and np.sum(np.abs(err) <= 2 * c * std) >= rank and coverage_2sigma(err, c * std) >= COVERAGE_TARGET
+    if c > 1.0:                                                  # any smaller factor covers fewer
+        assert np.sum(np.abs(err) <= 2 * c * (1 - 1e-9) * std) < rank
     assert covering_scale(0.1 * err, std) == 1.0                 # already covered: no widening
     err[0, 0], std[0, 0] = 0.2, 0.0                              # a certain component that misses ...
     assert covering_scale(err[:1], std[:1]) == np.inf            # ... cannot be covered by any factor
+
+
+def test_the_covering_scale_keeps_its_promise_on_new_components_from_a_small_check():
+    # 20 check frames (60 components) of errors 1.5x heavier than their stated σ, t-distributed: the factor
+    # chosen on them covers new components of the same kind 95 % of the time on average. The checked
+    # components' own 95 % (the ⌈0.95 n⌉-th ratio) would promise 57 / 61 = 0.934 on average
+    from softforce.error_model import COVERAGE_TARGET, covering_scale
+    rng = np.random.default_rng(7)
+    covered = []
+    for _ in range(3000):
+        std = rng.uniform(0.01, 0.1, (20, 3))
+        c = covering_scale(std * rng.standard_t(4, (20, 3)) * 1.5, std)
+        new_std = rng.uniform(0.01, 0.1, 200)
+        covered.append(np.mean(np.abs(new_std * rng.standard_t(4, 200) * 1.5) <= 2 * c * new_std))
+    assert np.mean(covered) >= COVERAGE_TARGET - 0.004          # 3000 trials: a standard error of ~0.001
 
 
 def test_a_rig_fit_that_did_not_converge_is_said_whatever_stopped_it():
