@@ -440,6 +440,7 @@ def uncertainty_note(rig_record: dict, model_record: dict) -> str:
         notes.append(f"coverage check on {m} components only (checked coverage {cov:.2f} ± "
                      f"{coverage_tolerance(m):.2f}: cannot resolve the {COVERAGE_TARGET} target)")
     elif not model_record.get("coverage_target_reached"):
-        notes.append(f"checked coverage {cov:.2f} < {COVERAGE_TARGET} even with sigma x{model_record['std_scale']:g}"
+        short = np.floor(cov * 1000.0) / 1000.0           # truncated: 0.9497 must not read as 0.95 < 0.95
+        notes.append(f"checked coverage {short:.3f} < {COVERAGE_TARGET} even with sigma x{model_record['std_scale']:g}"
                      f" and the prior x{model_record['prior_inflation']:g}")
     return "; ".join(notes)

@@ -226,6 +226,14 @@ def test_a_check_on_too_few_components_cannot_pass_and_says_so(few_check, monkey
     assert f"coverage check on {rec['checked_components']} components only" in rec["uncertainty_note"]
 
 
+def test_a_coverage_just_short_of_the_target_is_not_printed_as_the_target():
+    from softforce.error_model import uncertainty_note
+    rec = {"check_coverage_2sigma": 0.9497, "checked_frames": 82, "checked_components": 246, "std_scale": 8.0,
+           "prior_inflation": 3.0, "coverage_target_reached": False, "check": "cross-validated"}
+    note = uncertainty_note({}, rec)
+    assert "checked coverage 0.949 < 0.95 even with sigma x8 and the prior x3" in note, note
+
+
 def test_a_public_noise_measurement_for_every_model():
     robot = cosserat.TendonRobot()
     rng = np.random.default_rng(0)
