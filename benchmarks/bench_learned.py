@@ -9,8 +9,9 @@ other processes on the machine disturb much less than wall-clock time.
 ``--profile`` prints instead where one training epoch of each network goes on the default-run setting (the
 default testbed dataset's training split, small config, the run's 2 threads): building the frame store and
 its statistics, batching, forward, backward, gradient clipping, the optimiser step, validation and the
-checkpoint, in seconds, for the second of two epochs.
-Usage: ``python benchmarks/bench_learned.py [--threads 2] [--profile]``.
+checkpoint, in seconds, for the second of two epochs; ``--precision bf16`` runs the training steps' forward pass
+in bfloat16 autocast as ``precision="bf16"`` does (the header says whether this CPU computes bf16 natively).
+Usage: ``python benchmarks/bench_learned.py [--threads 2] [--profile [--precision fp32|bf16]]``.
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ from learned.data import FrameStore, compute_stats
 from learned.model import ALL_VIEWS
 from learned.predict import Predictor
 from learned.tiny import tiny_dataset
-from learned.training import _batches, _masked_loss, _run, evaluate_store, split_sequences
+from learned.training import _batches, _masked_loss, _run, autocast, bf16_native, evaluate_store, split_sequences
 
 EPOCH_FRAMES = 1500
 
@@ -59,7 +60,7 @@ def _predictor_fps(model, seq, repeats: int) -> tuple[float, float]:
     return len(seq) / min(times), len(seq) / min(cpu)
 
 
-def _profile_epoch(name: str, train: list, cfg) -> dict:
+def _profile_epoch(name: str, train: list, cfg, precision: str = "fp32") -> dict:
     """One network (or "pwmnet") on the training sequences: seconds of each part of its second epoch."""
     t0 = time.perf_counter()
     tr, va = split_sequences(train, cfg.val_fraction, 0)
@@ -86,7 +87,9 @@ def _profile_epoch(name: str, train: list, cfg) -> dict:
             t = [time.perf_counter()]
             inputs, target_, valid = store.batch(samples[order[i:j]], length)
             t.append(time.perf_counter())
-            loss, _ = _masked_loss(model, _run(model, model, inputs), target_, valid)
+            with autocast(precision, torch.device("cpu")):
+                pred = _run(model, model, inputs)
+            loss, _ = _masked_loss(model, pred.float(), target_, valid)
             t.append(time.perf_counter())
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -112,18 +115,20 @@ def _profile_epoch(name: str, train: list, cfg) -> dict:
     return {**out, **parts, "frames": len(store)}
 
 
-def profile(threads: int) -> None:
+def profile(threads: int, precision: str = "fp32") -> None:
     """Print the per-epoch profile of the five networks and the PWM pre-training network (default run data)."""
     import rigdata
     ds = rigdata.load_dataset(rigdata.default_dataset(progress=False))
     train = list(ds.split("train"))
     cfg = learned.get_config("small")
-    print(f"per-epoch profile, default dataset training split, small config, {threads} threads "
-          f"(seconds; store = frame store incl. resizing, shared between networks in one process)")
+    native = "native" if bf16_native(torch.device("cpu")) else "emulated"
+    print(f"per-epoch profile, default dataset training split, small config, {threads} threads, {precision} "
+          f"training steps (this CPU's bf16: {native}; seconds; store = frame store incl. resizing, shared between "
+          f"networks in one process)")
     cols = ("store", "stats", "epoch", "batch", "forward", "backward", "clip", "step", "validation", "checkpoint")
     print(f"{'network':14s} " + " ".join(f"{c:>10s}" for c in cols))
     for name in ["pwmnet", *learned.MODEL_NAMES]:
-        r = _profile_epoch(name, train, cfg)
+        r = _profile_epoch(name, train, cfg, precision)
         print(f"{name:14s} " + " ".join(f"{r[c]:10.2f}" for c in cols), flush=True)
 
 
@@ -133,10 +138,11 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--profile", action="store_true", help="per-epoch profile of training on the default dataset")
+    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16"), help="--profile's training steps")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     if args.profile:
-        profile(args.threads)
+        profile(args.threads, args.precision)
         return
     ds = tiny_dataset(n_sequences=6, frames=40, height=120, width=160, seed=0)
     seq = ds.split("test")[0]

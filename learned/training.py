@@ -131,13 +131,16 @@ def _check_resumable(ckpt: dict[str, Any], cfg: NetConfig, seed: int, path: Path
 
 def bf16_native(device: torch.device) -> bool:
     """True when ``device`` computes bfloat16 natively (a CUDA GPU that supports it; a CPU with AVX512-BF16 or
-    AMX, as oneDNN reports): there autocast to bf16 is faster, elsewhere it is emulated and slower."""
+    AMX): there autocast to bf16 is faster, elsewhere it is emulated and slower. (oneDNN's own "bf16 supported"
+    is also True on AVX-512 CPUs without either, where it emulates bf16: a small training step is then about
+    twice as slow as in float32, so it is not what this asks.)"""
     if device.type == "cuda":
         return bool(torch.cuda.is_bf16_supported())
     if device.type == "cpu":
+        flags = [getattr(torch.cpu, n, None) for n in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
         try:
-            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-        except (AttributeError, RuntimeError):
+            return any(bool(f()) for f in flags if f is not None)
+        except RuntimeError:
             return False
     return False
 

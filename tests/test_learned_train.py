@@ -287,3 +287,22 @@ def test_bf16_training_steps_learn_and_keep_float32_weights(tmp_path):
     assert training_precision(learned.get_config("small"), cpu) == "fp32"          # both configs train in float32
     assert training_precision(learned.get_config("paper"), cpu) == "fp32"
     assert one["bf16"]["precision"] == "bf16" and one["fp32"]["precision"] == "fp32"   # what ran, per epoch
+
+
+def test_bf16_is_native_only_where_the_cpu_has_bf16_instructions():
+    # oneDNN calls bf16 "supported" on any AVX-512 CPU (emulated there, about twice as slow as float32): "auto"
+    # must follow the instruction set the kernel reports, AVX512-BF16 or AMX, not that
+    from learned.training import bf16_native
+    cpuinfo = "/proc/cpuinfo"
+    if not os.path.exists(cpuinfo):
+        pytest.skip("no /proc/cpuinfo to read the CPU's flags from")
+    flags = set()
+    with open(cpuinfo) as fh:
+        for line in fh:
+            if line.startswith("flags"):
+                flags |= set(line.split(":", 1)[1].split())
+    native = bool(flags & {"avx512_bf16", "amx_bf16"})
+    assert bf16_native(torch.device("cpu")) == native
+    cfg = learned.get_config("small", precision="auto")
+    from learned.training import training_precision
+    assert training_precision(cfg, torch.device("cpu")) == ("bf16" if native else "fp32")
