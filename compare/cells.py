@@ -36,12 +36,13 @@ __all__ = ["CELL_VERSION", "cell_key", "cell_dir", "is_done", "compute_cell", "l
 CELL_VERSION = 1          # bump when a change of the code changes what a cell computes
 #: bump when a change of the physics pipeline (softforce: calibration, error model, estimates) changes what a
 #: method calibrated on it computes (PhysicsMethod, HybridMethod); part of the key of cells that run one
-PHYSICS_VERSION = 8       # 2: every covariance carries the rig's force scale; 3: sliding friction in the estimator;
+PHYSICS_VERSION = 9       # 2: every covariance carries the rig's force scale; 3: sliding friction in the estimator;
 #                           4: the error model may take a point-noise std profile along the rod;
 #                           5: the error model's check holds out whole training sequences;
 #                           6: its folds refit the rig by the whole calibration's procedure;
 #                           7: σ scaled by the smallest factor that reaches the target (no tolerance band);
-#                           8: that factor at the split-conformal rank (a promise on new frames)
+#                           8: that factor at the split-conformal rank (a promise on new frames);
+#                           9: the check's temperature on the contact decision's log-odds
 _SHARED: "OrderedDict[str, object]" = OrderedDict()    # per worker process: share key -> RunCache parts
 _SHARED_MAX = 2
 #: what a network cell's cell.json keeps of its training (compare/methods/networks.py records them)

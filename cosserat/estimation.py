@@ -47,11 +47,11 @@ from .fit import (CONTACT, FORCE, FREE, FrameProblem, Hypothesis, HypothesisFit,
 from .fit import matched_residuals  # noqa: F401  (re-exported: the calibrations' residuals)
 from .matching import closest_points
 from .noise import MAX_POINTS, PointNoise, average_points
-from .priors import ForcePrior, StatisticalModel, TensionPrior
+from .priors import ForcePrior, StatisticalModel, TensionPrior, as_decision_temperature
 from .solution import ForceEstimate, Shape
 from .validation import as_flag
 
-__all__ = ["ForcePrior", "TensionPrior", "StatisticalModel", "ModelSide", "Hypothesis", "estimate",
+__all__ = ["ForcePrior", "TensionPrior", "StatisticalModel", "ModelSide", "Hypothesis", "estimate", "tempered",
            "statistics_of", "check_points_informative"]
 
 MIN_DISTINCT_POINTS = 4        # fewer distinct observed points cannot determine a force
@@ -232,7 +232,8 @@ def _start(frame: FrameProblem, hyp: Hypothesis, warm: HypothesisFit | None, war
 
 def statistics_of(statistics: StatisticalModel | None = None, **parts) -> StatisticalModel:
     """The StatisticalModel of an estimate: ``statistics`` itself, or one made of ``parts`` (noise, prior,
-    tension_prior, plate, contact_probability; None: the default); ValueError when both are given."""
+    tension_prior, plate, contact_probability, decision_temperature; None: the default); ValueError when both
+    are given."""
     given = {k: v for k, v in parts.items() if v is not None}
     if statistics is None:
         return StatisticalModel(**given)
@@ -247,11 +248,12 @@ def statistics_of(statistics: StatisticalModel | None = None, **parts) -> Statis
 def estimate(model: ModelSide, tensions, points, *, statistics: StatisticalModel | None = None, warm_start=None,
              tip_observed: bool = False, max_iterations: int = 40, noise: PointNoise | None = None,
              prior: ForcePrior | None = None, tension_prior: TensionPrior | None = None, plate: Plate | None = None,
-             contact_probability: float | None = None) -> ForceEstimate:
+             contact_probability: float | None = None, decision_temperature: float | None = None) -> ForceEstimate:
     """MAP tip force (3,) N of ``model`` under tensions (n,) N matching ordered points (M, 3) m in B.
 
     ``statistics`` is the statistical model (a StatisticalModel: noise, force prior, tension prior, plate,
-    contact probability); its parts may be given one by one instead (``noise=``, ``prior=``, ...), not both.
+    contact probability, decision temperature); its parts may be given one by one instead (``noise=``,
+    ``prior=``, ...), not both.
     ``tip_observed`` True: the last point is the tip centre itself. See the module docstring for the model.
     Returns a ForceEstimate: the posterior mean and covariance (a mixture over the contact hypotheses when a
     plate is given), ``converged`` and ``message``, ``contact_probability`` and the fitted ``hypotheses``
@@ -261,7 +263,8 @@ def estimate(model: ModelSide, tensions, points, *, statistics: StatisticalModel
     pts = np.asarray(points, float)
     robot = model.robot
     stats = statistics_of(statistics, noise=noise, prior=prior, tension_prior=tension_prior, plate=plate,
-                          contact_probability=contact_probability).with_prior_for(robot)
+                          contact_probability=contact_probability,
+                          decision_temperature=decision_temperature).with_prior_for(robot)
     noise, prior, tension_prior, plate = stats.noise, stats.prior, stats.tension_prior, stats.plate
     pc = stats.contact_probability
     if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations or not 1 <= max_iterations <= 10000:
@@ -302,7 +305,7 @@ def estimate(model: ModelSide, tensions, points, *, statistics: StatisticalModel
             np.isfinite(f.noise_std) for f in fits) else 1e-3
         frame.noise = PointNoise.isotropic(sig)
         fits = [refinish(frame, f) for f in fits]
-    return _combine(frame, fits, pc)
+    return _combine(frame, fits, pc, stats.decision_temperature)
 
 
 def _uninformed(frame: FrameProblem, reason: str) -> ForceEstimate:
@@ -346,8 +349,8 @@ def _observed_rms(frame: FrameProblem, x, force, tensions, chunk: int = 2000) ->
     return math.sqrt(total / len(frame.observed))
 
 
-def _combine(frame: FrameProblem, fits: list, pc: float) -> ForceEstimate:
-    """The posterior mixture of the fitted hypotheses -> ForceEstimate."""
+def _combine(frame: FrameProblem, fits: list, pc: float, temperature: float = 1.0) -> ForceEstimate:
+    """The posterior mixture of the fitted hypotheses (log-odds divided by ``temperature``) -> ForceEstimate."""
     model = frame.model
     log_w = np.array([f.log_evidence for f in fits], float)
     if frame.plate is not None:
@@ -355,14 +358,9 @@ def _combine(frame: FrameProblem, fits: list, pc: float) -> ForceEstimate:
         for k, f in enumerate(fits):
             log_w[k] += (math.log(pc) if f.name == "contact" else math.log(1 - pc)) - norm[f.name]
     ok = [f.converged for f in fits]
-    if all(ok):
-        w = np.exp(log_w - np.max(log_w))
-        w /= w.sum()
-    else:
-        w = np.array([1.0 if f.converged else 0.0 for f in fits])
-        w = w / w.sum() if w.sum() > 0 else np.full(len(fits), 1.0 / len(fits))
-    mean = sum(wk * f.force for wk, f in zip(w, fits))
-    cov = sum(wk * (f.covariance + np.outer(f.force - mean, f.force - mean)) for wk, f in zip(w, fits))
+    log_odds = _contact_log_odds(fits, log_w) if all(ok) else float("nan")
+    w = _weights(fits, log_w, temperature)
+    mean, cov = _mixture(fits, w)
     best = fits[int(np.argmax(w))]
     layout = Layout(frame, best.hypothesis)
     unexplained = _unexplained(frame, best)
@@ -383,4 +381,52 @@ def _combine(frame: FrameProblem, fits: list, pc: float) -> ForceEstimate:
     return ForceEstimate(force=np.asarray(mean, float), converged=bool(converged), residual=residual,
                          shape=shape, covariance=np.asarray(cov, float), message=message,
                          iterations=int(sum(f.iterations for f in fits)), n_points=len(frame.observed),
-                         contact_probability=p_contact, hypotheses=tuple(fits), tensions=best.tensions.copy())
+                         contact_probability=p_contact, hypotheses=tuple(fits), tensions=best.tensions.copy(),
+                         contact_log_odds=log_odds)
+
+
+def _contact_log_odds(fits: list, log_w: np.ndarray) -> float:
+    """log P(contact) - log P(free) of the weights' log values (NaN unless both hypotheses are there)."""
+    names = [f.name for f in fits]
+    if "contact" not in names or "free" not in names:
+        return float("nan")
+    return float(log_w[names.index("contact")] - log_w[names.index("free")])
+
+
+def _weights(fits: list, log_w: np.ndarray, temperature: float) -> np.ndarray:
+    """The hypotheses' posterior weights from their log values divided by ``temperature`` (those of the converged
+    ones, equal, when any did not converge)."""
+    if all(f.converged for f in fits):
+        z = log_w if temperature == 1.0 else log_w / temperature
+        w = np.exp(z - np.max(z))
+        return w / w.sum()
+    w = np.array([1.0 if f.converged else 0.0 for f in fits])
+    return w / w.sum() if w.sum() > 0 else np.full(len(fits), 1.0 / len(fits))
+
+
+def _mixture(fits: list, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (3,) N and covariance (3, 3) N² of the hypotheses' mixture with weights w."""
+    mean = sum(wk * f.force for wk, f in zip(w, fits))
+    cov = sum(wk * (f.covariance + np.outer(f.force - mean, f.force - mean)) for wk, f in zip(w, fits))
+    return mean, cov
+
+
+def tempered(estimate: ForceEstimate, temperature: float) -> ForceEstimate:
+    """A contact/free estimate (ForceEstimate with both hypotheses converged) -> the same estimate with its
+    posterior log-odds of contact divided by ``temperature`` (≥ 1) instead: the mixture's mean, covariance
+    and contact probability recomputed from its hypotheses, everything else kept. An estimate without a
+    converged contact/free pair is returned as it is.
+
+    The same, up to rounding, as estimating with ``decision_temperature=temperature`` (the estimate given having
+    been made at 1), without fitting again; at 1 the estimate itself.
+    """
+    t = as_decision_temperature(temperature)
+    fits = list(estimate.hypotheses)
+    lam = estimate.contact_log_odds
+    if t == 1.0 or not np.isfinite(lam) or len(fits) != 2 or not all(f.converged for f in fits):
+        return estimate
+    log_w = np.array([lam if f.name == "contact" else 0.0 for f in fits])
+    w = _weights(fits, log_w, t)
+    mean, cov = _mixture(fits, w)
+    p = float(sum(wk for wk, f in zip(w, fits) if f.name == "contact"))
+    return replace(estimate, force=np.asarray(mean, float), covariance=np.asarray(cov, float), contact_probability=p)

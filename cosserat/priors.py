@@ -88,13 +88,26 @@ class TensionPrior:
 
 
 
+def as_decision_temperature(value) -> float:
+    """A decision temperature (float, finite, ≥ 1) from ``value``; ValueError otherwise."""
+    try:
+        t = float(value)
+    except (TypeError, ValueError):
+        t = float("nan")
+    if not (np.isfinite(t) and t >= 1.0):
+        raise ValueError(f"decision_temperature must be a finite number >= 1, got {value!r}")
+    return t
+
+
 @dataclass(frozen=True)
 class StatisticalModel:
     """What an estimate assumes beside its data: the point ``noise`` (a PointNoise; None: independent errors
     whose scale the fit estimates from its own residual), the force ``prior`` (a ForcePrior; None: the robot's
     default, :meth:`ForcePrior.for_robot`), the ``tension_prior`` (a TensionPrior; None: the tensions are
-    exact), the ``plate`` (a cosserat.Plate: contact and free hypotheses; None: one unknown tip force) and the
-    prior probability of contact ``contact_probability`` (strictly between 0 and 1; used with a plate).
+    exact), the ``plate`` (a cosserat.Plate: contact and free hypotheses; None: one unknown tip force), the
+    prior probability of contact ``contact_probability`` (strictly between 0 and 1; used with a plate) and the
+    ``decision_temperature`` T ≥ 1 that divides the posterior log-odds of contact (1: the evidence as it is; a
+    calibration that finds the contact decisions overconfident on frames of known contact sets T > 1).
 
     Example
     -------
@@ -107,6 +120,7 @@ class StatisticalModel:
     tension_prior: TensionPrior | None = None
     plate: Plate | None = None
     contact_probability: float = 0.5
+    decision_temperature: float = 1.0
 
     def __post_init__(self):
         for name, kind in (("noise", PointNoise), ("prior", ForcePrior), ("tension_prior", TensionPrior),
@@ -122,10 +136,11 @@ class StatisticalModel:
             raise ValueError(f"contact_probability must lie strictly between 0 and 1, got "
                              f"{self.contact_probability!r}")
         object.__setattr__(self, "contact_probability", pc)
+        object.__setattr__(self, "decision_temperature", as_decision_temperature(self.decision_temperature))
 
     def with_prior_for(self, robot) -> "StatisticalModel":
         """This model with the force prior filled in: its own, else the default of ``robot`` (a TendonRobot)."""
         if self.prior is not None:
             return self
         return StatisticalModel(self.noise, ForcePrior.for_robot(robot), self.tension_prior, self.plate,
-                                self.contact_probability)
+                                self.contact_probability, self.decision_temperature)

@@ -87,8 +87,9 @@ class ForceEstimate:
     its per-axis square roots; ``residual`` the RMS point-to-curve distance (m) of the most probable
     hypothesis, whose fitted ``shape`` and ``tensions`` (n,) N are reported. ``converged`` False means the
     force must not be trusted (``message`` says why). With a plate, ``contact_probability`` is the posterior
-    probability that the tip touches it (NaN without a plate); ``hypotheses`` holds every fitted hypothesis
-    (each reusable as the next frame's warm start).
+    probability that the tip touches it (NaN without a plate), ``contact_log_odds`` the posterior log-odds of
+    contact before the decision temperature divided them (NaN without a plate or a converged pair of
+    hypotheses); ``hypotheses`` holds every fitted hypothesis (each reusable as the next frame's warm start).
     """
 
     force: np.ndarray
@@ -102,6 +103,7 @@ class ForceEstimate:
     contact_probability: float = float("nan")
     hypotheses: tuple = ()
     tensions: np.ndarray | None = None
+    contact_log_odds: float = float("nan")
 
     @property
     def std(self) -> np.ndarray:

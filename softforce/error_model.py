@@ -10,7 +10,10 @@
   the two: the profile where its estimates of those frames' known forces beat the constant std's by twice the
   paired standard error, else the constant std. Then the noise scale (×1 … ×4 of the measured noise) whose
   estimates of those frames' known forces are best, where its gain over the measured noise exceeds twice its
-  standard error (else the measured noise); then,
+  standard error (else the measured noise); with a plate, the contact decision's temperature (the divisor of
+  the posterior log-odds of contact, 1 … 8) whose decisions on those frames have the smallest log loss, where
+  its gain over 1 exceeds twice its standard error (:func:`better_decision_temperature`; a sure and wrong
+  decision reports F = 0 with σ ≈ 0, which no factor on σ covers); then,
   if fewer than 95 % of their force components lie within 2σ, the reported standard deviations are scaled
   up by the smallest factor that covers a new component within 2σ 95 % of the time (:func:`covering_scale`: the
   split-conformal rank of the checked components, which keeps that promise where they are few; up to ×8,
@@ -50,6 +53,7 @@ COVERAGE_TARGET = 0.95            # held-out 2σ coverage the error model is sca
 NOISE_STEPS = (1.0, 1.25, 1.6, 2.0, 2.5, 3.2, 4.0)   # of the measured noise, chosen by the check's accuracy
 MAX_STD_SCALE = 8.0               # the widest factor on the reported standard deviations before the prior is tempered
 PRIOR_INFLATION_STEPS = (1.5, 2.0, 3.0)   # then the force prior's std too
+DECISION_TEMPERATURES = (1.0, 2.0, 4.0, 8.0)   # divisors of the contact decision's log-odds the check tries
 MIN_CHECK_FRAMES = 10             # check frames without sequence labels below which the check is cross-validated
 CV_FOLDS = 5                      # folds of the cross-validated check (over training sequences)
 MIN_NOISE_FRAMES = 4              # frames a noise measurement needs
@@ -128,6 +132,38 @@ def better_noise_scale(norms: dict) -> tuple[float, list]:
     return best, table
 
 
+def decision_log_loss(log_odds, contact, temperature: float) -> np.ndarray:
+    """Posterior log-odds of contact (n,), the true contact flags (n,) bool and a temperature -> each frame's
+    log loss (n,) of the contact decision whose log-odds are divided by the temperature (nats).
+
+    >>> decision_log_loss([-20.0], [True], 1.0).round(3).tolist(), decision_log_loss([-20.0], [True], 8.0).round(3).tolist()
+    ([20.0], [2.579])
+    """
+    z = np.asarray(log_odds, float) / float(temperature)
+    y = np.asarray(contact, bool)
+    return np.logaddexp(0.0, np.where(y, -z, z))         # -log σ(z) for contact, -log σ(-z) for free
+
+
+def better_decision_temperature(log_odds, contact) -> tuple[float, list]:
+    """Posterior log-odds of contact (n,) and true contact flags (n,) of checked frames -> (the temperature to use,
+    [[temperature, mean log loss, paired gain's standard error]]): the one of DECISION_TEMPERATURES with the
+    smallest mean log loss of the contact decision, if its gain over 1 (the evidence as it is) exceeds twice the
+    standard error of the paired per-frame differences; else 1. Never below 1: a check too small to see a wrong
+    decision does not make the decisions sharper."""
+    lam, y = np.asarray(log_odds, float), np.asarray(contact, bool)
+    base = decision_log_loss(lam, y, 1.0)
+    table, best, best_mean = [], 1.0, float(np.mean(base)) if len(base) else np.inf
+    for t in DECISION_TEMPERATURES:
+        loss = decision_log_loss(lam, y, t)
+        d = base - loss
+        se = float(np.std(d, ddof=1) / np.sqrt(len(d))) if len(d) >= 2 else float("inf")
+        mean = float(np.mean(loss)) if len(loss) else np.inf
+        table.append([t, mean, se])
+        if t != 1.0 and len(d) >= 2 and float(np.mean(d)) > 2 * se and mean < best_mean:
+            best, best_mean = t, mean
+    return best, table
+
+
 def coverage_2sigma(errors, std) -> float:
     """Errors (N, 3) N and standard deviations (N, 3) N (any equal shapes) -> the fraction of components with
     |error| <= 2 std, over those where both are finite (NaN if none). Every coverage the project reports (the
@@ -195,8 +231,9 @@ def trivially_covered(force, std) -> bool:
 class ModelCalibration:
     """A rod model's error model on this rig: noise, tension error, the noise's scale factor, the plate as this
     model sees it, the force prior it uses (tempered if it had to be) and ``std_scale``, the factor on the
-    reported standard deviations that the coverage check found (1: the estimator's own covariance) and
-    ``force_scale_std``, the std of the rig's force scale (log E) whose σ² F Fᵀ each covariance carries."""
+    reported standard deviations that the coverage check found (1: the estimator's own covariance),
+    ``force_scale_std``, the std of the rig's force scale (log E) whose σ² F Fᵀ each covariance carries, and
+    ``decision_temperature``, the check's divisor of the posterior log-odds of contact (1: as the evidence says)."""
 
     noise: cosserat.PointNoise | None
     tension_prior: cosserat.TensionPrior | None
@@ -206,6 +243,7 @@ class ModelCalibration:
     prior: cosserat.ForcePrior | None = None
     std_scale: float = 1.0
     force_scale_std: float = 0.0
+    decision_temperature: float = 1.0
 
 
 def _measure(side, frames: list, rig) -> dict | None:
@@ -334,37 +372,47 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         refit = own and robot is shared.robot and bool(shared.fit_data) and name in cosserat.MODEL_NAMES
         folds, how, record["fold_refits"] = _cv_folds(shared, name, side, frames, groups, robot, refit)
     force_scale_std, scale_how = scale_uncertainty(shared.record, record.get("fold_refits") or [])
-    scale, inflation, prior_inflation, coverage = 1.0, 1.0, 1.0, float("nan")
+    scale, inflation, prior_inflation, coverage, temperature = 1.0, 1.0, 1.0, float("nan"), 1.0
     tried, accuracy, form = [], [], "constant"
 
-    def check_estimates(factor, pfactor, form="constant"):
-        """Errors (N, 3) N and stds (N, 3) N of the checked frames, how many were left out, and {frame: error
-        norm (N)} of every check frame (a frame without a trusted estimate counts the prior mean's error).
-        With a plate the checked frames are the contact frames (a contact frame read as free counts, as a miss):
-        the coverage promised is the contact frames', and free frames, mostly read as free with a small σ, would
-        dilute it. Without one, every frame but those trivially covered (F = 0 read as F = 0 with σ ≈ 0)."""
+    def check_runs(factor, pfactor, form="constant"):
+        """The estimator on every check frame: [(frame key, its prior mean's error norm N, force (3,) N, contact,
+        ForceEstimate or None when refused or not converged)]."""
         pl = None if plate is None else replace(plate, position_std=plate.position_std * factor)
-        err, std, trivial, norms = [], [], 0, {}
+        out = []
         for i, (fold_forms, held, fold_robot, fold_prior, pc) in enumerate(folds):
             nz = fold_forms.get(form, fold_forms["constant"]).scaled(factor)
             pr = scaled_prior(fold_prior, pfactor)
             for j, (tau, F, pts, tip_obs, contact) in enumerate(held):
-                # a frame without a trusted estimate costs what the prior mean would miss by
-                norms[(i, j)] = float(np.linalg.norm(np.asarray(fold_prior.mean) - F))
+                miss = float(np.linalg.norm(np.asarray(fold_prior.mean) - F))
                 try:
                     est = estimator(fold_robot, tau, pts, noise=nz, tension_prior=None, prior=pr, plate=pl,
                                     contact_probability=pc, tip_observed=tip_obs)
                 except ValueError:
-                    continue
-                if not est.converged:
-                    continue
-                norms[(i, j)] = float(np.linalg.norm(est.force - F))
-                if (plate is not None and not contact) or trivially_covered(F, est.std):
-                    trivial += 1
-                    continue
-                err.append(np.abs(est.force - F))
-                cov = with_scale_uncertainty(est.force, est.covariance, force_scale_std)
-                std.append(np.sqrt(np.clip(np.diag(cov), 0.0, None)))
+                    est = None
+                out.append(((i, j), miss, F, contact, est if est is not None and est.converged else None))
+        return out
+
+    def check_errors(runs_, temperature=1.0):
+        """Errors (N, 3) N and stds (N, 3) N of the checked frames (contact decisions' log-odds divided by
+        ``temperature``), how many were left out, and {frame: error norm (N)} of every check frame (a frame
+        without a trusted estimate counts the prior mean's error). With a plate the checked frames are the
+        contact frames (a contact frame read as free counts, as a miss): the coverage promised is the contact
+        frames', and free frames, mostly read as free with a small σ, would dilute it. Without one, every frame
+        but those trivially covered (F = 0 read as F = 0 with σ ≈ 0)."""
+        err, std, trivial, norms = [], [], 0, {}
+        for key, miss, F, contact, est in runs_:
+            norms[key] = miss
+            if est is None:
+                continue
+            est = cosserat.estimation.tempered(est, temperature)
+            norms[key] = float(np.linalg.norm(est.force - F))
+            if (plate is not None and not contact) or trivially_covered(F, est.std):
+                trivial += 1
+                continue
+            err.append(np.abs(est.force - F))
+            cov = with_scale_uncertainty(est.force, est.covariance, force_scale_std)
+            std.append(np.sqrt(np.clip(np.diag(cov), 0.0, None)))
         return np.reshape(err, (-1, 3)), np.reshape(std, (-1, 3)), trivial, norms
 
     def reached(cov, n) -> bool:
@@ -378,17 +426,26 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         #    where the model's own error is not the Gaussian it is measured as);
         # 2. the reported covariance scaled by the smallest factor that covers new errors like the checked ones; if 8x does
         #    not cover them, what the data cannot see is mis-stated too: the force prior is tempered as well
-        runs = {1.0: check_estimates(1.0, 1.0)}
+        runs = {1.0: check_runs(1.0, 1.0)}
         if "profile" in forms:
-            profiled = check_estimates(1.0, 1.0, "profile")
-            gain, se = paired_gain(runs[1.0][3], profiled[3])
+            profiled = check_runs(1.0, 1.0, "profile")
+            gain, se = paired_gain(check_errors(runs[1.0])[3], check_errors(profiled)[3])
             record["noise_profile_check"] = {"gain_N": gain, "standard_error_N": se}
             if gain > 2 * se:
                 form, runs = "profile", {1.0: profiled}
-        runs.update({f: check_estimates(f, 1.0, form) for f in NOISE_STEPS if f != 1.0})
-        inflation, accuracy = better_noise_scale({f: runs[f][3] for f in NOISE_STEPS})
+        runs.update({f: check_runs(f, 1.0, form) for f in NOISE_STEPS if f != 1.0})
+        inflation, accuracy = better_noise_scale({f: check_errors(runs[f])[3] for f in NOISE_STEPS})
+        # 1b. the contact decision's temperature: the divisor of its log-odds whose decisions on the checked
+        #     frames (known contact) have the smallest log loss, where it beats the evidence as it is by twice the
+        #     paired standard error (a decision this sure of free reports F = 0 with σ ≈ 0: no factor on σ covers it)
+        if plate is not None:
+            decided = [(est.contact_log_odds, bool(contact)) for _, _, _, contact, est in runs[inflation]
+                       if est is not None and np.isfinite(est.contact_log_odds)]
+            temperature, table = better_decision_temperature([d[0] for d in decided], [d[1] for d in decided])
+            record["decision_check"] = {"frames": len(decided), "log_loss": table}
         for pfactor in (1.0,) + PRIOR_INFLATION_STEPS:
-            err, std, trivial, _ = runs[inflation] if pfactor == 1.0 else check_estimates(inflation, pfactor, form)
+            err, std, trivial, _ = check_errors(runs[inflation] if pfactor == 1.0 else
+                                                check_runs(inflation, pfactor, form), temperature)
             need = covering_scale(err, std)
             scale, prior_inflation = min(need, MAX_STD_SCALE), pfactor
             coverage = coverage_2sigma(err, scale * std)
@@ -403,6 +460,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
     record.update(noise_form="none" if noise is None else "profile" if noise.profiled else "constant",
                   force_scale_std=force_scale_std, force_scale_std_from=scale_how,
                   inflation=inflation, noise_scale_mean_error_N=accuracy, std_scale=scale,
+                  decision_temperature=temperature,
                   prior_inflation=prior_inflation, check_coverage_2sigma=coverage,
                   check_frames=len(check), check=how, checked_frames=n_checked,
                   frames_left_out=tried[-1][4] if tried else 0, tried=tried,
@@ -411,7 +469,7 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
                   checked_components=3 * n_checked,
                   coverage_target_reached=reached(coverage, 3 * n_checked) and resolves_target(3 * n_checked))
     record["uncertainty_note"] = uncertainty_note(shared.record, record)
-    return ModelCalibration(noise, tprior, inflation, record, plate, prior, scale, force_scale_std)
+    return ModelCalibration(noise, tprior, inflation, record, plate, prior, scale, force_scale_std, temperature)
 
 
 def error_model_summary(record: dict) -> str:

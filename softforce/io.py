@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 FORMAT = "softforce.sensor"
-VERSION = 2              # written; 2 adds the force-scale term ("force_scale_std")
-READS = (1, 2)           # versions this softforce reads (a version-1 sensor has no force-scale term)
+VERSION = 3              # written; 2 adds the force-scale term ("force_scale_std"), 3 the contact decision's
+#                          temperature ("decision_temperature")
+READS = (1, 2, 3)        # versions this softforce reads (version 1 has no force-scale term; 1 and 2 no temperature)
 ENTRIES = ("sensor.json", "arrays.npz")
 
 

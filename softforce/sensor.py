@@ -45,24 +45,27 @@ class Statistics:
     contact_probability: float
     std_scale: float = 1.0          # the coverage check's factor on the reported standard deviations
     force_scale_std: float = 0.0          # std of the rig's force scale (log E): σ² F Fᵀ in every covariance
+    decision_temperature: float = 1.0     # the check's divisor of the posterior log-odds of contact
 
     @classmethod
     def of(cls, shared: SharedCalibration, model: ModelCalibration) -> "Statistics":
         """The statistics of a rig calibration and a rod model's error model."""
         return cls(model.noise, model.tension_prior, model.prior if model.prior is not None else shared.prior,
                    model.plate if model.plate is not None else shared.rig.plate, shared.contact_probability,
-                   float(getattr(model, "std_scale", 1.0)), float(getattr(model, "force_scale_std", 0.0)))
+                   float(getattr(model, "std_scale", 1.0)), float(getattr(model, "force_scale_std", 0.0)),
+                   float(getattr(model, "decision_temperature", 1.0)))
 
 
 def estimate_one(estimator, robot, stats: Statistics, tau, points, tip_observed: bool, warm=None):
     """One frame's estimate -> (ForceEstimate or None, message); the message is "" only for a trusted estimate
-    (converged, finite). None: the estimator refused the points (the message says why). The covariance is the
+    (converged, finite). None: the estimator refused the points (the message says why). The contact decision's
+    log-odds are divided by ``stats.decision_temperature`` (the check's calibration of it). The covariance is the
     estimator's plus the force scale's ``stats.force_scale_std``² F Fᵀ, times ``stats.std_scale``² (the coverage
     check's factor)."""
     try:
         est = estimator(robot, tau, points, warm_start=warm, noise=stats.noise, tension_prior=stats.tension_prior,
                         prior=stats.prior, plate=stats.plate, contact_probability=stats.contact_probability,
-                        tip_observed=bool(tip_observed))
+                        decision_temperature=stats.decision_temperature, tip_observed=bool(tip_observed))
     except ValueError as e:                 # points the estimator refuses (it says why)
         return None, str(e)
     if stats.std_scale != 1.0 or stats.force_scale_std > 0.0:
@@ -204,6 +207,7 @@ class Sensor:
             "prior": {"mean": list(s.prior.mean), "covariance": [list(r) for r in s.prior.covariance]},
             "plate": None if s.plate is None else dataclasses.asdict(s.plate),
             "contact_probability": s.contact_probability, "std_scale": s.std_scale, "force_scale_std": s.force_scale_std,
+            "decision_temperature": s.decision_temperature,
             "record": json_values(self.record, keep_nonfinite=True)}
         arrays = {"deadband": m.deadband, "gain": m.gain, "saturation": m.saturation}
         sensor_io.write_archive(path, payload, arrays)
@@ -221,7 +225,8 @@ class Sensor:
             prior = cosserat.ForcePrior(tuple(p["prior"]["mean"]), tuple(map(tuple, p["prior"]["covariance"])))
             plate = None if p["plate"] is None else cosserat.Plate(**p["plate"])
             stats = Statistics(noise, tprior, prior, plate, float(p["contact_probability"]), float(p["std_scale"]),
-                               float(p.get("force_scale_std", 0.0)))     # version 1 files: no force-scale term
+                               float(p.get("force_scale_std", 0.0)),     # version 1 files: no force-scale term
+                               float(p.get("decision_temperature", 1.0)))   # versions 1-2: the evidence as it is
             return cls(p["model"], p["meta"], robot, tmap, stats, p["depth_kind"], p["seed"], p["record"])
         except (KeyError, TypeError) as e:
             raise ValueError(f"sensor file {path}: field {e} missing or malformed") from None

@@ -395,6 +395,49 @@ def test_a_version_1_sensor_file_loads_without_the_force_scale_term(sensor, tmp_
     assert again.stats.force_scale_std == 0.0 and again.stats.std_scale == sensor.stats.std_scale
 
 
+def test_the_decision_temperature_is_saved_and_older_files_load_without_one(sensor, tiny, tmp_path):
+    from softforce import io as sensor_io
+    hot = softforce.Sensor(sensor.model, sensor.meta, sensor.robot, sensor.tension_map,
+                           replace(sensor.stats, decision_temperature=4.0), sensor.depth_kind, sensor.seed,
+                           sensor.record)
+    path = tmp_path / "hot.sensor"
+    hot.save(path)
+    again = softforce.load(path)
+    assert again.stats.decision_temperature == 4.0
+    seq = softforce.load_dataset(tiny).split("test")[0]
+    a, b = _estimates(hot, seq), _estimates(again, seq)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.force, y.force)
+        if np.isfinite(x.contact_log_odds):
+            assert x.contact_probability == pytest.approx(1 / (1 + np.exp(-x.contact_log_odds / 4.0)), rel=1e-9)
+    payload, arrays = sensor_io.read_archive(path)
+    del payload["decision_temperature"]
+    old = tmp_path / "v2.sensor"
+    written = sensor_io.VERSION
+    try:
+        sensor_io.VERSION = 2
+        sensor_io.write_archive(old, payload, arrays)
+    finally:
+        sensor_io.VERSION = written
+    assert softforce.load(old).stats.decision_temperature == 1.0
+
+
+def test_the_checks_decision_temperature_is_its_rule_on_its_own_frames(few_check):
+    from softforce.error_model import DECISION_TEMPERATURES
+    shared, _ = few_check
+    from softforce.error_model import calibrate_error_model
+    cal = calibrate_error_model(shared, "pcc", cosserat.build_model("pcc", shared.robot), cosserat.estimator_of("pcc"))
+    rec = cal.record
+    assert rec["decision_check"]["frames"] > 0
+    table = {t: (loss, se) for t, loss, se in rec["decision_check"]["log_loss"]}
+    assert sorted(table) == sorted(DECISION_TEMPERATURES)
+    base = table[1.0][0]
+    allowed = [t for t, (loss, se) in table.items() if t != 1.0 and base - loss > 2 * se]
+    expect = min(allowed, key=lambda t: table[t][0]) if allowed else 1.0
+    assert cal.decision_temperature == rec["decision_temperature"] == expect
+    assert softforce.Statistics.of(shared, cal).decision_temperature == expect
+
+
 def _profiled(noise: cosserat.PointNoise, multipliers) -> cosserat.PointNoise:
     return replace(noise, lateral_profile=tuple(multipliers), depth_profile=tuple(multipliers), length=0.15)
 
