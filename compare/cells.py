@@ -148,7 +148,8 @@ def _summary(records: dict) -> dict:
         cal[label] = {k: r.get(k) for k in ("youngs_modulus_Pa", "tendon_offset_m", "gain", "exponent",
                                              "converged", "frames_used", "seconds")}
     infl = {m: {k: (r.get("error_model") or {}).get(k) for k in ("inflation", "prior_inflation", "std_scale",
-                                                                 "check_coverage_2sigma", "noise_form")}
+                                                                 "check_coverage_2sigma", "noise_form",
+                                                                 "decision_temperature")}
             for m, r in records.items() if isinstance(r, dict) and "error_model" in r}
     train = {m: {k: r[k] for k in TRAINING_RECORDS if k in r}
              for m, r in records.items() if isinstance(r, dict) and "epochs_trained" in r}

@@ -479,7 +479,8 @@ def error_model_summary(record: dict) -> str:
                else "no coverage measured")
     return (f"force scale (modulus) ±{100 * record.get('force_scale_std', 0.0):.2g} % ({record.get('force_scale_std_from', '')}); "
             f"check {record.get('check', '')}: {checked}, σ ×{record.get('std_scale', 1.0):.3g}, noise "
-            f"×{record.get('inflation', 1.0):g}, prior ×{record.get('prior_inflation', 1.0):g}")
+            f"×{record.get('inflation', 1.0):g}, prior ×{record.get('prior_inflation', 1.0):g}, contact log-odds "
+            f"÷{record.get('decision_temperature', 1.0):g}")
 
 
 def uncertainty_note(rig_record: dict, model_record: dict) -> str:
