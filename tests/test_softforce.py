@@ -377,6 +377,18 @@ def test_every_covariance_carries_the_force_scale_through_the_modulus():
     assert np.all(est1.std > 1.6 * est0.std)
 
 
+def _older_file(path, version: int, payload: dict, arrays: dict):
+    """Write a sensor file as format ``version`` wrote it (the payload without the later fields) -> its path."""
+    from softforce import io as sensor_io
+    written = sensor_io.VERSION
+    try:
+        sensor_io.VERSION = version
+        sensor_io.write_archive(path, payload, arrays)
+    finally:
+        sensor_io.VERSION = written
+    return path
+
+
 def test_a_version_1_sensor_file_loads_without_the_force_scale_term(sensor, tmp_path):
     from softforce import io as sensor_io
     path = tmp_path / "rig.sensor"
@@ -384,14 +396,7 @@ def test_a_version_1_sensor_file_loads_without_the_force_scale_term(sensor, tmp_
     payload, arrays = sensor_io.read_archive(path)
     assert payload["force_scale_std"] == sensor.stats.force_scale_std > 0
     del payload["force_scale_std"]
-    old = tmp_path / "v1.sensor"
-    written = sensor_io.VERSION
-    try:
-        sensor_io.VERSION = 1
-        sensor_io.write_archive(old, payload, arrays)
-    finally:
-        sensor_io.VERSION = written
-    again = softforce.load(old)
+    again = softforce.load(_older_file(tmp_path / "v1.sensor", 1, payload, arrays))
     assert again.stats.force_scale_std == 0.0 and again.stats.std_scale == sensor.stats.std_scale
 
 
@@ -412,14 +417,7 @@ def test_the_decision_temperature_is_saved_and_older_files_load_without_one(sens
             assert x.contact_probability == pytest.approx(1 / (1 + np.exp(-x.contact_log_odds / 4.0)), rel=1e-9)
     payload, arrays = sensor_io.read_archive(path)
     del payload["decision_temperature"]
-    old = tmp_path / "v2.sensor"
-    written = sensor_io.VERSION
-    try:
-        sensor_io.VERSION = 2
-        sensor_io.write_archive(old, payload, arrays)
-    finally:
-        sensor_io.VERSION = written
-    assert softforce.load(old).stats.decision_temperature == 1.0
+    assert softforce.load(_older_file(tmp_path / "v2.sensor", 2, payload, arrays)).stats.decision_temperature == 1.0
 
 
 def test_the_checks_decision_temperature_is_its_rule_on_its_own_frames(few_check):
