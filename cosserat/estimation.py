@@ -377,7 +377,7 @@ def _combine(frame: FrameProblem, fits: list, pc: float, temperature: float = 1.
         f.shape = None
     p_contact = float("nan")
     if frame.plate is not None:
-        p_contact = float(sum(wk for wk, f in zip(w, fits) if f.name == "contact"))
+        p_contact = _contact_weight(fits, w)
     return ForceEstimate(force=np.asarray(mean, float), converged=bool(converged), residual=residual,
                          shape=shape, covariance=np.asarray(cov, float), message=message,
                          iterations=int(sum(f.iterations for f in fits)), n_points=len(frame.observed),
@@ -391,6 +391,11 @@ def _contact_log_odds(fits: list, log_w: np.ndarray) -> float:
     if "contact" not in names or "free" not in names:
         return float("nan")
     return float(log_w[names.index("contact")] - log_w[names.index("free")])
+
+
+def _contact_weight(fits: list, w: np.ndarray) -> float:
+    """The posterior probability of contact: the weight of the contact hypothesis (0 without one)."""
+    return float(sum(wk for wk, f in zip(w, fits) if f.name == "contact"))
 
 
 def _weights(fits: list, log_w: np.ndarray, temperature: float) -> np.ndarray:
@@ -415,7 +420,7 @@ def tempered(estimate: ForceEstimate, temperature: float) -> ForceEstimate:
     """A contact/free estimate (ForceEstimate with both hypotheses converged) -> the same estimate with its
     posterior log-odds of contact divided by ``temperature`` (≥ 1) instead: the mixture's mean, covariance
     and contact probability recomputed from its hypotheses, everything else kept. An estimate without a
-    converged contact/free pair is returned as it is.
+    converged contact/free pair (whose ``contact_log_odds`` is NaN) is returned as it is.
 
     The same, up to rounding, as estimating with ``decision_temperature=temperature`` (the estimate given having
     been made at 1), without fitting again; at 1 the estimate itself.
@@ -423,10 +428,9 @@ def tempered(estimate: ForceEstimate, temperature: float) -> ForceEstimate:
     t = as_decision_temperature(temperature)
     fits = list(estimate.hypotheses)
     lam = estimate.contact_log_odds
-    if t == 1.0 or not np.isfinite(lam) or len(fits) != 2 or not all(f.converged for f in fits):
+    if t == 1.0 or not np.isfinite(lam):          # finite only for a converged contact/free pair (_combine)
         return estimate
-    log_w = np.array([lam if f.name == "contact" else 0.0 for f in fits])
-    w = _weights(fits, log_w, t)
+    w = _weights(fits, np.array([lam if f.name == "contact" else 0.0 for f in fits]), t)
     mean, cov = _mixture(fits, w)
-    p = float(sum(wk for wk, f in zip(w, fits) if f.name == "contact"))
-    return replace(estimate, force=np.asarray(mean, float), covariance=np.asarray(cov, float), contact_probability=p)
+    return replace(estimate, force=np.asarray(mean, float), covariance=np.asarray(cov, float),
+                   contact_probability=_contact_weight(fits, w))

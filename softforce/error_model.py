@@ -441,7 +441,8 @@ def calibrate_error_model(shared: SharedCalibration, name: str, side, estimator,
         if plate is not None:
             decided = [(est.contact_log_odds, bool(contact)) for _, _, _, contact, est in runs[inflation]
                        if est is not None and np.isfinite(est.contact_log_odds)]
-            temperature, table = better_decision_temperature([d[0] for d in decided], [d[1] for d in decided])
+            log_odds, contacts = zip(*decided) if decided else ((), ())
+            temperature, table = better_decision_temperature(log_odds, contacts)
             record["decision_check"] = {"frames": len(decided), "log_loss": table}
         for pfactor in (1.0,) + PRIOR_INFLATION_STEPS:
             err, std, trivial, _ = check_errors(runs[inflation] if pfactor == 1.0 else
